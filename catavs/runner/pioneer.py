@@ -26,6 +26,8 @@ from catavs.errors import GeometryError, ScenarioError
 from catavs.geometry import pose, pose_inverse, so3_exp
 from catavs.lines import PluckerLine
 from catavs.measurement import FeatureMeasurer, FeatureMode
+from catavs.pipeline.scene import pioneer_line
+from catavs.pipeline.streams import render_rng
 from catavs.scenario import PioneerScenario
 from catavs.sim.pioneer import PioneerLimits, SimulatedPioneer, settling_distance
 
@@ -105,17 +107,13 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _image_measurer(scenario: PioneerScenario, line_w: PluckerLine, camera_true, camera_est, rng,
-                    average_frames: int = 1):
-    """The ceiling line as a tape in the ceiling plane (normal: world Z), tracked."""
-    from catavs.image.me import MEConfig
-    from catavs.image.measure import ImageMeasurer, line_scene
+def _image_measurer(scenario, lines_scene: PluckerLine, camera_true, camera_est, rng, average_frames: int = 1):
+    from catavs.image.measure import ImageMeasurer
+    from catavs.pipeline.scene import image_setup
 
-    spec = scenario.render
-    scene = line_scene(line_w, spec, surface_normal=(0.0, 0.0, 1.0))
-    return ImageMeasurer(scene, camera_true, camera_est, spec, rng,
-                         me_config=MEConfig(range_px=spec.me_range_px, model=spec.me_model),
-                         average_frames=average_frames)
+    setup = image_setup(scenario, lines_scene)
+    return ImageMeasurer(setup.scene, camera_true, camera_est, setup.spec, rng, pairs=setup.pairs,
+                         me_config=setup.me_config, average_frames=average_frames)
 
 
 def camera_pose_world(state: np.ndarray) -> np.ndarray:
@@ -134,12 +132,12 @@ def simulate_pioneer(
     """Drive until ``distance_m`` is covered along the line (or the step budget runs out)."""
     seed = scenario.seed if seed is None else seed
     mode = FeatureMode(feature_mode or scenario.features.mode)
-    rng = np.random.default_rng(seed)
+    rng = render_rng(seed)
     cam_spec = scenario.camera
     est_spec = scenario.camera_estimate.apply(cam_spec) if scenario.camera_estimate else cam_spec
     camera_true, camera_est = cam_spec.build(), est_spec.build()
     h = scenario.line_height_m
-    line_w = PluckerLine.from_point_direction(np.array([[0.0, 0.0, h]]), np.array([[1.0, 0.0, 0.0]]))
+    line_w = pioneer_line(scenario)
     c = scenario.control
     v = c.v_mps if velocity_mps is None else velocity_mps
     dt = c.dt_s if dt_s is None else dt_s

@@ -1,0 +1,309 @@
+"""The 6-DOF positioning task (Section III) as stages: the task set-up, the plant (the simulated
+arm or free flyer) and the IBVS controller. :func:`catavs.runner.arm.simulate_arm` chains them in
+one process; the ``simulator`` and ``controller-arm`` services run them one per process.
+
+Frames: ``world``; the camera ``c`` (eye-in-hand: the tool; eye-to-hand: fixed at the world
+origin); the target ``o`` holding the lines (eye-in-hand: the world itself); the robot ``base``.
+
+Choices the paper leaves open (written down in the README):
+* eye-in-hand: the world frame is the desired camera frame; the initial camera pose is the
+  displacement ``(t, theta-u)`` expressed in it.
+* eye-to-hand: the object is displaced in the camera frame: ``p0 = p* + t``, ``R0 = R(theta-u) R*``.
+* s* is measured at the desired pose through the same measurement model (teach by showing):
+  calibration errors act identically on s and s*.
+* L_hat at the current pose uses the estimated 3-D lines moved by the true current pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from catavs.camera import CentralCamera
+from catavs.control.gains import gain_from_spec
+from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
+from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
+from catavs.features import (
+    eye_to_hand_interaction_matrix,
+    interaction_matrix,
+    normal_from_features,
+    stack_rows,
+)
+from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp
+from catavs.lines import PluckerLine, stack_lines
+from catavs.scenario import ArmScenario
+from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
+from catavs.sim.freeflyer import FreeFlyer
+
+__all__ = ["DEGENERATE_NZ_RUN", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task",
+           "build_lines", "model_lines", "near_degenerate", "perturb_directions"]
+
+#: A run stops when a measured line's |n_z| falls below this (|s| ~ 1 / |n_z|): a discrete step
+#: never lands exactly on n_z = 0, it jumps over it with |s| in the thousands.
+DEGENERATE_NZ_RUN = 1e-3
+
+
+def near_degenerate(s_k: np.ndarray) -> np.ndarray:
+    """(k,) True where the measured features put |n_z| = (1 + |s|^2)^(-1/2) below DEGENERATE_NZ_RUN."""
+    return np.sum(s_k * s_k, axis=-1) > 1.0 / DEGENERATE_NZ_RUN**2 - 1.0
+
+
+def build_lines(scenario: ArmScenario) -> PluckerLine:
+    """The scenario's lines as a batch, in the frame they are given in (or through its marks)."""
+    out = []
+    marks = np.array(scenario.marks_m, dtype=float).reshape(-1, 3)
+    for i, (a, b) in enumerate(scenario.line_marks):
+        try:
+            out.append(PluckerLine.from_point_direction(marks[a], marks[b] - marks[a]))
+        except GeometryError as err:
+            raise ScenarioError(f"line_marks.{i}: {err}") from None
+    for i, spec in enumerate(scenario.lines):
+        try:
+            if spec.point_m is not None:
+                out.append(PluckerLine.from_point_direction(np.array(spec.point_m), np.array(spec.u)))
+            else:
+                out.append(PluckerLine.from_normal_direction(np.array(spec.n), np.array(spec.u), spec.h_m))
+        except GeometryError as err:
+            raise ScenarioError(f"lines.{i}: {err}") from None
+    return stack_lines(out)
+
+
+def perturb_directions(u: np.ndarray, amplitude: float, rng: np.random.Generator) -> np.ndarray:
+    """Directions (k, 3) with each component perturbed by U(-a, a), renormalised."""
+    if amplitude <= 0:
+        return u.copy()
+    du = rng.uniform(-amplitude, amplitude, size=u.shape)
+    up = u + du
+    return up / np.linalg.norm(up, axis=-1, keepdims=True)
+
+
+def model_lines(s: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+    """Per-line interaction matrices (k, 2, 6) from measured s (k, 2) and estimated (u, h).
+
+    u_est is projected orthogonally to the measured normal and oriented like ``u_ref`` (the
+    canonical direction, ERRATA 3), so the model is consistent with n_z > 0.
+    """
+    n_hat = normal_from_features(s)
+    u = u_est - np.sum(u_est * n_hat, axis=-1, keepdims=True) * n_hat
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    u = np.where(np.sum(u * u_ref, axis=-1, keepdims=True) < 0, -u, u)
+    return interaction_matrix(s, u, h_est)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmTask:
+    """What every stage of a positioning run knows from the scenario alone.
+
+    Poses (4, 4): ``T_w_c_star`` / ``T_w_o_star`` desired camera / target, ``T_w_c0`` /
+    ``T_w_o0`` initial ones; ``lines_o`` the lines in the target frame."""
+
+    scenario: ArmScenario
+    camera_true: CentralCamera
+    camera_est: CentralCamera
+    lines_o: PluckerLine
+    eye_in_hand: bool
+    T_w_c_star: np.ndarray
+    T_w_o_star: np.ndarray
+    T_w_c0: np.ndarray
+    T_w_o0: np.ndarray
+
+    @property
+    def T_c_o_star(self) -> np.ndarray:
+        """The target in the camera at the desired pose (what teaching renders)."""
+        return pose_inverse(self.T_w_c_star) @ self.T_w_o_star
+
+    @property
+    def twist_frame(self) -> str:
+        """The frame of the controller's twist: the camera (eye-in-hand) or the base."""
+        return "camera" if self.eye_in_hand else "base"
+
+
+def arm_task(scenario: ArmScenario) -> ArmTask:
+    """The task of ``scenario``: cameras (true, estimated), lines, desired and initial poses."""
+    cam_spec = scenario.camera
+    est_spec = scenario.camera_estimate.apply(cam_spec) if scenario.camera_estimate else cam_spec
+    eye_in_hand = scenario.configuration == "eye-in-hand"
+    disp = scenario.displacement
+    if eye_in_hand:
+        T_w_c_star, T_w_o = np.eye(4), np.eye(4)
+        T_w_c0, T_w_o_star = disp.matrix(), T_w_o
+    else:
+        T_w_c_star = np.eye(4)
+        T_c_o_star = scenario.target_in_camera.matrix()
+        R0 = so3_exp(np.radians(disp.rotation_deg)) @ T_c_o_star[:3, :3]
+        T_w_o_star, T_w_o = T_c_o_star, pose(R0, T_c_o_star[:3, 3] + np.array(disp.translation_m))
+        T_w_c0 = T_w_c_star
+    return ArmTask(scenario, cam_spec.build(), est_spec.build(), build_lines(scenario), eye_in_hand,
+                   T_w_c_star, T_w_o_star, T_w_c0, T_w_o)
+
+
+@dataclass(frozen=True)
+class ArmApplied:
+    """One plant step: the twist applied (after limits, in the controller's frame) and the limits
+    that acted."""
+
+    twist_vw: np.ndarray
+    velocity_limited: bool
+    position_limited: bool
+    near_singular: bool
+
+
+class ArmPlant:
+    """The robot of ``task`` (UR10 or free flyer), at the initial pose; moved by the controller's
+    twist (:meth:`apply`). Raises ScenarioError when the desired or initial pose is unreachable."""
+
+    def __init__(self, task: ArmTask) -> None:
+        self.task = task
+        tool_star = task.T_w_c_star if task.eye_in_hand else task.T_w_o_star
+        tool0 = task.T_w_c0 if task.eye_in_hand else task.T_w_o0
+        self._reachable(tool_star)
+        self.robot = self._make_robot(tool0)
+        self.limits = {"velocity": 0, "position": 0, "near_singular": 0}
+
+    def _make_robot(self, T_world_tool0: np.ndarray):
+        spec = self.task.scenario.robot
+        if spec.kind == "free-flyer":
+            return FreeFlyer(T_world_tool0)
+        T_world_base = spec.base_in_world.matrix()
+        T_base_tool0 = pose_inverse(T_world_base) @ T_world_tool0
+        try:
+            q0 = inverse_kinematics(ur10(), T_base_tool0, np.radians(spec.q_seed_deg), spec.tool_in_flange.matrix())
+        except GeometryError as err:
+            raise ScenarioError(f"robot: the initial pose is not reachable by the UR10: {err}") from None
+        return SimulatedArm(ur10(), q0, spec.tool_in_flange.matrix(), T_world_base)
+
+    def _reachable(self, T_world_tool: np.ndarray) -> None:
+        spec = self.task.scenario.robot
+        if spec.kind != "ur10":
+            return
+        T_base_tool = pose_inverse(spec.base_in_world.matrix()) @ T_world_tool
+        try:
+            inverse_kinematics(ur10(), T_base_tool, np.radians(spec.q_seed_deg), spec.tool_in_flange.matrix())
+        except GeometryError as err:
+            raise ScenarioError(f"robot: the desired pose is not reachable by the UR10: {err}") from None
+
+    @property
+    def T_c_b(self) -> np.ndarray:
+        """camera <- base (the eye-to-hand interaction matrix needs it)."""
+        return pose_inverse(self.task.T_w_c_star) @ self.robot.T_world_base
+
+    def T_world_camera(self) -> np.ndarray:
+        return self.robot.tool_pose_world() if self.task.eye_in_hand else self.task.T_w_c_star
+
+    def T_world_target(self) -> np.ndarray:
+        return self.task.T_w_o_star if self.task.eye_in_hand else self.robot.tool_pose_world()
+
+    def T_camera_target(self) -> np.ndarray:
+        """What the camera sees now: the target in the camera frame."""
+        return pose_inverse(self.T_world_camera()) @ self.T_world_target()
+
+    def joint_state(self) -> np.ndarray | None:
+        return self.robot.joint_state() if hasattr(self.robot, "joint_state") else None
+
+    def pose_error(self) -> tuple[float, float]:
+        """(translation m, rotation deg) of the moving frame from its desired pose."""
+        if self.task.eye_in_hand:
+            te, re = pose_error(self.T_world_camera()[None], self.task.T_w_c_star[None])
+        else:
+            te, re = pose_error(self.T_world_target()[None], self.task.T_w_o_star[None])
+        return float(te[0]), float(re[0])
+
+    def apply(self, twist_vw: np.ndarray, dt_s: float) -> ArmApplied:
+        """Move for ``dt_s`` under the controller's twist (6,): camera-frame twist of the tool
+        (eye-in-hand) or spatial twist of the target in the base frame (eye-to-hand)."""
+        twist = np.asarray(twist_vw, dtype=float)
+        if self.task.eye_in_hand:
+            rep = self.robot.apply_tool_twist(twist, dt_s, "tool")
+            applied = rep.twist_applied
+        else:  # spatial twist in the base frame -> tool-origin velocity in the base frame
+            p_tool_b = (pose_inverse(self.robot.T_world_base) @ self.T_world_target())[:3, 3]
+            tool_twist = np.concatenate([twist[:3] + skew(twist[3:]) @ p_tool_b, twist[3:]])
+            rep = self.robot.apply_tool_twist(tool_twist, dt_s, "base")
+            a = rep.twist_applied
+            applied = np.concatenate([a[:3] - skew(a[3:]) @ p_tool_b, a[3:]])
+        self.limits["velocity"] += int(rep.velocity_limited)
+        self.limits["position"] += int(rep.position_limited)
+        self.limits["near_singular"] += int(rep.near_singular)
+        return ArmApplied(applied, bool(rep.velocity_limited), bool(rep.position_limited),
+                          bool(rep.near_singular))
+
+
+@dataclass(frozen=True)
+class ArmStep:
+    """One controller step: the command (None when the run must stop), whether the run converged
+    (the error stayed below tolerance for the window) and a status sentence."""
+
+    command: IBVSCommand | None
+    converged: bool
+    status: str
+
+
+class ArmController:
+    """IBVS (eqs. 18-20) of ``task`` with desired features ``s_star`` (2k,), the model built from
+    s* and the estimated 3-D lines (directions perturbed from the ``rng`` model stream), feature
+    mode ``mode`` choosing the convergence tolerance. ``T_c_b`` is the plant's (eye-to-hand)."""
+
+    def __init__(self, task: ArmTask, s_star: np.ndarray, T_c_b: np.ndarray, rng: np.random.Generator,
+                 mode: str = "image") -> None:
+        sc = task.scenario
+        self.task, self.T_c_b = task, T_c_b
+        self.s_star = np.asarray(s_star, dtype=float).reshape(-1)
+        s_star_k = self.s_star.reshape(-1, 2)
+        lines_c_star = task.lines_o.transformed(task.T_c_o_star)
+        canon_star = lines_c_star.canonical()
+        self.u_est_o = perturb_directions(task.lines_o.u, sc.line_direction_error, rng)
+        u_est_star = (task.T_c_o_star[:3, :3] @ self.u_est_o.T).T
+        L_star = stack_rows(model_lines(s_star_k, u_est_star, canon_star.h, canon_star.u))
+        if not task.eye_in_hand:
+            L_star = eye_to_hand_interaction_matrix(L_star, T_c_b)
+        try:
+            self.desired = prepare_model(L_star)
+        except DegenerateConfigurationError as err:
+            raise ScenarioError(f"lines: {err}") from None
+        self.L_star = L_star
+        ctrl = sc.control
+        self.config = IBVSConfig(gain_from_spec(ctrl.gain), InteractionModel(ctrl.interaction),
+                                 ctrl.max_linear_mps, ctrl.max_angular_radps)
+        conv = sc.convergence
+        self.tolerance = {"exact": conv.feature_error, "sampled": conv.noisy_feature_error,
+                          "image": conv.image_feature_error}[mode]
+        self.window = conv.window_steps
+        self._below = 0
+
+    @property
+    def needs_current_lines(self) -> bool:
+        """The interaction model uses L_hat at the current pose (the current lines are needed)."""
+        return self.config.model is not InteractionModel.DESIRED
+
+    def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None) -> ArmStep:
+        """The command for measured ``s_k`` (k, 2) at control step ``step``; ``T_c_o`` (the
+        current target pose in the camera) only for the current/mean interaction models."""
+        s_k = np.asarray(s_k, dtype=float).reshape(-1, 2)
+        valid = np.asarray(valid, dtype=bool)
+        if not valid.all():
+            bad = ", ".join(str(i) for i in np.flatnonzero(~valid))
+            return ArmStep(None, False, f"line {bad} lost at step {step} (out of view or degenerate)")
+        near = near_degenerate(s_k)
+        if near.any():
+            bad = ", ".join(str(i) for i in np.flatnonzero(near))
+            return ArmStep(None, False, f"line {bad} degenerate at step {step}: its interpretation plane "
+                           f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, |s| > {1 / DEGENERATE_NZ_RUN:g})")
+        L_cur = None
+        if self.needs_current_lines:
+            if T_c_o is None:
+                raise ScenarioError(f"control.interaction {self.config.model.value!r} needs the current "
+                                    "pose of the lines; only 'desired' runs without it")
+            canon = self.task.lines_o.transformed(T_c_o).canonical()
+            u_est_c = (T_c_o[:3, :3] @ self.u_est_o.T).T
+            L_cur = stack_rows(model_lines(s_k, u_est_c, canon.h, canon.u))
+            if not self.task.eye_in_hand:
+                L_cur = eye_to_hand_interaction_matrix(L_cur, self.T_c_b)
+        try:
+            cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star)
+        except DegenerateConfigurationError as err:
+            return ArmStep(None, False, f"step {step}: {err}")
+        self._below = self._below + 1 if float(np.linalg.norm(cmd.error)) < self.tolerance else 0
+        if self._below >= self.window:
+            return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps")
+        return ArmStep(cmd, False, "running")

@@ -1,0 +1,79 @@
+"""The feature stage: edge sites or dots to s = (B3, B4) per line (eq. 6), with covariance and
+validity, through the ESTIMATED camera.
+
+Lines: a least-squares (or robust, ``feature_fit``) great-circle fit of each line's inlier sites
+lifted to the sphere (:func:`catavs.image.me_conic.fit_spheres`, Sampson pixel residuals),
+warm-started from the tracker's curve; s from the fitted normal, cov_s (2, 2) from the fit.
+Dots: n = X1 x X2 of each pair of lifted dots (:func:`catavs.image.dots.features_from_dot_pairs`),
+no covariance (NaN).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from catavs.camera import CentralCamera
+from catavs.features import features_from_normal
+from catavs.image.dots import features_from_dot_pairs
+from catavs.image.me import MEConfig
+from catavs.image.me_conic import fit_spheres
+
+from .tracking import DotTracks, LineTracks
+
+__all__ = ["FeatureEstimate", "FeatureStage"]
+
+
+@dataclass(frozen=True, eq=False)
+class FeatureEstimate:
+    """s (k, 2) (NaN where not valid), cov_s (k, 2, 2) (NaN where unknown), valid (k,),
+    n_sites (k,) the sites or dots each estimate used."""
+
+    s: np.ndarray
+    cov_s: np.ndarray
+    valid: np.ndarray
+    n_sites: np.ndarray
+
+
+class FeatureStage:
+    """:class:`LineTracks` or :class:`DotTracks` to :class:`FeatureEstimate`; ``pairs`` (the
+    dots defining each line) for dots."""
+
+    def __init__(self, camera_est: CentralCamera, me_config: MEConfig | None = None,
+                 pairs: list[tuple[int, int]] | None = None) -> None:
+        self.camera, self.me_config, self.pairs = camera_est, me_config or MEConfig(), pairs
+
+    def estimate(self, tracks: LineTracks | DotTracks) -> FeatureEstimate:
+        if isinstance(tracks, DotTracks):
+            return self.from_dots(tracks)
+        return self.from_lines(tracks)
+
+    def from_lines(self, tracks: LineTracks) -> FeatureEstimate:
+        k = len(tracks.sites)
+        counts = np.array([len(p) for p in tracks.sites], dtype=int)
+        m = max(int(counts.max(initial=0)), 1)
+        P, mask = np.zeros((k, m, 2)), np.zeros((k, m), bool)
+        for i, p in enumerate(tracks.sites):
+            P[i, : len(p)], mask[i, : len(p)] = p, True
+        P[~mask] = self.camera.K[:2, 2]  # padding: lifted, then masked out
+        ok_in = np.asarray(tracks.valid, bool) & np.isfinite(tracks.n).all(axis=1)
+        n0 = np.where(ok_in[:, None], np.nan_to_num(tracks.n), [0.0, 0.0, 1.0])
+        mask &= ok_in[:, None]
+        cfg = self.me_config
+        n, cov, ok = fit_spheres(self.camera, P, mask, n0, np.zeros(k, bool), cfg.feature_iter,
+                                 cfg.feature_fit == "robust")
+        ok = ok & ok_in
+        n = np.where(n[:, 2:] < 0, -n, n)
+        s, nondeg = features_from_normal(np.where(ok[:, None], n, [0.0, 0.0, 1.0]))
+        ok &= nondeg
+        return FeatureEstimate(np.where(ok[:, None], s, np.nan), np.where(ok[:, None, None], cov, np.nan),
+                               ok, np.where(ok, counts, 0))
+
+    def from_dots(self, tracks: DotTracks) -> FeatureEstimate:
+        if self.pairs is None:
+            raise ValueError("dots need the pairs that define the lines")
+        centres = np.where(np.asarray(tracks.found, bool)[:, None], tracks.centres, np.nan)
+        s, valid = features_from_dot_pairs(centres, self.pairs, self.camera)
+        used = np.array([2 * int(tracks.found[i] and tracks.found[j]) for i, j in self.pairs])
+        return FeatureEstimate(s, np.full((len(self.pairs), 2, 2), np.nan), valid, used)
