@@ -52,7 +52,6 @@ from catavs.schemas.generate import schema_json
 __all__ = [
     "METADATA_NAME",
     "ROBOTS",
-    "SCENARIO_TOPIC",
     "RunMessage",
     "RunRecorder",
     "SimTopics",
@@ -78,7 +77,6 @@ M = TypeVar("M", bound=Message)
 
 # --- topics ---------------------------------------------------------------------------------------
 
-SCENARIO_TOPIC = "catavs/sim/scenario"
 ROBOTS = ("arm", "pioneer")
 
 
@@ -100,16 +98,18 @@ class SimTopics:
 def sim_topics(robot: str) -> SimTopics:
     """The topics a simulation run of ``robot`` ("arm" or "pioneer") writes.
 
-    ``catavs/sim/scenario`` and ``catavs/<robot>/{features,command,pose,state}``.
+    ``catavs/<robot>/sim/scenario``, ``catavs/<robot>/features/s`` and
+    ``catavs/<robot>/sim/{command,pose,state}`` (the command as executed: commanded and applied).
+    The distributed runtime publishes the same topics (:mod:`catavs.services`).
     """
     if robot not in ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; expected one of {', '.join(ROBOTS)}")
     return SimTopics(
-        scenario=SCENARIO_TOPIC,
-        features=f"catavs/{robot}/features",
-        command=f"catavs/{robot}/command",
-        pose=f"catavs/{robot}/pose",
-        state=f"catavs/{robot}/state",
+        scenario=f"catavs/{robot}/sim/scenario",
+        features=f"catavs/{robot}/features/s",
+        command=f"catavs/{robot}/sim/command",
+        pose=f"catavs/{robot}/sim/pose",
+        state=f"catavs/{robot}/sim/state",
     )
 
 

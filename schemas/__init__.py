@@ -9,12 +9,12 @@ stores with each channel.
 """
 
 from .base import Base64Bytes, CatavsMessage, FoxgloveMessage, Message, Model, Timestamp
+from .pipeline import ControllerStatus, Dots, EdgeSites, FrameInfo, RunEnd, View
 from .runtime import (
     MESSAGE_REGISTRY,
     RUNTIME_MESSAGES,
     CameraInfo,
     CompressedImage,
-    EdgeSites,
     FrameTransform,
     Log,
     LogLevel,
@@ -38,6 +38,11 @@ from .sim import (
 )
 
 __all__ = [
+    "ControllerStatus",
+    "Dots",
+    "FrameInfo",
+    "RunEnd",
+    "View",
     "ALL_MESSAGES",
     "MESSAGE_REGISTRY",
     "RUNTIME_MESSAGES",

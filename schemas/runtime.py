@@ -18,6 +18,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from .base import Base64Bytes, CatavsMessage, FoxgloveMessage, Message, Timestamp
+from .pipeline import PIPELINE_MESSAGES
 from .sim import ALL_MESSAGES, Quaternion, Vector3
 
 __all__ = [
@@ -25,7 +26,6 @@ __all__ = [
     "RUNTIME_MESSAGES",
     "CameraInfo",
     "CompressedImage",
-    "EdgeSites",
     "FrameTransform",
     "Log",
     "LogLevel",
@@ -144,26 +144,6 @@ class CameraInfo(CatavsMessage):
                                       description="Largest angle between a ray and the mirror axis.")
 
 
-class EdgeSites(CatavsMessage):
-    """Edge sites found along each line's image conic: line ``i`` owns ``counts[i]`` consecutive
-    entries of ``u_px`` / ``v_px``."""
-
-    SCHEMA_NAME = "catavs.EdgeSites"
-
-    timestamp: Timestamp
-    counts: tuple[Annotated[int, Field(ge=0)], ...] = Field(description="Sites per line.")
-    u_px: tuple[float, ...] = Field(description="Site columns, px, lines concatenated.")
-    v_px: tuple[float, ...] = Field(description="Site rows, px, lines concatenated.")
-
-    @model_validator(mode="after")
-    def _sizes(self) -> EdgeSites:
-        total = sum(self.counts)
-        if len(self.u_px) != total or len(self.v_px) != total:
-            raise ValueError(f"u_px and v_px need sum(counts) = {total} entries; got "
-                             f"{len(self.u_px)} and {len(self.v_px)}")
-        return self
-
-
 class ServiceStatus(CatavsMessage):
     """Counters and state of a runtime service, published under ``catavs/@control/status/<name>``."""
 
@@ -175,7 +155,7 @@ class ServiceStatus(CatavsMessage):
 
 
 RUNTIME_MESSAGES: list[type[Message]] = [
-    RawImage, CompressedImage, Log, FrameTransform, CameraInfo, EdgeSites, ServiceStatus,
+    RawImage, CompressedImage, Log, FrameTransform, CameraInfo, ServiceStatus, *PIPELINE_MESSAGES,
 ]
 """The message classes this module defines."""
 

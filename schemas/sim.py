@@ -76,11 +76,17 @@ class FeaturesMessage(CatavsMessage):
     error: tuple[float, ...] = Field(description="s - s_star.")
     error_norm: float = Field(ge=0.0, description="Euclidean norm of error.")
     valid: tuple[bool, ...] = Field(description="Per line: was the line measured this step.")
+    phase: Literal["teach", "run"] = Field("run", description="'teach': a frame of the desired "
+                                           "image (s* being taught); 'run': a control step.")
+    covariance: tuple[float, ...] = Field((), description="Per line, cov(s) row-major (4 values: "
+                                          "xx, xy, yx, yy); empty when unknown.")
 
     @model_validator(mode="after")
     def _lengths(self) -> FeaturesMessage:
         n = 2 * len(self.valid)
         lengths = {"s": len(self.s), "s_star": len(self.s_star), "error": len(self.error)}
+        if self.covariance and len(self.covariance) != 2 * n:
+            raise ValueError(f"covariance needs 4 values per line ({2 * n}); got {len(self.covariance)}")
         if any(length != n for length in lengths.values()):
             raise ValueError(
                 f"s, s_star and error need 2 values per line ({len(self.valid)} lines in valid, "
@@ -90,7 +96,10 @@ class FeaturesMessage(CatavsMessage):
 
 
 class ArmCommandMessage(CatavsMessage):
-    """The 6-DOF velocity command of one step: commanded and applied (after limits) twists."""
+    """The 6-DOF velocity command of one step: commanded and applied (after limits) twists.
+
+    The controller publishes it without the applied twist (``applied_*`` null); the plant (the
+    simulator) republishes it as executed, with the applied twist."""
 
     SCHEMA_NAME = "catavs.ArmCommand"
 
@@ -103,12 +112,12 @@ class ArmCommandMessage(CatavsMessage):
     w_x: float
     w_y: float
     w_z: float
-    applied_v_x: float
-    applied_v_y: float
-    applied_v_z: float
-    applied_w_x: float
-    applied_w_y: float
-    applied_w_z: float
+    applied_v_x: float | None = None
+    applied_v_y: float | None = None
+    applied_v_z: float | None = None
+    applied_w_x: float | None = None
+    applied_w_y: float | None = None
+    applied_w_z: float | None = None
     gain: float = Field(description="Control gain lambda.")
     saturated: bool = Field(description="The controller scaled the twist down to its velocity saturation.")
     rank: int = Field(ge=0, description="Rank of the interaction matrix.")
@@ -127,8 +136,10 @@ class PioneerCommandMessage(CatavsMessage):
     step: StepIndex
     v: float = Field(description="Commanded linear velocity, m/s.")
     omega: float = Field(description="Commanded angular velocity, rad/s.")
-    applied_v: float = Field(description="Applied linear velocity (after limits), m/s.")
-    applied_omega: float = Field(description="Applied angular velocity (after limits), rad/s.")
+    applied_v: float | None = Field(None, description="Applied linear velocity (after limits), m/s; "
+                                    "null in the controller's command (the plant applies it).")
+    applied_omega: float | None = Field(None, description="Applied angular velocity (after limits), "
+                                        "rad/s; null in the controller's command.")
     y_hat: float = Field(description="Estimated lateral offset from the line, m.")
     theta_hat: float = Field(description="Estimated heading relative to the line, rad.")
     lateral_error: float = Field(description="Estimated lateral error y_hat - y*, m (what the law regulates).")

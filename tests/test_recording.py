@@ -14,7 +14,6 @@ from catavs import __version__
 from catavs.errors import RecordingError
 from catavs.recording import (
     METADATA_NAME,
-    SCENARIO_TOPIC,
     RunMessage,
     RunRecorder,
     TruncatedRecordingWarning,
@@ -72,16 +71,16 @@ def _step_messages(k: int, rng: np.random.Generator) -> dict[str, object]:
     }
 
 
-CLASSES = {SCENARIO_TOPIC: ScenarioMessage, ARM.features: FeaturesMessage,
+CLASSES = {ARM.scenario: ScenarioMessage, ARM.features: FeaturesMessage,
            ARM.command: ArmCommandMessage, ARM.pose: PoseInFrame, ARM.state: ArmStateMessage}
 
 
 def _record(path, n_steps: int, **kwargs) -> dict[str, list]:
     """Record a run of n_steps; return what was written, per topic."""
     rng = np.random.default_rng(42)
-    written: dict[str, list] = {SCENARIO_TOPIC: [_scenario()]}
+    written: dict[str, list] = {ARM.scenario: [_scenario()]}
     with RunRecorder(path, created_by="tests", **kwargs) as rec:
-        rec.write(SCENARIO_TOPIC, written[SCENARIO_TOPIC][0], log_time_ns=0)
+        rec.write(ARM.scenario, written[ARM.scenario][0], log_time_ns=0)
         for k in range(n_steps):
             for topic, msg in _step_messages(k, rng).items():
                 rec.write(topic, msg, log_time_ns=k * DT_NS, publish_time_ns=k * DT_NS + 1)
@@ -144,29 +143,29 @@ def test_channels_carry_jsonschema_and_json(tmp_path):
 def test_publish_time_defaults_to_log_time_and_times_are_checked(tmp_path):
     path = tmp_path / "run.mcap"
     with RunRecorder(path) as rec:
-        rec.write(SCENARIO_TOPIC, _scenario(), log_time_ns=123)
+        rec.write(ARM.scenario, _scenario(), log_time_ns=123)
         with pytest.raises(TypeError, match="int"):
-            rec.write(SCENARIO_TOPIC, _scenario(), log_time_ns=1.5)  # type: ignore[arg-type]
+            rec.write(ARM.scenario, _scenario(), log_time_ns=1.5)  # type: ignore[arg-type]
         with pytest.raises(ValueError, match=">= 0|\\[0"):
-            rec.write(SCENARIO_TOPIC, _scenario(), log_time_ns=-1)
+            rec.write(ARM.scenario, _scenario(), log_time_ns=-1)
         with pytest.raises(TypeError, match="carries ScenarioMessage"):
-            rec.write(SCENARIO_TOPIC, PoseInFrame.from_matrix(np.eye(4), "world", 0), 5)
-        assert rec.counts == {SCENARIO_TOPIC: 1}
+            rec.write(ARM.scenario, PoseInFrame.from_matrix(np.eye(4), "world", 0), 5)
+        assert rec.counts == {ARM.scenario: 1}
     with open(path, "rb") as f:
         [(_, _, message)] = list(make_reader(f).iter_messages())
     assert message.log_time == message.publish_time == 123
     with pytest.raises(RuntimeError, match="not open"):
-        rec.write(SCENARIO_TOPIC, _scenario(), log_time_ns=0)
+        rec.write(ARM.scenario, _scenario(), log_time_ns=0)
 
 
 def test_recorder_finishes_the_file_on_exception(tmp_path):
     path = tmp_path / "run.mcap"
     with pytest.raises(ZeroDivisionError), RunRecorder(path) as rec:
-        rec.write(SCENARIO_TOPIC, _scenario(), log_time_ns=0)
+        rec.write(ARM.scenario, _scenario(), log_time_ns=0)
         _ = 1 / 0
     with open(path, "rb") as f:
         assert make_reader(f).get_summary() is not None  # finished: has a summary and footer
-    assert list(read_messages(path, SCENARIO_TOPIC, ScenarioMessage)) == [_scenario()]
+    assert list(read_messages(path, ARM.scenario, ScenarioMessage)) == [_scenario()]
 
 
 def test_unfinished_file_is_recovered_up_to_last_complete_chunk(tmp_path):
@@ -206,7 +205,7 @@ def test_missing_or_foreign_files_raise_recording_error(tmp_path):
     with pytest.raises(RecordingError, match="not an MCAP file"):
         read_run(text)
     with pytest.raises(RecordingError, match="not a file"):
-        read_messages(tmp_path, SCENARIO_TOPIC, ScenarioMessage)
+        read_messages(tmp_path, ARM.scenario, ScenarioMessage)
     with pytest.raises(RecordingError, match="cannot create"):
         RunRecorder(tmp_path / "missing-dir" / "run.mcap").__enter__()
 
@@ -221,13 +220,13 @@ def test_read_messages_checks_schema_and_fields(tmp_path):
 def test_sim_topics():
     pioneer = sim_topics("pioneer")
     assert pioneer.as_dict() == {
-        "scenario": "catavs/sim/scenario",
-        "features": "catavs/pioneer/features",
-        "command": "catavs/pioneer/command",
-        "pose": "catavs/pioneer/pose",
-        "state": "catavs/pioneer/state",
+        "scenario": "catavs/pioneer/sim/scenario",
+        "features": "catavs/pioneer/features/s",
+        "command": "catavs/pioneer/sim/command",
+        "pose": "catavs/pioneer/sim/pose",
+        "state": "catavs/pioneer/sim/state",
     }
-    assert ARM.scenario == SCENARIO_TOPIC and ARM.features == "catavs/arm/features"
+    assert ARM.scenario == "catavs/arm/sim/scenario" and ARM.features == "catavs/arm/features/s"
     with pytest.raises(ValueError, match="arm, pioneer"):
         sim_topics("drone")
 

@@ -31,11 +31,11 @@ from catavs.schemas import (
     pose_from_matrix,
 )
 from catavs.schemas.generate import COMMENT, JSON_DIR, check_schemas, schema_json, write_schemas
+from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FrameInfo, RunEnd, View
 from catavs.schemas.runtime import (
     MESSAGE_REGISTRY,
     CameraInfo,
     CompressedImage,
-    EdgeSites,
     FrameTransform,
     Log,
     RawImage,
@@ -111,7 +111,19 @@ SAMPLES: dict[type[Message], dict[str, Any]] = {
     },
     CameraInfo: {"xi": 1.0, "K": [161.0, 0.0, 300.0, 0.0, -161.0, 270.0, 0.0, 0.0, 1.0], "width": 640,
                  "height": 480, "max_view_angle_deg": 180.0},
-    EdgeSites: {"timestamp": TS, "counts": [2, 1], "u_px": [10.5, 11.5, 200.25], "v_px": [20.0, 21.0, 30.5]},
+    EdgeSites: {"timestamp": TS, "step": 3, "phase": "run", "counts": [2, 1], "u_px": [10.5, 11.5, 200.25],
+                "v_px": [20.0, 21.0, 30.5], "n": [0.1, 0.2, 0.97, 0.0, 0.0, 0.0], "valid": [True, False],
+                "status": ["tracked", "lost"]},
+    View: {"timestamp": TS, "step": 0, "phase": "teach",
+           "T_camera_scene": {"position": {"x": 0.0, "y": 0.1, "z": 1.0},
+                              "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}},
+    FrameInfo: {"timestamp": TS, "step": 0, "phase": "run", "init_s": [0.5, -0.25], "init_marks_px": []},
+    Dots: {"timestamp": TS, "step": 1, "phase": "run", "u_px": [10.5, 0.0], "v_px": [3.25, 0.0],
+           "found": [True, False]},
+    ControllerStatus: {"timestamp": TS, "step": 2, "phase": "run", "mode": "servo", "error_norm": 0.5,
+                       "gain": 0.1, "converged": False, "status": "running"},
+    RunEnd: {"timestamp": TS, "steps": 10, "converged": True, "status": "converged",
+             "final_feature_error": 0.003},
     ServiceStatus: {"name": "tracker", "counters": {"received": 10, "dropped_bad_json": 2}, "state": "running"},
 }
 

@@ -1,0 +1,132 @@
+"""Messages between the stages of the distributed pipeline (:mod:`catavs.services`).
+
+The loop, lock-step (one message of each per control step, ``step`` counting from 0, ``phase``
+"teach" for the frames of the desired image that teach s*, then "run"):
+
+    simulator --View--> camera --FrameInfo, image--> tracker --EdgeSites | Dots--> features
+    --Features--> controller --ArmCommand | PioneerCommand, ControllerStatus--> simulator
+
+Timestamps are simulation time. Per-line arrays are flat (2 or 3 values per line) so Foxglove
+plots them; invalid entries hold 0 and say so in ``valid`` (messages carry no NaN).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from .base import CatavsMessage, Timestamp
+from .sim import Pose, StepIndex
+
+__all__ = ["ControllerStatus", "Dots", "EdgeSites", "FrameInfo", "PIPELINE_MESSAGES", "RunEnd", "View"]
+
+Phase = Literal["teach", "run"]
+
+
+class View(CatavsMessage):
+    """Where the camera is: the pose of the scene (the target for an arm, the world for a
+    Pioneer) in the camera frame, ``T_camera_scene``; the simulator's request for a frame."""
+
+    SCHEMA_NAME = "catavs.View"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    T_camera_scene: Pose
+
+
+class FrameInfo(CatavsMessage):
+    """Published by the camera just before each image (same ``timestamp``): the step and phase
+    of the frame and, on a frame where the tracker must (re)initialise, what it starts from:
+    the expected features (2 per line) or the mark positions (2 px per mark)."""
+
+    SCHEMA_NAME = "catavs.FrameInfo"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    init_s: tuple[float, ...] = Field((), description="Expected s, B3 B4 per line; empty: keep tracking.")
+    init_marks_px: tuple[float, ...] = Field((), description="Mark centres u v px; empty: keep tracking.")
+
+
+class EdgeSites(CatavsMessage):
+    """Edge sites (inliers) found along each line's image: line ``i`` owns ``counts[i]``
+    consecutive entries of ``u_px`` / ``v_px``; ``n`` the tracked great circle's normal (3 per
+    line, estimated camera's mirror frame; 0 where not valid)."""
+
+    SCHEMA_NAME = "catavs.EdgeSites"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    counts: tuple[Annotated[int, Field(ge=0)], ...] = Field(description="Sites per line.")
+    u_px: tuple[float, ...] = Field(description="Site columns, px, lines concatenated.")
+    v_px: tuple[float, ...] = Field(description="Site rows, px, lines concatenated.")
+    n: tuple[float, ...] = Field(description="Tracked normals, 3 per line.")
+    valid: tuple[bool, ...] = Field(description="Per line: tracked this frame.")
+    status: tuple[Literal["tracked", "recovered", "lost"], ...]
+
+    @model_validator(mode="after")
+    def _sizes(self) -> EdgeSites:
+        k, total = len(self.counts), sum(self.counts)
+        if len(self.u_px) != total or len(self.v_px) != total:
+            raise ValueError(f"u_px and v_px need sum(counts) = {total} entries; got "
+                             f"{len(self.u_px)} and {len(self.v_px)}")
+        if len(self.n) != 3 * k or len(self.valid) != k or len(self.status) != k:
+            raise ValueError(f"{k} lines: n needs {3 * k} values, valid and status {k}; got "
+                             f"{len(self.n)}, {len(self.valid)}, {len(self.status)}")
+        return self
+
+
+class Dots(CatavsMessage):
+    """Dot centres of one frame (0 where not found)."""
+
+    SCHEMA_NAME = "catavs.Dots"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    u_px: tuple[float, ...]
+    v_px: tuple[float, ...]
+    found: tuple[bool, ...]
+
+    @model_validator(mode="after")
+    def _sizes(self) -> Dots:
+        if not len(self.u_px) == len(self.v_px) == len(self.found):
+            raise ValueError(f"u_px, v_px and found differ in length: {len(self.u_px)}, "
+                             f"{len(self.v_px)}, {len(self.found)}")
+        return self
+
+
+class ControllerStatus(CatavsMessage):
+    """The controller's state after each features message: ``mode`` "teach" (averaging s*),
+    "servo" (a command was published just before, same step) or "stopped" (no command: the
+    reason is in ``status``); the error and gain; ``converged`` once the error stayed below
+    tolerance for the convergence window."""
+
+    SCHEMA_NAME = "catavs.ControllerStatus"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    mode: Literal["teach", "servo", "stopped"]
+    error_norm: float = Field(ge=0.0)
+    gain: float
+    converged: bool
+    status: str
+
+
+class RunEnd(CatavsMessage):
+    """The simulator's last word on a run: steps done, outcome, final errors."""
+
+    SCHEMA_NAME = "catavs.RunEnd"
+
+    timestamp: Timestamp
+    steps: Annotated[int, Field(ge=0)]
+    converged: bool
+    status: str
+    final_feature_error: float = Field(ge=0.0, description="|s - s*| of the last step.")
+
+
+PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, ControllerStatus, RunEnd]
