@@ -13,7 +13,7 @@ counts, a camera matrix has 9 entries.
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -54,6 +54,7 @@ class RawImage(FoxgloveMessage):
     """An uncompressed image (``foxglove.RawImage``): ``height`` rows of ``step`` bytes."""
 
     SCHEMA_NAME = "foxglove.RawImage"
+    BINARY_FIELD: ClassVar[str] = "data"  # travels as raw bytes after a JSON header (catavs.runtime.wire)
 
     timestamp: Timestamp
     frame_id: str
@@ -80,6 +81,7 @@ class CompressedImage(FoxgloveMessage):
     format's magic bytes."""
 
     SCHEMA_NAME = "foxglove.CompressedImage"
+    BINARY_FIELD: ClassVar[str] = "data"  # travels as raw bytes after a JSON header (catavs.runtime.wire)
 
     timestamp: Timestamp
     frame_id: str

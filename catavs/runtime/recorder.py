@@ -9,6 +9,9 @@ definition (schema encoding ``""``), message encoding ``json`` for JSON and the 
 otherwise, and counted as ``unknown_schema``. Keys with an ``@`` chunk (control, status,
 liveliness) are not matched by ``catavs/**`` and never recorded.
 
+Images that travel in binary form (:mod:`catavs.runtime.wire`) are written as their JSON, with
+standard base64 ``data``, so Foxglove shows them; replay sends them back in binary form.
+
 Times are integer nanoseconds: ``log_time`` is the receive time, ``time.time_ns()`` (wall clock)
 when the writer thread takes the sample from the FIFO channel; ``publish_time`` is the message's
 ``timestamp`` field when it has one (the clock of its producer), else the receive time.
@@ -44,7 +47,7 @@ from catavs.schemas.runtime import MESSAGE_REGISTRY, ServiceStatus
 
 from .bag import McapSink
 from .config import live_key, loopback, status_key, zenoh_config
-from .service import encode, parse_encoding
+from .wire import BINARY, JSON, decode_any, encode, parse_encoding, schema_tag
 
 __all__ = ["Recorder", "run_recorder"]
 
@@ -187,7 +190,19 @@ class Recorder:
                         log.error("%s: cannot record a message on %s: %s: %s",
                                   self.name, topic, type(exc).__name__, exc)
 
+    def _as_json(self, encoding: str, data: bytes) -> tuple[str, bytes]:
+        """A binary image sample (:mod:`.wire`) becomes its JSON (base64 data, as Foxglove reads)."""
+        mime, tag = parse_encoding(encoding)
+        if mime != BINARY:
+            return encoding, data
+        cls = self.registry.get((tag or "").rpartition("/")[0])
+        if cls is None or getattr(cls, "BINARY_FIELD", None) is None:
+            return encoding, data
+        message = decode_any(data, encoding, (cls,))
+        return f"{JSON};{schema_tag(cls)}", message.model_dump_json().encode("utf-8")
+
     def _write(self, topic: str, encoding: str, data: bytes, log_time: int) -> None:
+        encoding, data = self._as_json(encoding, data)
         channel_id, known = self._channel(topic, encoding)
         self.counters["unknown_schema"] += not known
         self._sink.write(channel_id, topic, data, log_time, _publish_time_ns(data, log_time))

@@ -1,113 +1,89 @@
-"""A minimal service framework: a step function, and a thin Zenoh wrapper that decodes and publishes.
+"""A minimal service framework: a service object, and a thin Zenoh wrapper that decodes, calls
+it and publishes.
 
-Wire format. A message travels as its JSON, ``model.model_dump_json()`` encoded as UTF-8, and the
-Zenoh ``encoding`` of the sample names its schema: ``application/json;<SCHEMA_NAME>/<VERSION>``,
-e.g. ``application/json;catavs.Features/1`` (:func:`encode`). The recorder reads the schema name
-there to find the class in :data:`catavs.schemas.runtime.MESSAGE_REGISTRY`; no attachment is used.
+Wire format: :mod:`catavs.runtime.wire` (JSON messages, the schema named in the Zenoh encoding;
+images as a JSON header plus raw bytes).
 
-A :class:`Service` names its ``inputs`` (key expression, message class) and ``outputs`` (keys) and
-implements ``handle(key, message) -> [(key, message), ...]``; :class:`StepService` builds one from a
-pure ``step(key, message, state, config) -> (outputs, state)``. :func:`run_service` connects a client
-session, subscribes to each input through a FIFO channel drained by its own thread (never work in a
-Zenoh callback), declares the liveliness token ``catavs/@live/<name>`` once subscribed, and
-publishes outputs through declared publishers with BLOCK congestion control.
+A :class:`Service` names its ``inputs`` [(key expression, message class or classes)] and
+``outputs`` (keys), and implements ``handle(key, message) -> [(key, message), ...]``. Optional
+hooks: ``on_start()`` (outputs once everything is subscribed and the services named in
+``wait_for`` are alive), ``tick()`` every ``tick_period_s`` (sources, real-time clocks,
+watchdogs), ``on_stop()``. :class:`StepService` builds one from a pure
+``step(key, message, state, config) -> (outputs, state)``.
+
+:func:`run_service` connects a client session, subscribes to each input through a FIFO channel
+drained by its own thread (never work in a Zenoh callback; one subscription keeps the order of
+the samples it matches, so a service that needs two streams in order subscribes to both with one
+key expression), declares the liveliness token ``catavs/@live/<name>`` once subscribed, and
+publishes outputs through declared publishers with BLOCK congestion control. Calls into the
+service (handle, hooks) are serialised by one lock.
 
 A sample that does not decode is dropped, counted by reason and logged (one line; the first 10 of a
-reason, then every 1000th): ``bad_json`` (not JSON/UTF-8), ``wrong_schema`` (the encoding names
-another schema or version, or none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any
-other validation failure: missing fields, wrong sizes, out of range). An exception in ``handle``
-counts as ``handler_error``. The service keeps running. Every ``status_period_s`` it publishes a
-:class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``, ``dropped``
-and ``dropped.<reason>``) on ``catavs/@control/status/<name>``.
+reason, then every 1000th): ``bad_json`` (not JSON/UTF-8), ``bad_binary`` (a binary payload
+shorter than its header says), ``wrong_schema`` (the encoding names another schema or version, or
+none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any other validation failure:
+missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
+``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
+:class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
+``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
+and a last one with state "stopped".
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
-from pydantic import ValidationError
 
+from catavs.errors import CatavsError
 from catavs.schemas.base import Message
 from catavs.schemas.runtime import ServiceStatus
 
 from .config import live_key, loopback, status_key, zenoh_config
+from .wire import DecodeError, decode, decode_any, encode, parse_encoding, schema_tag
 
-__all__ = ["DecodeError", "Service", "StepService", "decode", "encode", "parse_encoding",
-           "run_service", "schema_tag"]
+__all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "encode", "parse_encoding",
+           "run_service", "schema_tag", "wait_alive"]
 
 log = logging.getLogger(__name__)
 Output = tuple[str, Message]
 
 
-def schema_tag(cls: type[Message]) -> str:
-    """``<SCHEMA_NAME>/<SCHEMA_VERSION>``, the schema part of the Zenoh encoding."""
-    return f"{cls.SCHEMA_NAME}/{cls.SCHEMA_VERSION}"
-
-
-def encode(message: Message) -> tuple[bytes, zenoh.Encoding]:
-    """Payload bytes and Zenoh encoding of ``message`` (see the module docstring)."""
-    return (message.model_dump_json().encode("utf-8"),
-            zenoh.Encoding.APPLICATION_JSON.with_schema(schema_tag(type(message))))
-
-
-def parse_encoding(encoding: str) -> tuple[str, str | None]:
-    """Split ``"application/json;catavs.Features/1"`` into ``("application/json",
-    "catavs.Features/1")``; the schema part is None when absent."""
-    mime, sep, schema = str(encoding).partition(";")
-    return mime, (schema if sep and schema else None)
-
-
-class DecodeError(ValueError):
-    """A sample that does not decode; ``reason`` is its drop counter name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-        self.detail = detail
-
-
-def decode(payload: bytes, encoding: str, cls: type[Message]) -> Message:
-    """The ``cls`` message a sample carries; DecodeError (with its drop reason) otherwise."""
-    mime, schema = parse_encoding(encoding)
-    if mime != "application/json" or schema != schema_tag(cls):
-        raise DecodeError("wrong_schema", f"encoding {encoding!r}, expected "
-                          f"application/json;{schema_tag(cls)}")
-    try:
-        return cls.model_validate_json(payload)
-    except ValidationError as exc:
-        types = {e["type"] for e in exc.errors()}
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(message)"
-        detail = f"{exc.error_count()} errors; first at {where}: {first['msg']}"
-        for reason, kind in (("bad_json", "json_invalid"), ("not_finite", "finite_number"),
-                             ("extra_field", "extra_forbidden")):
-            if kind in types:
-                raise DecodeError(reason, detail) from None
-        raise DecodeError("invalid", detail) from None
-
-
 class Service:
-    """A service: ``name``, ``inputs`` [(key expression, message class)], ``outputs`` [key], and
-    :meth:`handle`. ``handle`` calls are serialised (one at a time) by :func:`run_service`."""
+    """A service: ``name``, ``inputs`` [(key expression, class or tuple of classes)], ``outputs``
+    [key], :meth:`handle`, and optional hooks (module docstring). A service sets ``done = True``
+    to ask :func:`run_service` to stop."""
 
     name: str = ""
-    inputs: Sequence[tuple[str, type[Message]]] = ()
+    inputs: Sequence[tuple[str, Any]] = ()
     outputs: Sequence[str] = ()
+    wait_for: Sequence[str] = ()
+    tick_period_s: float | None = None
+    done: bool = False
 
     def handle(self, key: str, message: Message) -> list[Output]:
         """Messages to publish in answer to ``message`` received on ``key``."""
         raise NotImplementedError
 
+    def on_start(self) -> list[Output]:
+        return []
+
+    def tick(self) -> list[Output]:
+        return []
+
+    def on_stop(self) -> list[Output]:
+        return []
+
 
 class StepService(Service):
     """A service made of a pure ``step(key, message, state, config) -> (outputs, state)``."""
 
-    def __init__(self, name: str, inputs: Sequence[tuple[str, type[Message]]],
+    def __init__(self, name: str, inputs: Sequence[tuple[str, Any]],
                  step: Callable[[str, Message, Any, Any], tuple[list[Output], Any]],
                  state: Any = None, config: Any = None, outputs: Sequence[str] = ()) -> None:
         self.name, self.inputs, self.outputs = name, list(inputs), list(outputs)
@@ -116,6 +92,10 @@ class StepService(Service):
     def handle(self, key: str, message: Message) -> list[Output]:
         outputs, self.state = self.step(key, message, self.state, self.config)
         return list(outputs)
+
+
+def _classes(spec: Any) -> tuple[type[Message], ...]:
+    return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
 
 class _Runner:
@@ -145,7 +125,25 @@ class _Runner:
             log.warning("%s: dropped a message on %s (%s, %d so far): %s",
                         self.service.name, key, reason, n, detail)
 
-    def receive(self, handler, cls: type[Message]) -> None:
+    def publish(self, outputs: list[Output]) -> None:
+        for out_key, out in outputs:
+            payload, encoding = encode(out)
+            self.publisher(out_key).put(payload, encoding=encoding)
+            self.counters["published"] += 1
+            self.counters[f"published:{out_key}"] += 1
+
+    def call(self, hook: Callable[[], list[Output]], what: str) -> None:
+        with self.lock:
+            try:
+                outputs = hook()
+            except CatavsError:
+                raise
+            except Exception as exc:  # a bug in a hook must not stop the service
+                self.drop(what, "handler_error", f"{type(exc).__name__}: {exc}")
+                return
+            self.publish(outputs)
+
+    def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
         while True:
             try:
                 sample = handler.recv()
@@ -155,7 +153,7 @@ class _Runner:
             with self.lock:
                 self.counters["received"] += 1
                 try:
-                    message = decode(sample.payload.to_bytes(), str(sample.encoding), cls)
+                    message = decode_any(sample.payload.to_bytes(), str(sample.encoding), classes)
                 except DecodeError as exc:
                     self.drop(key, exc.reason, exc.detail)
                     continue
@@ -164,45 +162,75 @@ class _Runner:
                 except Exception as exc:  # a bug in handle must not stop the service
                     self.drop(key, "handler_error", f"{type(exc).__name__}: {exc}")
                     continue
-                for out_key, out in outputs:
-                    payload, encoding = encode(out)
-                    self.publisher(out_key).put(payload, encoding=encoding)
-                    self.counters["published"] += 1
+                self.publish(outputs)
 
     def publish_status(self, state: str) -> None:
         with self.lock:
             counters = dict(self.counters)
-        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters,
-                                                 state=state))
+        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters, state=state))
         self.status_pub.put(payload, encoding=encoding)
 
 
+def wait_alive(session: zenoh.Session, names: Sequence[str], stop_event, timeout_s: float = 60.0) -> None:
+    """Return once every service in ``names`` holds its liveliness token; CatavsError after
+    ``timeout_s`` naming the missing ones (or at once if ``stop_event`` is set)."""
+    deadline = time.monotonic() + timeout_s
+    missing = set(names)
+    while missing:
+        alive = set()
+        for reply in session.liveliness().get(live_key("*"), timeout=1.0):
+            if reply.ok is not None:
+                alive.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        missing = set(names) - alive
+        if not missing:
+            return
+        if time.monotonic() > deadline or stop_event.is_set():
+            raise CatavsError(f"services not alive after {timeout_s:g} s: {', '.join(sorted(missing))}")
+        stop_event.wait(0.05)  # poll interval of a deadline-bounded wait
+
+
 def run_service(service: Service, connect_port: int, stop_event, namespace: str | None = None,
-                *, status_period_s: float = 1.0, fifo_capacity: int = 256) -> dict[str, int]:
+                *, status_period_s: float = 1.0, fifo_capacity: int = 256,
+                wait_timeout_s: float = 60.0) -> dict[str, int]:
     """Run ``service`` on the router at ``tcp/127.0.0.1:<connect_port>`` until ``stop_event`` is
-    set; returns the final counters. ``namespace`` prefixes every key (Zenoh session namespace)."""
-    if not service.name or not service.inputs:
-        raise ValueError("a service needs a name and at least one input")
+    set (or the service sets ``done``); returns the final counters. ``namespace`` prefixes every
+    key (Zenoh session namespace)."""
+    if not service.name or not (service.inputs or service.tick_period_s):
+        raise ValueError("a service needs a name and at least one input or a tick period")
     config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
     with zenoh.open(config) as session:
         runner = _Runner(service, session)
         subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
                 for key, _ in service.inputs]
-        threads = [threading.Thread(target=runner.receive, args=(sub.handler, cls), daemon=True,
+        threads = [threading.Thread(target=runner.receive, args=(sub.handler, _classes(spec)), daemon=True,
                                     name=f"{service.name}-recv-{i}")
-                   for i, (sub, (_, cls)) in enumerate(zip(subs, service.inputs, strict=True))]
+                   for i, (sub, (_, spec)) in enumerate(zip(subs, service.inputs, strict=True))]
         for thread in threads:
             thread.start()
         token = session.liveliness().declare_token(live_key(service.name))
         try:
+            runner.publish_status("waiting" if service.wait_for else "running")
+            if service.wait_for:
+                wait_alive(session, service.wait_for, stop_event, wait_timeout_s)
+            runner.call(service.on_start, "on_start")
             runner.publish_status("running")
-            while not stop_event.wait(status_period_s):
-                runner.publish_status("running")
+            period = service.tick_period_s
+            next_status = time.monotonic() + status_period_s
+            while not stop_event.is_set() and not service.done:
+                now = time.monotonic()
+                if period is not None:
+                    runner.call(service.tick, "tick")
+                if now >= next_status:
+                    runner.publish_status("running")
+                    next_status = now + status_period_s
+                stop_event.wait(min(period if period is not None else status_period_s,
+                                    max(0.0, next_status - time.monotonic())) or 0.001)
         finally:
             token.undeclare()
             for sub in subs:
                 sub.undeclare()
             for thread in threads:
                 thread.join()
+            runner.call(service.on_stop, "on_stop")
             runner.publish_status("stopped")
     return dict(runner.counters)

@@ -1,0 +1,115 @@
+"""The wire format of catavs messages on Zenoh.
+
+A message travels as its JSON (``model.model_dump_json()``, UTF-8), and the sample's Zenoh
+``encoding`` names its schema: ``application/json;<SCHEMA_NAME>/<VERSION>``, e.g.
+``application/json;catavs.Features/1``.
+
+Images are the exception, for latency: base64 in JSON costs ~3 ms and 1.33x the bytes of a VGA
+frame. A message class with a ``BINARY_FIELD`` (``foxglove.RawImage``, ``foxglove.CompressedImage``:
+``data``) travels as ``application/octet-stream;<SCHEMA_NAME>/<VERSION>`` with the payload
+``<u32 little-endian header length> <header: the JSON of every other field> <the raw bytes>``:
+one copy, no base64. The recorder stores it as the usual JSON (base64 ``data``, which Foxglove
+reads), and replay sends it back in this form, so a recording replays to the same messages.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Iterable
+
+import zenoh
+from pydantic import ValidationError
+
+from catavs.schemas.base import Message
+
+__all__ = ["DecodeError", "decode", "decode_any", "encode", "parse_encoding", "schema_tag"]
+
+_LEN = struct.Struct("<I")
+JSON, BINARY = "application/json", "application/octet-stream"
+
+
+def schema_tag(cls: type[Message]) -> str:
+    """``<SCHEMA_NAME>/<SCHEMA_VERSION>``, the schema part of the Zenoh encoding."""
+    return f"{cls.SCHEMA_NAME}/{cls.SCHEMA_VERSION}"
+
+
+def _binary_field(cls: type[Message]) -> str | None:
+    return getattr(cls, "BINARY_FIELD", None)
+
+
+def encode(message: Message) -> tuple[bytes, zenoh.Encoding]:
+    """Payload bytes and Zenoh encoding of ``message`` (see the module docstring)."""
+    cls = type(message)
+    field = _binary_field(cls)
+    if field is None:
+        return (message.model_dump_json().encode("utf-8"),
+                zenoh.Encoding.APPLICATION_JSON.with_schema(schema_tag(cls)))
+    header = message.model_dump_json(exclude={field}).encode("utf-8")
+    return (_LEN.pack(len(header)) + header + getattr(message, field),
+            zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(schema_tag(cls)))
+
+
+def parse_encoding(encoding: str) -> tuple[str, str | None]:
+    """Split ``"application/json;catavs.Features/1"`` into ``("application/json",
+    "catavs.Features/1")``; the schema part is None when absent."""
+    mime, sep, schema = str(encoding).partition(";")
+    return mime, (schema if sep and schema else None)
+
+
+class DecodeError(ValueError):
+    """A sample that does not decode; ``reason`` is its drop counter name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def _validation_error(exc: ValidationError) -> DecodeError:
+    types = {e["type"] for e in exc.errors()}
+    first = exc.errors()[0]
+    where = ".".join(str(p) for p in first["loc"]) or "(message)"
+    detail = f"{exc.error_count()} errors; first at {where}: {first['msg']}"
+    for reason, kind in (("bad_json", "json_invalid"), ("not_finite", "finite_number"),
+                         ("extra_field", "extra_forbidden")):
+        if kind in types:
+            return DecodeError(reason, detail)
+    return DecodeError("invalid", detail)
+
+
+def decode(payload: bytes, encoding: str, cls: type[Message]) -> Message:
+    """The ``cls`` message a sample carries; DecodeError (with its drop reason) otherwise."""
+    return decode_any(payload, encoding, (cls,))
+
+
+def decode_any(payload: bytes, encoding: str, classes: Iterable[type[Message]]) -> Message:
+    """The message a sample carries, of the class among ``classes`` its encoding names;
+    DecodeError (with its drop reason: see :mod:`catavs.runtime.service`) otherwise."""
+    mime, schema = parse_encoding(encoding)
+    by_tag = {schema_tag(c): c for c in classes}
+    cls = by_tag.get(schema or "")
+    expected = " or ".join(sorted(by_tag))
+    if cls is None:
+        raise DecodeError("wrong_schema", f"encoding {encoding!r}, expected schema {expected}")
+    field = _binary_field(cls)
+    try:
+        if mime == JSON:
+            return cls.model_validate_json(payload)
+        if mime == BINARY and field is not None:
+            if len(payload) < _LEN.size:
+                raise DecodeError("bad_binary", f"{len(payload)} bytes: shorter than the header length")
+            (n,) = _LEN.unpack_from(payload)
+            if _LEN.size + n > len(payload):
+                raise DecodeError("bad_binary", f"header of {n} bytes in a {len(payload)}-byte payload")
+            try:
+                header = json.loads(payload[_LEN.size:_LEN.size + n])
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise DecodeError("bad_json", f"header: {exc}") from None
+            if not isinstance(header, dict) or field in header:
+                raise DecodeError("invalid", f"header must be a JSON object without {field!r}")
+            header[field] = payload[_LEN.size + n:]
+            return cls.model_validate(header)
+    except ValidationError as exc:
+        raise _validation_error(exc) from None
+    raise DecodeError("wrong_schema", f"encoding {encoding!r}: {cls.SCHEMA_NAME} does not travel as {mime}")
