@@ -98,7 +98,7 @@ class SimTopics:
 def sim_topics(robot: str) -> SimTopics:
     """The topics a simulation run of ``robot`` ("arm" or "pioneer") writes.
 
-    ``catavs/<robot>/sim/scenario``, ``catavs/<robot>/features/s`` and
+    ``catavs/<robot>/sim/scenario``, ``catavs/<robot>/controller/features`` (s, s*, error) and
     ``catavs/<robot>/sim/{command,pose,state}`` (the command as executed: commanded and applied).
     The distributed runtime publishes the same topics (:mod:`catavs.services`).
     """
@@ -106,7 +106,7 @@ def sim_topics(robot: str) -> SimTopics:
         raise ValueError(f"unknown robot {robot!r}; expected one of {', '.join(ROBOTS)}")
     return SimTopics(
         scenario=f"catavs/{robot}/sim/scenario",
-        features=f"catavs/{robot}/features/s",
+        features=f"catavs/{robot}/controller/features",
         command=f"catavs/{robot}/sim/command",
         pose=f"catavs/{robot}/sim/pose",
         state=f"catavs/{robot}/sim/state",

@@ -15,8 +15,9 @@ from catavs.camera import CentralCamera
 from catavs.conics import sample_line_image
 from catavs.geometry import pose_inverse
 from catavs.lines import PluckerLine
+from catavs.pipeline.pioneer import camera_pose_world
 from catavs.runner.arm import ArmRunResult
-from catavs.runner.pioneer import PioneerRunResult, camera_pose_world
+from catavs.runner.pioneer import PioneerRunResult
 
 DPI = 110
 #: Intermediate conics drawn between the initial and final images.

@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from catavs.cli import bag, bench, sim, study
+from catavs.cli import bag, bench, runtime, sim, study
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -23,6 +23,8 @@ app = typer.Typer(
 app.command("scenarios")(sim.scenarios)
 app.command("sim")(sim.sim)
 app.command("demo")(sim.demo)
+app.command("service")(runtime.service)
+app.command("router")(runtime.router)
 app.add_typer(study.app, name="study")
 app.add_typer(bench.app, name="bench")
 app.add_typer(bag.app, name="bag")

@@ -9,7 +9,7 @@ stores with each channel.
 """
 
 from .base import Base64Bytes, CatavsMessage, FoxgloveMessage, Message, Model, Timestamp
-from .pipeline import ControllerStatus, Dots, EdgeSites, FrameInfo, RunEnd, View
+from .pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View
 from .runtime import (
     MESSAGE_REGISTRY,
     RUNTIME_MESSAGES,
@@ -40,6 +40,7 @@ from .sim import (
 __all__ = [
     "ControllerStatus",
     "Dots",
+    "FeatureEstimate",
     "FrameInfo",
     "RunEnd",
     "View",

@@ -4,7 +4,7 @@ The loop, lock-step (one message of each per control step, ``step`` counting fro
 "teach" for the frames of the desired image that teach s*, then "run"):
 
     simulator --View--> camera --FrameInfo, image--> tracker --EdgeSites | Dots--> features
-    --Features--> controller --ArmCommand | PioneerCommand, ControllerStatus--> simulator
+    --FeatureEstimate--> controller --ArmCommand | PioneerCommand, ControllerStatus--> simulator
 
 Timestamps are simulation time. Per-line arrays are flat (2 or 3 values per line) so Foxglove
 plots them; invalid entries hold 0 and say so in ``valid`` (messages carry no NaN).
@@ -19,7 +19,7 @@ from pydantic import Field, model_validator
 from .base import CatavsMessage, Timestamp
 from .sim import Pose, StepIndex
 
-__all__ = ["ControllerStatus", "Dots", "EdgeSites", "FrameInfo", "PIPELINE_MESSAGES", "RunEnd", "View"]
+__all__ = ["ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "PIPELINE_MESSAGES", "RunEnd", "View"]
 
 Phase = Literal["teach", "run"]
 
@@ -99,6 +99,28 @@ class Dots(CatavsMessage):
         return self
 
 
+class FeatureEstimate(CatavsMessage):
+    """The feature stage's output for one frame: s = (B3, B4) per line (0 where not valid), its
+    covariance (4 per line, row-major; empty when unknown, e.g. from dots) and validity."""
+
+    SCHEMA_NAME = "catavs.FeatureEstimate"
+
+    timestamp: Timestamp
+    step: StepIndex
+    phase: Phase
+    s: tuple[float, ...]
+    covariance: tuple[float, ...] = ()
+    valid: tuple[bool, ...]
+
+    @model_validator(mode="after")
+    def _sizes(self) -> FeatureEstimate:
+        k = len(self.valid)
+        if len(self.s) != 2 * k or (self.covariance and len(self.covariance) != 4 * k):
+            raise ValueError(f"{k} lines: s needs {2 * k} values and covariance {4 * k} (or none); "
+                             f"got {len(self.s)} and {len(self.covariance)}")
+        return self
+
+
 class ControllerStatus(CatavsMessage):
     """The controller's state after each features message: ``mode`` "teach" (averaging s*),
     "servo" (a command was published just before, same step) or "stopped" (no command: the
@@ -129,4 +151,4 @@ class RunEnd(CatavsMessage):
     final_feature_error: float = Field(ge=0.0, description="|s - s*| of the last step.")
 
 
-PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, ControllerStatus, RunEnd]
+PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, FeatureEstimate, ControllerStatus, RunEnd]

@@ -1,5 +1,93 @@
-"""catavs.services: Zenoh services (camera, tracker, features, controllers, simulator, recorder).
+"""catavs.services: the Zenoh services of the pipeline, thin wrappers over :mod:`catavs.pipeline`.
 
-Not built yet: the distributed runtime is issue 4. This package exists so that the layout and the
-installed namespace are in place; it contains no service.
+Data flows one way: camera -> tracker -> features -> controller -> simulator, the simulator's view
+closing the loop into the camera; the recorder takes everything under ``catavs/**``. Each is a
+:class:`catavs.runtime.service.Service` with a closed pydantic parameter model, run alone by
+``catavs service NAME --set key=value ...`` or as a process of a launch (``catavs up``).
+Topics: :mod:`catavs.runtime.keys`.
 """
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from catavs.errors import CatavsError
+
+__all__ = ["SERVICES", "make_service", "parse_params", "run_named_service"]
+
+
+class RecorderParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    out: str = Field("run.mcap", description="MCAP file to write (split: <stem>-000.mcap, ...).")
+    key_expr: str = Field("catavs/**", description="What to record.")
+    split_mb: float | None = Field(None, gt=0)
+    chunk_kb: int = Field(1024, gt=0)
+
+
+def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
+    from .camera import CameraParams, CameraService
+    from .controller import ArmControllerService, ControllerParams, PioneerControllerService
+    from .features import FeaturesParams, FeaturesService
+    from .simulator import SimulatorParams, SimulatorService
+    from .tracker import TrackerParams, TrackerService
+
+    return {
+        "camera": (CameraParams, CameraService),
+        "tracker": (TrackerParams, TrackerService),
+        "features": (FeaturesParams, FeaturesService),
+        "controller-arm": (ControllerParams, ArmControllerService),
+        "controller-pioneer": (ControllerParams, PioneerControllerService),
+        "simulator": (SimulatorParams, SimulatorService),
+        "recorder": (RecorderParams, None),
+    }
+
+
+SERVICES = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
+
+
+def parse_params(kind: str, params: dict) -> BaseModel:
+    """The validated parameters of service ``kind``; CatavsError naming the bad field."""
+    factories = _factories()
+    if kind not in factories:
+        raise CatavsError(f"unknown service {kind!r}; services: {', '.join(SERVICES)}")
+    model = factories[kind][0]
+    try:
+        return model.model_validate(params)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(p) for p in e["loc"]) or "(params)"
+        raise CatavsError(f"service {kind}: parameter {where}: {e['msg']}") from None
+
+
+def make_service(kind: str, params: dict, name: str | None = None):
+    """The service object of ``kind`` (not the recorder) with ``params``."""
+    p = parse_params(kind, params)
+    service = _factories()[kind][1](p)
+    if name:
+        service.name = name
+    return service
+
+
+def run_named_service(kind: str, params: dict, port: int, namespace: str | None = None,
+                      name: str | None = None, stop_event=None) -> dict:
+    """Run service ``kind`` until SIGINT/SIGTERM (or ``stop_event``); returns its final counters."""
+    from catavs.runtime.recorder import run_recorder
+    from catavs.runtime.service import run_service
+
+    stop_event = stop_event if stop_event is not None else threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop_event.set())
+    if kind == "recorder":
+        p = parse_params(kind, params)
+        Path(p.out).parent.mkdir(parents=True, exist_ok=True)
+        return run_recorder(p.out, port, stop_event, namespace=namespace, key_expr=p.key_expr, name=name or "recorder",
+                            split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024)
+    service = make_service(kind, params, name)
+    return run_service(service, port, stop_event, namespace)

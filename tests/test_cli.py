@@ -186,7 +186,8 @@ def test_bag_info_and_missing_file(tmp_path):
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
     assert info["finished"] is True and info["messages"] > 1000
-    assert info["topics"]["catavs/pioneer/features/s"]["count"] == info["topics"]["catavs/pioneer/sim/command"]["count"]
+    topics = info["topics"]
+    assert topics["catavs/pioneer/controller/features"]["count"] == topics["catavs/pioneer/sim/command"]["count"]
     _assert_one_line_error(run("bag", "info", str(tmp_path / "none.mcap")), "not found")
 
 

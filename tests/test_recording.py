@@ -221,12 +221,12 @@ def test_sim_topics():
     pioneer = sim_topics("pioneer")
     assert pioneer.as_dict() == {
         "scenario": "catavs/pioneer/sim/scenario",
-        "features": "catavs/pioneer/features/s",
+        "features": "catavs/pioneer/controller/features",
         "command": "catavs/pioneer/sim/command",
         "pose": "catavs/pioneer/sim/pose",
         "state": "catavs/pioneer/sim/state",
     }
-    assert ARM.scenario == "catavs/arm/sim/scenario" and ARM.features == "catavs/arm/features/s"
+    assert ARM.scenario == "catavs/arm/sim/scenario" and ARM.features == "catavs/arm/controller/features"
     with pytest.raises(ValueError, match="arm, pioneer"):
         sim_topics("drone")
 

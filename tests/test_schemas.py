@@ -31,7 +31,7 @@ from catavs.schemas import (
     pose_from_matrix,
 )
 from catavs.schemas.generate import COMMENT, JSON_DIR, check_schemas, schema_json, write_schemas
-from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FrameInfo, RunEnd, View
+from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View
 from catavs.schemas.runtime import (
     MESSAGE_REGISTRY,
     CameraInfo,
@@ -120,6 +120,8 @@ SAMPLES: dict[type[Message], dict[str, Any]] = {
     FrameInfo: {"timestamp": TS, "step": 0, "phase": "run", "init_s": [0.5, -0.25], "init_marks_px": []},
     Dots: {"timestamp": TS, "step": 1, "phase": "run", "u_px": [10.5, 0.0], "v_px": [3.25, 0.0],
            "found": [True, False]},
+    FeatureEstimate: {"timestamp": TS, "step": 2, "phase": "run", "s": [0.5, -0.25], "valid": [True],
+                      "covariance": [1e-6, 0.0, 0.0, 2e-6]},
     ControllerStatus: {"timestamp": TS, "step": 2, "phase": "run", "mode": "servo", "error_norm": 0.5,
                        "gain": 0.1, "converged": False, "status": "running"},
     RunEnd: {"timestamp": TS, "steps": 10, "converged": True, "status": "converged",

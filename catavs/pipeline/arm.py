@@ -36,7 +36,7 @@ from catavs.scenario import ArmScenario
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
 
-__all__ = ["DEGENERATE_NZ_RUN", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task",
+__all__ = ["DEGENERATE_NZ_RUN", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task", "camera_from_base",
            "build_lines", "model_lines", "near_degenerate", "perturb_directions"]
 
 #: A run stops when a measured line's |n_z| falls below this (|s| ~ 1 / |n_z|): a discrete step
@@ -138,6 +138,13 @@ def arm_task(scenario: ArmScenario) -> ArmTask:
                    T_w_c_star, T_w_o_star, T_w_c0, T_w_o)
 
 
+def camera_from_base(task: ArmTask) -> np.ndarray:
+    """``T_c_b`` (4, 4): the robot base in the camera frame (the camera fixed, eye-to-hand)."""
+    spec = task.scenario.robot
+    T_world_base = spec.base_in_world.matrix() if spec.kind == "ur10" else np.eye(4)
+    return pose_inverse(task.T_w_c_star) @ T_world_base
+
+
 @dataclass(frozen=True)
 class ArmApplied:
     """One plant step: the twist applied (after limits, in the controller's frame) and the limits
@@ -186,7 +193,7 @@ class ArmPlant:
     @property
     def T_c_b(self) -> np.ndarray:
         """camera <- base (the eye-to-hand interaction matrix needs it)."""
-        return pose_inverse(self.task.T_w_c_star) @ self.robot.T_world_base
+        return camera_from_base(self.task)
 
     def T_world_camera(self) -> np.ndarray:
         return self.robot.tool_pose_world() if self.task.eye_in_hand else self.task.T_w_c_star

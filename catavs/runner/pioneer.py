@@ -15,21 +15,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from catavs.control.pioneer import (
-    PioneerConfig,
-    PioneerGains,
     PioneerState,
-    PioneerTarget,
     pioneer_control_step,
     predicted_steady_state_lateral_error,
 )
 from catavs.errors import GeometryError, ScenarioError
-from catavs.geometry import pose, pose_inverse, so3_exp
+from catavs.geometry import pose_inverse
 from catavs.lines import PluckerLine
 from catavs.measurement import FeatureMeasurer, FeatureMode
+from catavs.pipeline.pioneer import (
+    camera_pose_world,
+    desired_view,
+    pioneer_config,
+    pioneer_converged,
+    pioneer_plant,
+    pioneer_step_budget,
+    pioneer_target,
+)
 from catavs.pipeline.scene import pioneer_line
 from catavs.pipeline.streams import render_rng
 from catavs.scenario import PioneerScenario
-from catavs.sim.pioneer import PioneerLimits, SimulatedPioneer, settling_distance
+from catavs.sim.pioneer import settling_distance
 
 
 @dataclass
@@ -116,11 +122,6 @@ def _image_measurer(scenario, lines_scene: PluckerLine, camera_true, camera_est,
                          me_config=setup.me_config, average_frames=average_frames)
 
 
-def camera_pose_world(state: np.ndarray) -> np.ndarray:
-    """``T_world_camera`` (4, 4) of a robot state (x, y, theta)."""
-    return pose(so3_exp(np.array([0.0, 0.0, state[2]])), np.array([state[0], state[1], 0.0]))
-
-
 def simulate_pioneer(
     scenario: PioneerScenario,
     feature_mode: str | None = None,
@@ -142,6 +143,7 @@ def simulate_pioneer(
     v = c.v_mps if velocity_mps is None else velocity_mps
     dt = c.dt_s if dt_s is None else dt_s
     y_star = scenario.target.y_star_m
+    config = pioneer_config(scenario, v)
     # s* through the same measurement model as s, without noise (teach by showing); for images,
     # the desired image tracked the same way, over a few frames
     if mode is FeatureMode.IMAGE:
@@ -151,27 +153,20 @@ def simulate_pioneer(
                                 fit=scenario.features.fit)
     # s at the desired pose (y*, theta = 0): the target itself for a features target, and the
     # reference of final_feature_error for both kinds.
-    T_c_w = pose_inverse(camera_pose_world(np.array([0.0, y_star, 0.0])))
+    T_c_w = desired_view(scenario)
     s_k, ok, _ = exact.measure(line_w.transformed(T_c_w), T_c_w)
     if not ok.all():
         raise ScenarioError("target: the line is not visible at the desired pose")
     s_star = s_k[0]
-    if scenario.target.kind == "features":
-        target = PioneerTarget.features(s_star)
-    else:
-        target = PioneerTarget.metric(y_star)
-    config = PioneerConfig(PioneerGains(c.Kp, c.Kd), c.h_hat_m, v, c.theta_switch_rad, c.theta_resume_rad)
+    target = pioneer_target(scenario, s_star)
     if mode is FeatureMode.IMAGE:
         measurer = _image_measurer(scenario, line_w, camera_true, camera_est, rng)
     else:
         measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
                                    scenario.features.amplitude_px(), rng, scenario.features.fit)
-    limits = PioneerLimits() if scenario.wheel_limits else PioneerLimits(max_wheel_speed_mps=np.inf)
-    x0 = np.array([0.0, scenario.initial_y_m, np.radians(scenario.initial_theta_deg)])
-    robot = SimulatedPioneer(x0, limits)
-    if v <= 0:
-        raise ScenarioError("control.v_mps: must be > 0 to follow a line (the law needs v != 0)")
-    n_max = int(np.ceil(3.0 * scenario.distance_m / (v * dt))) + 1
+    robot = pioneer_plant(scenario)
+    x0 = robot.state[0].copy()
+    n_max = pioneer_step_budget(scenario, v, dt)
     states = [x0]
     rows: list[tuple] = []
     status, ctrl_state = "step limit reached", PioneerState()
@@ -206,15 +201,7 @@ def simulate_pioneer(
     state = np.array(states)
     col = list(zip(*rows, strict=True)) if rows else [[]] * 10
     pred = float(predicted_steady_state_lateral_error(y_star, h, c.h_hat_m, scenario.target.kind))
-    # Converged: over the last 10 % of the distance, the mean lateral error is within tolerance of
-    # its predicted steady state and the mean heading within tolerance of 0 (means: noise).
-    d = state[:, 0] - state[0, 0]
-    tail = d >= 0.9 * d[-1]
-    converged = (
-        status.startswith("covered")
-        and abs(float(np.mean(state[tail, 1])) - y_star - pred) < scenario.convergence_lateral_m
-        and abs(float(np.mean(state[tail, 2]))) < scenario.convergence_angle_rad
-    )
+    converged = pioneer_converged(scenario, state, status, pred)
     return PioneerRunResult(
         scenario=scenario, feature_mode=mode.value, seed=seed, t_s=np.arange(1, N + 1) * dt,
         state=state, s=np.array(col[0]).reshape(N, 2), s_star=s_star,

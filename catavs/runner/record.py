@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from catavs import __version__
+from catavs.pipeline.pioneer import camera_pose_world
 from catavs.recording import RunRecorder, sim_topics
 from catavs.runner.arm import ArmRunResult
-from catavs.runner.pioneer import PioneerRunResult, camera_pose_world
+from catavs.runner.pioneer import PioneerRunResult
 from catavs.scenario import scenario_to_json
 from catavs.schemas import (
     ArmCommandMessage,

@@ -44,7 +44,7 @@ from catavs.errors import CatavsError
 from catavs.schemas.base import Message
 from catavs.schemas.runtime import ServiceStatus
 
-from .config import live_key, loopback, status_key, zenoh_config
+from .config import ROOT, live_key, loopback, status_key, zenoh_config
 from .wire import DecodeError, decode, decode_any, encode, parse_encoding, schema_tag
 
 __all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "encode", "parse_encoding",
@@ -178,7 +178,7 @@ def wait_alive(session: zenoh.Session, names: Sequence[str], stop_event, timeout
     missing = set(names)
     while missing:
         alive = set()
-        for reply in session.liveliness().get(live_key("*"), timeout=1.0):
+        for reply in session.liveliness().get(f"{ROOT}/@live/*", timeout=1.0):
             if reply.ok is not None:
                 alive.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
         missing = set(names) - alive

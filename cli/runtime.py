@@ -1,0 +1,58 @@
+"""``catavs service``, ``catavs router``: one service or the router, in this process."""
+
+from __future__ import annotations
+
+import threading
+
+import typer
+
+from catavs.errors import CatavsError
+
+__all__ = ["parse_sets", "router", "service"]
+
+
+def parse_sets(sets: list[str]) -> dict:
+    """``["key=value", ...]`` to a dict; values are YAML scalars or lists (``wait_for=[a, b]``)."""
+    import yaml
+
+    out = {}
+    for item in sets or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CatavsError(f"--set {item!r}: use key=value")
+        try:
+            out[key.strip()] = yaml.safe_load(value) if value else ""
+        except yaml.YAMLError:
+            raise CatavsError(f"--set {item!r}: the value is not a YAML scalar or list") from None
+    return out
+
+
+def service(
+    name: str = typer.Argument(..., help="camera, tracker, features, controller-arm, controller-pioneer, "
+                               "simulator or recorder."),
+    port: int = typer.Option(7447, "--port", "-p", help="Router port on 127.0.0.1."),
+    namespace: str = typer.Option(None, "--namespace", help="Zenoh namespace (prefixes every key)."),
+    instance: str = typer.Option(None, "--name", help="Instance name (liveliness, status; default: NAME)."),
+    sets: list[str] = typer.Option(None, "--set", "-s", help="Parameter key=value (repeatable)."),
+) -> None:
+    """Run one service until Ctrl-C (a client of the router at tcp/127.0.0.1:PORT)."""
+    from catavs.runtime.router import wait_for_router
+    from catavs.services import parse_params, run_named_service
+
+    params = parse_sets(sets)
+    parse_params(name, params)  # bad parameters: one line, before connecting
+    wait_for_router(port, timeout_s=10.0)
+    run_named_service(name, params, port, namespace, instance)
+
+
+def router(port: int = typer.Option(7447, "--port", "-p", help="Port to listen on, on 127.0.0.1.")) -> None:
+    """Run a Zenoh router on tcp/127.0.0.1:PORT (multicast scouting off) until Ctrl-C."""
+    import signal
+
+    from catavs.runtime.router import run_router
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    typer.echo(f"router listening on tcp/127.0.0.1:{port}", err=True)
+    run_router(port, stop)

@@ -1,0 +1,145 @@
+"""camera: frames and calibration.
+
+Sources (``source``):
+* ``sim``: renders the scenario's scene at each View the simulator publishes (lock-step: one
+  frame per view), through the TRUE camera, noise from the run's render stream; on the first frame
+  of each phase it adds to the FrameInfo what the tracker initialises from.
+* ``video:PATH`` / ``device:N``: ``cv2.VideoCapture`` frames at ``fps``, wall-clock timestamps.
+* ``mcap:PATH``: the images of a recording, at ``fps``.
+Images travel raw (``format: raw``, mono8, binary on the wire) or compressed (``jpeg``, ``png``).
+The calibration published (CameraInfo) is the ESTIMATED camera, what the other stages use.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from catavs.errors import CatavsError
+from catavs.pipeline.arm import build_lines
+from catavs.pipeline.camera import CameraStage
+from catavs.pipeline.scene import image_setup, pioneer_line
+from catavs.pipeline.streams import render_rng
+from catavs.runtime.service import Service
+from catavs.scenario import ArmScenario
+from catavs.schemas import CameraInfo, CompressedImage, FrameInfo, RawImage, Timestamp, View
+from catavs.schemas.sim import matrix_from_pose
+
+from .common import ServiceParams, frame_image
+
+__all__ = ["CameraParams", "CameraService"]
+
+
+class CameraParams(ServiceParams):
+    source: str = Field("sim", description="sim, video:PATH, device:N or mcap:PATH.")
+    format: Literal["raw", "jpeg", "png"] = "raw"
+    jpeg_quality: int = Field(90, ge=1, le=100)
+    fps: float = Field(30.0, gt=0, description="Frame rate of video, device and mcap sources.")
+
+
+def camera_info(camera) -> CameraInfo:
+    return CameraInfo(xi=camera.xi, K=camera.K.reshape(-1).tolist(), width=camera.width_px,
+                      height=camera.height_px, max_view_angle_deg=float(np.degrees(camera.max_view_angle_rad)))
+
+
+class CameraService(Service):
+    name = "camera"
+
+    def __init__(self, params: CameraParams) -> None:
+        self.params = params
+        sc, seed, self.keys = params.load()
+        self.scenario = sc
+        est = sc.camera_estimate.apply(sc.camera) if sc.camera_estimate else sc.camera
+        self.camera_true, self.camera_est = sc.camera.build(), est.build()
+        self.outputs = [self.keys.camera_info, self.keys.frame, self.keys.image]
+        self._capture = None
+        self._step = 0
+        if params.source == "sim":
+            lines = build_lines(sc) if isinstance(sc, ArmScenario) else pioneer_line(sc)
+            self.setup = image_setup(sc, lines)
+            self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
+                                     render_rng(seed), lines)
+            self.inputs = [(self.keys.view, View)]
+        else:
+            self.tick_period_s = 1.0 / params.fps
+            self._open(params.source)
+
+    def _open(self, source: str) -> None:
+        kind, _, arg = source.partition(":")
+        if kind == "video":
+            self._capture = cv2.VideoCapture(arg)
+        elif kind == "device":
+            if not arg.isdigit():
+                raise CatavsError(f"source {source!r}: device:N needs a device number")
+            self._capture = cv2.VideoCapture(int(arg), cv2.CAP_V4L2)
+        elif kind == "mcap":
+            from catavs.recording import read_run
+
+            self._frames = (m.message for m in read_run(arg) if isinstance(m.message, (RawImage, CompressedImage)))
+            return
+        else:
+            raise CatavsError(f"source {source!r}: use sim, video:PATH, device:N or mcap:PATH")
+        if not self._capture.isOpened():
+            raise CatavsError(f"source {source!r}: cannot open it")
+
+    def image_message(self, image: np.ndarray, stamp: Timestamp):
+        fmt = self.params.format
+        if fmt == "raw":
+            h, w = image.shape
+            return RawImage(timestamp=stamp, frame_id="camera", width=w, height=h, encoding="mono8", step=w,
+                            data=np.ascontiguousarray(image).tobytes())
+        jpeg = fmt == "jpeg"
+        args = [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality] if jpeg else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        ok, buf = cv2.imencode("." + ("jpg" if fmt == "jpeg" else "png"), image, args)
+        if not ok:
+            raise CatavsError(f"cannot encode a {fmt} image")
+        return CompressedImage(timestamp=stamp, frame_id="camera", format=fmt, data=buf.tobytes())
+
+    def handle(self, key: str, view: View) -> list:
+        T = matrix_from_pose(view.T_camera_scene)
+        frame = self.stage.render(T)
+        out = []
+        init_s: tuple = ()
+        init_marks: tuple = ()
+        if view.step == 0:  # the first frame of a phase: the tracker (re)initialises
+            out.append((self.keys.camera_info, camera_info(self.camera_est)))
+            if self.setup.pairs is not None:
+                if frame.marks_visible.all():
+                    init_marks = tuple(frame.marks_px.reshape(-1).tolist())
+            else:
+                s = self.stage.expected_s(T)
+                if np.isfinite(s).all():
+                    init_s = tuple(s.reshape(-1).tolist())
+        out.append((self.keys.frame, FrameInfo(timestamp=view.timestamp, step=view.step, phase=view.phase,
+                                               init_s=init_s, init_marks_px=init_marks)))
+        out.append((self.keys.image, self.image_message(frame.image, view.timestamp)))
+        return out
+
+    def tick(self) -> list:
+        if self._capture is None:  # mcap source
+            msg = next(self._frames, None)
+            if msg is None:
+                self.done = True
+                return []
+            image = frame_image(msg)
+        else:
+            ok, image = self._capture.read()
+            if not ok:
+                self.done = True
+                return []
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        stamp = Timestamp.from_ns(time.time_ns())
+        out = [(self.keys.camera_info, camera_info(self.camera_est))] if self._step == 0 else []
+        out += [(self.keys.frame, FrameInfo(timestamp=stamp, step=self._step, phase="run")),
+                (self.keys.image, self.image_message(image, stamp))]
+        self._step += 1
+        return out
+
+    def on_stop(self) -> list:
+        if self._capture is not None:
+            self._capture.release()
+        return []

@@ -1,0 +1,179 @@
+"""controller-arm and controller-pioneer: features to velocity commands.
+
+Per FeatureEstimate: in the "teach" phase the features are averaged (s* taught from the desired
+image: ``s_star: taught``) -- or ignored with ``s_star: scenario`` (s* predicted by the exact
+model at the desired pose); in the "run" phase the law of the robot gives the command. Published
+in this order, same step: ``controller/features`` (s, s*, error), ``controller/command`` (when
+there is one), ``controller/status`` (mode teach / servo / stopped, error, gain, converged).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from catavs.control.pioneer import PioneerState, pioneer_control_step
+from catavs.errors import ScenarioError
+from catavs.measurement import FeatureMeasurer, FeatureMode
+from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
+from catavs.pipeline.pioneer import desired_view, pioneer_config, pioneer_target
+from catavs.pipeline.scene import pioneer_line
+from catavs.pipeline.streams import model_rng
+from catavs.runtime.service import Service
+from catavs.schemas import (
+    ArmCommandMessage,
+    ControllerStatus,
+    FeatureEstimate,
+    FeaturesMessage,
+    PioneerCommandMessage,
+)
+
+from .common import ServiceParams
+
+__all__ = ["ArmControllerService", "ControllerParams", "PioneerControllerService"]
+
+
+class ControllerParams(ServiceParams):
+    s_star: Literal["taught", "scenario"] = Field("taught", description="s* from the teach frames, "
+                                                  "or predicted by the exact model at the desired pose.")
+
+
+class _Controller(Service):
+    def __init__(self, params: ControllerParams) -> None:
+        self.params = params
+        self.scenario, self.seed, self.keys = params.load()
+        est = self.scenario.camera_estimate.apply(self.scenario.camera) if self.scenario.camera_estimate \
+            else self.scenario.camera
+        self.camera_true, self.camera_est = self.scenario.camera.build(), est.build()
+        self.inputs = [(self.keys.estimate, FeatureEstimate)]
+        self.outputs = [self.keys.controller_features, self.keys.controller_command, self.keys.controller_status]
+        self._teach: list[np.ndarray] = []
+        self._teach_ok = True
+        self.s_star: np.ndarray | None = None
+        self.stopped: str | None = None
+
+    def predicted_s_star(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _status(self, m: FeatureEstimate, mode: str, error: float, gain: float, converged: bool, text: str):
+        return (self.keys.controller_status, ControllerStatus(
+            timestamp=m.timestamp, step=m.step, phase=m.phase, mode=mode, error_norm=error, gain=gain,
+            converged=converged, status=text))
+
+    def handle(self, key: str, m: FeatureEstimate) -> list:
+        s = np.array(m.s, float).reshape(-1, 2)
+        valid = np.array(m.valid, bool)
+        if m.phase == "teach":
+            self._teach.append(s)
+            self._teach_ok &= bool(valid.all())
+            return [self._status(m, "teach", 0.0, 0.0, False, f"teaching s* ({len(self._teach)} frames)")]
+        if self.stopped is not None:
+            return [self._status(m, "stopped", 0.0, 0.0, False, self.stopped)]
+        if self.s_star is None:
+            try:
+                self.s_star = self._start()
+            except ScenarioError as err:
+                self.stopped = str(err)
+                return [self._status(m, "stopped", 0.0, 0.0, False, self.stopped)]
+        return self.control(m, s, valid)
+
+    def _start(self) -> np.ndarray:
+        if self.params.s_star == "scenario":
+            s_star = self.predicted_s_star()
+        elif not self._teach:
+            raise ScenarioError("s* not taught: no teach frame arrived before the first run frame")
+        elif not self._teach_ok:
+            raise ScenarioError("lines not visible (or degenerate) at the desired pose: s* cannot be taught")
+        else:
+            s_star = np.mean(self._teach, axis=0)
+        self.build(s_star)
+        return s_star.reshape(-1)
+
+    def build(self, s_star: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
+        raise NotImplementedError
+
+    def features_message(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray):
+        s_flat = s.reshape(-1)
+        err = s_flat - self.s_star
+        return (self.keys.controller_features, FeaturesMessage(
+            timestamp=m.timestamp, step=m.step, s=s_flat.tolist(), s_star=self.s_star.tolist(), error=err.tolist(),
+            error_norm=float(np.linalg.norm(err)), valid=valid.tolist(), phase=m.phase, covariance=m.covariance))
+
+
+class ArmControllerService(_Controller):
+    """IBVS of a 6-DOF arm (eqs. 18-20): :class:`catavs.pipeline.arm.ArmController`."""
+
+    name = "controller-arm"
+
+    def __init__(self, params: ControllerParams) -> None:
+        super().__init__(params)
+        self.task = arm_task(self.scenario)
+        self.controller: ArmController | None = None
+
+    def predicted_s_star(self) -> np.ndarray:
+        model = FeatureMeasurer(self.camera_true, self.camera_est, FeatureMode.EXACT)
+        s, ok, _ = model.measure(self.task.lines_o.transformed(self.task.T_c_o_star))
+        if not ok.all():
+            raise ScenarioError("lines not visible (or degenerate) at the desired pose")
+        return s
+
+    def build(self, s_star: np.ndarray) -> None:
+        if self.task.scenario.control.interaction != "desired":
+            raise ScenarioError(f"control.interaction {self.task.scenario.control.interaction!r}: the distributed "
+                                "controller has no current pose of the lines; use 'desired' (or catavs sim)")
+        self.controller = ArmController(self.task, s_star, camera_from_base(self.task), model_rng(self.seed), "image")
+
+    def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
+        out = [self.features_message(m, s, valid)]
+        r = self.controller.step(m.step, s, valid)
+        if r.command is None:
+            self.stopped = r.status
+            return [*out, self._status(m, "stopped", 0.0, 0.0, False, r.status)]
+        c = r.command
+        v = c.twist_vw
+        cond = float(c.condition_number) if np.isfinite(c.condition_number) else None
+        out.append((self.keys.controller_command, ArmCommandMessage(
+            timestamp=m.timestamp, step=m.step, frame=self.task.twist_frame, v_x=v[0], v_y=v[1], v_z=v[2],
+            w_x=v[3], w_y=v[4], w_z=v[5], gain=float(c.gain), saturated=bool(c.saturated), rank=int(c.rank),
+            condition_number=cond)))
+        return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
+
+
+class PioneerControllerService(_Controller):
+    """Line following (eqs. 24-35): :func:`catavs.control.pioneer.pioneer_control_step`."""
+
+    name = "controller-pioneer"
+
+    def __init__(self, params: ControllerParams) -> None:
+        super().__init__(params)
+        self.config = pioneer_config(self.scenario)
+        self.state = PioneerState()
+
+    def predicted_s_star(self) -> np.ndarray:
+        T = desired_view(self.scenario)
+        model = FeatureMeasurer(self.camera_true, self.camera_est, FeatureMode.EXACT)
+        s, ok, _ = model.measure(pioneer_line(self.scenario).transformed(T))
+        if not ok.all():
+            raise ScenarioError("target: the line is not visible at the desired pose")
+        return s
+
+    def build(self, s_star: np.ndarray) -> None:
+        self.target = pioneer_target(self.scenario, s_star.reshape(-1)[:2])
+
+    def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
+        out = [self.features_message(m, s, valid)]
+        if not valid.all():
+            self.stopped = f"step {m.step}: the line is lost (out of view, or y <= 0)"
+            return [*out, self._status(m, "stopped", 0.0, 0.0, False, self.stopped)]
+        cmd, self.state = pioneer_control_step(s[0], self.config, self.target, self.state)
+        out.append((self.keys.controller_command, PioneerCommandMessage(
+            timestamp=m.timestamp, step=m.step, v=float(cmd.v), omega=float(cmd.omega), y_hat=float(cmd.y_hat),
+            theta_hat=float(cmd.theta_hat), lateral_error=float(cmd.lateral_error), stage=int(cmd.stage),
+            status=cmd.status)))
+        err = float(np.linalg.norm(s.reshape(-1) - self.s_star))
+        return [*out, self._status(m, "servo", err, 0.0, False, cmd.status)]

@@ -1,0 +1,54 @@
+"""features: edge sites (or dots) to s = (B3, B4) per line with covariance and validity, through
+the scenario's estimated camera (:class:`catavs.pipeline.estimate.FeatureStage`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from catavs.pipeline.arm import build_lines
+from catavs.pipeline.estimate import FeatureStage
+from catavs.pipeline.scene import image_setup, pioneer_line
+from catavs.pipeline.tracking import DotTracks, LineTracks
+from catavs.runtime.service import Service
+from catavs.scenario import ArmScenario
+from catavs.schemas import Dots, EdgeSites, FeatureEstimate
+
+from .common import ServiceParams
+
+__all__ = ["FeaturesParams", "FeaturesService", "tracks_from_message"]
+
+
+class FeaturesParams(ServiceParams):
+    pass
+
+
+def tracks_from_message(message: EdgeSites | Dots) -> LineTracks | DotTracks:
+    """The tracker stage's output a message carries."""
+    if isinstance(message, Dots):
+        return DotTracks(np.column_stack([message.u_px, message.v_px]).reshape(-1, 2), np.array(message.found, bool))
+    P = np.column_stack([message.u_px, message.v_px]).reshape(-1, 2)
+    sites = np.split(P, np.cumsum(message.counts)[:-1]) if message.counts else []
+    valid = np.array(message.valid, bool)
+    n = np.array(message.n, float).reshape(-1, 3)
+    return LineTracks(sites, np.where(valid[:, None], n, np.nan), valid, np.array(message.status))
+
+
+class FeaturesService(Service):
+    name = "features"
+
+    def __init__(self, params: FeaturesParams) -> None:
+        sc, _, self.keys = params.load()
+        est = sc.camera_estimate.apply(sc.camera) if sc.camera_estimate else sc.camera
+        setup = image_setup(sc, build_lines(sc) if isinstance(sc, ArmScenario) else pioneer_line(sc))
+        self.stage = FeatureStage(est.build(), setup.me_config, setup.pairs)
+        self.inputs = [(self.keys.tracker_all, (EdgeSites, Dots))]
+        self.outputs = [self.keys.estimate]
+
+    def handle(self, key: str, message: EdgeSites | Dots) -> list:
+        est = self.stage.estimate(tracks_from_message(message))
+        ok = est.valid
+        known = not np.isnan(est.cov_s).all()
+        cov = tuple(np.where(ok[:, None, None], est.cov_s, 0.0).reshape(-1).tolist()) if known else ()
+        return [(self.keys.estimate, FeatureEstimate(
+            timestamp=message.timestamp, step=message.step, phase=message.phase,
+            s=np.where(ok[:, None], est.s, 0.0).reshape(-1).tolist(), covariance=cov, valid=ok.tolist()))]

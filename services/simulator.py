@@ -1,0 +1,236 @@
+"""simulator: the arm (UR10 or free flyer) or the Pioneer, standing in for the hardware.
+
+``mode: lockstep`` (default): one control step per controller answer, so the run is the same as
+in one process whatever the services' speed. The simulator waits for the services in
+``wait_for`` (liveliness), publishes the scenario, then ``teach_frames`` views of the desired
+pose ("teach", s* taught), then a view per step of the run ("run"); after each controller status
+it applies the step's command (limits applied and reported in the executed command) and publishes
+the next view, with the true pose and the robot state. The run ends when the controller reports
+convergence or stops, the step budget runs out, or (Pioneer) the distance is covered: RunEnd.
+
+``mode: realtime``: every ``dt_s`` of wall-clock time the latest command is applied (zero when
+none arrived for ``command_timeout_s``: the robot stops, and says so in the executed command's
+status) and a view is published; frames the pipeline cannot keep up with are its problem.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from catavs import __version__
+from catavs.control.pioneer import predicted_steady_state_lateral_error
+from catavs.geometry import pose_inverse
+from catavs.pipeline.arm import ArmPlant, arm_task
+from catavs.pipeline.pioneer import (
+    camera_pose_world,
+    desired_view,
+    pioneer_converged,
+    pioneer_plant,
+    pioneer_step_budget,
+)
+from catavs.runtime.service import Service
+from catavs.scenario import ArmScenario, scenario_to_json
+from catavs.schemas import (
+    ArmCommandMessage,
+    ArmStateMessage,
+    ControllerStatus,
+    FeaturesMessage,
+    PioneerCommandMessage,
+    PioneerStateMessage,
+    PoseInFrame,
+    RunEnd,
+    ScenarioMessage,
+    View,
+)
+from catavs.schemas.sim import pose_from_matrix
+
+from .common import ServiceParams, sim_time
+
+__all__ = ["SimulatorParams", "SimulatorService"]
+
+TEACH_FRAMES = 5
+
+
+class SimulatorParams(ServiceParams):
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    teach_frames: int = Field(TEACH_FRAMES, ge=0, description="Views of the desired pose that teach s*.")
+    wait_for: list[str] = Field(default_factory=list, description="Services to wait for before starting.")
+    max_steps: int | None = Field(None, gt=0, description="Step budget (default: the scenario's).")
+    command_timeout_s: float = Field(0.2, gt=0, description="realtime: stop when commands stop for this long.")
+
+
+class SimulatorService(Service):
+    name = "simulator"
+
+    def __init__(self, params: SimulatorParams) -> None:
+        self.params = params
+        self.scenario, self.seed, self.keys = params.load()
+        sc = self.scenario
+        self.arm = isinstance(sc, ArmScenario)
+        self.dt = sc.control.dt_s
+        self.wait_for = list(params.wait_for)
+        self.inputs = [(self.keys.controller_all, (ArmCommandMessage, PioneerCommandMessage, ControllerStatus,
+                                                   FeaturesMessage))]
+        self.outputs = [self.keys.scenario, self.keys.view, self.keys.pose, self.keys.state, self.keys.command,
+                        self.keys.end]
+        if self.arm:
+            self.task = arm_task(sc)
+            self.plant = ArmPlant(self.task)
+            budget = sc.control.max_steps
+        else:
+            self.robot = pioneer_plant(sc)
+            self.x0 = self.robot.state[0].copy()
+            self.states = [self.x0]
+            self.distance = 0.0
+            budget = pioneer_step_budget(sc, sc.control.v_mps, self.dt)
+        self.max_steps = params.max_steps or budget
+        self.command = None
+        self.finished = False
+        self.step = 0
+        self.last_error = 0.0
+        if params.mode == "realtime":
+            self.tick_period_s = self.dt
+            self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None
+
+    # --- what the camera sees and the truth -------------------------------------------------------
+    def _T_camera_scene(self, phase: str) -> np.ndarray:
+        if self.arm:
+            return self.task.T_c_o_star if phase == "teach" else self.plant.T_camera_target()
+        return desired_view(self.scenario) if phase == "teach" else pose_inverse(camera_pose_world(self.robot.state[0]))
+
+    def _view(self, step: int, phase: str) -> list:
+        stamp = sim_time(step if phase == "run" else 0, self.dt)
+        out = [(self.keys.view, View(timestamp=stamp, step=step, phase=phase,
+                                     T_camera_scene=pose_from_matrix(self._T_camera_scene(phase))))]
+        if phase == "run":
+            out.append((self.keys.pose, self._pose(stamp)))
+        return out
+
+    def _pose(self, stamp) -> PoseInFrame:
+        if self.arm:
+            T = self.plant.T_world_camera() if self.task.eye_in_hand else self.plant.T_world_target()
+        else:
+            T = camera_pose_world(self.robot.state[0])
+        return PoseInFrame(timestamp=stamp, frame_id="world", pose=pose_from_matrix(T))
+
+    def on_start(self) -> list:
+        sc = self.scenario
+        out = [(self.keys.scenario, ScenarioMessage(scenario_json=scenario_to_json(sc), name=sc.name,
+                                                    catavs_version=__version__, seed=self.seed, feature_mode="image"))]
+        if self.params.mode == "realtime":
+            return out
+        return out + (self._view(0, "teach") if self.params.teach_frames else self._view(0, "run"))
+
+    # --- lock-step ------------------------------------------------------------------------------------
+    def handle(self, key: str, message) -> list:
+        if self.finished or isinstance(message, FeaturesMessage):
+            return []
+        if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+            self.command = message
+            return []
+        if self.params.mode == "realtime":
+            return self._realtime_status(message)
+        st: ControllerStatus = message
+        if st.phase == "teach":
+            if st.step + 1 < self.params.teach_frames:
+                return self._view(st.step + 1, "teach")
+            return self._view(0, "run")
+        if st.step != self.step:
+            raise ValueError(f"controller status for step {st.step}, the simulator is at step {self.step}")
+        if st.mode != "servo" or self.command is None or self.command.step != st.step:
+            return self._end(False, st.status if st.mode == "stopped" else f"step {st.step}: no command")
+        self.last_error = st.error_norm
+        out = self._apply(self.command)
+        self.command = None
+        self.step += 1
+        done = self._done(st)
+        return out + (self._end(*done) if done else self._view(self.step, "run"))
+
+    def _done(self, st: ControllerStatus) -> tuple[bool, str] | None:
+        if self.arm:
+            if st.converged:
+                return True, st.status
+        else:
+            if self.robot.state[0][1] <= 0:
+                return False, f"step {st.step}: the robot crossed under the line (y <= 0)"
+            if self.robot.state[0][0] - self.x0[0] >= self.scenario.distance_m:
+                return self._pioneer_outcome(f"covered {self.scenario.distance_m:g} m along the line")
+        if self.step >= self.max_steps:
+            return (False, "step limit reached") if self.arm else self._pioneer_outcome("step limit reached")
+        return None
+
+    def _pioneer_outcome(self, status: str) -> tuple[bool, str]:
+        sc = self.scenario
+        pred = float(predicted_steady_state_lateral_error(sc.target.y_star_m, sc.line_height_m, sc.control.h_hat_m,
+                                                          sc.target.kind))
+        return pioneer_converged(sc, np.array(self.states), status, pred), status
+
+    def _apply(self, cmd) -> list:
+        stamp = sim_time(cmd.step, self.dt)
+        if self.arm:
+            q0 = self.plant.joint_state()
+            te, re = self.plant.pose_error()
+            twist = np.array([cmd.v_x, cmd.v_y, cmd.v_z, cmd.w_x, cmd.w_y, cmd.w_z])
+            a = self.plant.apply(twist, self.dt).twist_vw
+            executed = cmd.model_copy(update=dict(zip(
+                ["applied_v_x", "applied_v_y", "applied_v_z", "applied_w_x", "applied_w_y", "applied_w_z"],
+                [float(x) for x in a], strict=True)))
+            out = [(self.keys.command, executed)]
+            if q0 is not None:
+                qd = (self.plant.joint_state() - q0) / self.dt
+                out.append((self.keys.state, ArmStateMessage(
+                    timestamp=stamp, step=cmd.step, joint_positions=q0.tolist(), joint_velocities=qd.tolist(),
+                    translation_error_m=te, rotation_error_deg=re)))
+            return out
+        x, y, th = self.robot.state[0]
+        rep = self.robot.step(cmd.v, cmd.omega, self.dt)
+        av, aw = float(rep.applied_v[0]), float(rep.applied_omega[0])
+        out = [(self.keys.command, cmd.model_copy(update={"applied_v": av, "applied_omega": aw})),
+               (self.keys.state, PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y),
+                                                     theta=float(th), distance_travelled=self.distance))]
+        self.distance += abs(av) * self.dt
+        self.states.append(self.robot.state[0].copy())
+        return out
+
+    def _end(self, converged: bool, status: str) -> list:
+        self.finished = True
+        stamp = sim_time(self.step, self.dt)
+        return [(self.keys.pose, self._pose(stamp)),
+                (self.keys.end, RunEnd(timestamp=stamp, steps=self.step, converged=converged, status=status,
+                                       final_feature_error=self.last_error))]
+
+    # --- real time ------------------------------------------------------------------------------------
+    def _realtime_status(self, st: ControllerStatus) -> list:
+        self.last_error = st.error_norm
+        if st.phase == "run" and (st.converged or st.mode == "stopped"):
+            return self._end(st.converged, st.status)
+        return []
+
+    def tick(self) -> list:
+        if self.finished:
+            return []
+        if self._tick_phase == "teach":
+            if self._tick_i < self.params.teach_frames:
+                self._tick_i += 1
+                return self._view(self._tick_i - 1, "teach")
+            self._tick_phase = "run"
+            return self._view(0, "run")
+        now = time.monotonic()
+        cmd = self.command
+        if cmd is not None:
+            self._last_cmd_time = now
+        fresh = self._last_cmd_time is not None and now - self._last_cmd_time <= self.params.command_timeout_s
+        out = []
+        if cmd is not None or fresh:
+            held = cmd if cmd is not None else self._held
+            self._held = held.model_copy(update={"step": self.step})
+            out += self._apply(self._held)
+        self.command = None
+        self.step += 1
+        if self.step >= self.max_steps:
+            return out + self._end(False, "step limit reached")
+        return out + self._view(self.step, "run")
