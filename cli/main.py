@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from catavs.cli import bag, bench, runtime, sim, study
+from catavs.cli import bag, bench, launch, runtime, sim, study
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -22,7 +22,8 @@ app = typer.Typer(
 )
 app.command("scenarios")(sim.scenarios)
 app.command("sim")(sim.sim)
-app.command("demo")(sim.demo)
+app.command("demo")(launch.demo)
+app.command("up")(launch.up)
 app.command("service")(runtime.service)
 app.command("router")(runtime.router)
 app.add_typer(study.app, name="study")

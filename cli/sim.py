@@ -1,4 +1,4 @@
-"""``catavs scenarios``, ``catavs sim``, ``catavs demo``."""
+"""``catavs scenarios``, ``catavs sim``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from catavs.cli.output import print_json, print_summary, progress_bar, stdout
+from catavs.cli.output import print_json, print_summary, progress_bar
 from catavs.errors import CatavsError
 from catavs.runner import simulate
 from catavs.scenario import builtin_names, load_scenario
@@ -78,18 +78,3 @@ def sim(
     if not summary["converged"]:
         raise typer.Exit(1)
 
-
-def demo(
-    scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="Scenario to run."),
-    report: Path = typer.Option(Path("reports/demo"), "--report", help="Directory for the plots."),
-) -> None:
-    """The main job: the paper's eye-in-hand simulation, recorded, with its report.
-
-    Until the distributed runtime lands this runs in one process (`catavs sim`).
-    Example: catavs demo --scenario pioneer-para
-    """
-    _writable_dir(report, "--report")
-    summary = run_and_report(scenario, None, None, report / "run.mcap", report, False)
-    stdout.print(f"report: {report}/  recording: {report / 'run.mcap'}")
-    if not summary["converged"]:
-        raise typer.Exit(1)

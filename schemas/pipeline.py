@@ -19,7 +19,8 @@ from pydantic import Field, model_validator
 from .base import CatavsMessage, Timestamp
 from .sim import Pose, StepIndex
 
-__all__ = ["ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "PIPELINE_MESSAGES", "RunEnd", "View"]
+__all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "RunEnd",
+           "View"]
 
 Phase = Literal["teach", "run"]
 
@@ -149,6 +150,10 @@ class RunEnd(CatavsMessage):
     converged: bool
     status: str
     final_feature_error: float = Field(ge=0.0, description="|s - s*| of the last step.")
+    velocity_limited_steps: Annotated[int, Field(ge=0)] = 0
+    position_limited_steps: Annotated[int, Field(ge=0)] = 0
+    near_singular_steps: Annotated[int, Field(ge=0)] = 0
+    wheel_limited_steps: Annotated[int, Field(ge=0)] = 0
 
 
 PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, FeatureEstimate, ControllerStatus, RunEnd]

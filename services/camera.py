@@ -79,7 +79,9 @@ class CameraService(Service):
         elif kind == "mcap":
             from catavs.recording import read_run
 
-            self._frames = (m.message for m in read_run(arg) if isinstance(m.message, (RawImage, CompressedImage)))
+            classes = {c.SCHEMA_NAME: c for c in (RawImage, CompressedImage)}
+            self._frames = (classes[m.schema_name].model_validate(m.data) for m in read_run(arg)
+                            if m.schema_name in classes)
             return
         else:
             raise CatavsError(f"source {source!r}: use sim, video:PATH, device:N or mcap:PATH")

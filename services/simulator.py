@@ -189,6 +189,7 @@ class SimulatorService(Service):
         x, y, th = self.robot.state[0]
         rep = self.robot.step(cmd.v, cmd.omega, self.dt)
         av, aw = float(rep.applied_v[0]), float(rep.applied_omega[0])
+        self.wheel_limited = getattr(self, "wheel_limited", 0) + int(rep.wheel_limited[0])
         out = [(self.keys.command, cmd.model_copy(update={"applied_v": av, "applied_omega": aw})),
                (self.keys.state, PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y),
                                                      theta=float(th), distance_travelled=self.distance))]
@@ -199,9 +200,14 @@ class SimulatorService(Service):
     def _end(self, converged: bool, status: str) -> list:
         self.finished = True
         stamp = sim_time(self.step, self.dt)
+        lim = self.plant.limits if self.arm else {}
         return [(self.keys.pose, self._pose(stamp)),
                 (self.keys.end, RunEnd(timestamp=stamp, steps=self.step, converged=converged, status=status,
-                                       final_feature_error=self.last_error))]
+                                       final_feature_error=self.last_error,
+                                       velocity_limited_steps=lim.get("velocity", 0),
+                                       position_limited_steps=lim.get("position", 0),
+                                       near_singular_steps=lim.get("near_singular", 0),
+                                       wheel_limited_steps=getattr(self, "wheel_limited", 0)))]
 
     # --- real time ------------------------------------------------------------------------------------
     def _realtime_status(self, st: ControllerStatus) -> list:

@@ -1,0 +1,257 @@
+"""Launch files and the supervisor that runs them (``catavs up``, ``catavs demo``).
+
+A launch file (YAML)::
+
+    name: arm-eye-in-hand
+    router: {port: 0}            # 0: a free port on 127.0.0.1; the router runs in a child process
+    namespace: null              # Zenoh namespace of every service (isolation)
+    params: {scenario: arm-eye-in-hand}   # given to every service that takes them
+    restart: {policy: on-failure, max_restarts: 3, backoff_s: 0.5, backoff_max_s: 5.0}
+    services:
+      - {name: camera, service: camera, params: {format: raw}}
+      - {name: simulator, service: simulator}       # waits for every other service by default
+      - {name: recorder, service: recorder, params: {out: runs/run.mcap}}
+
+Each service runs as its own process, ``python -m catavs.cli service KIND --port P --name NAME
+--set key=value ...``, a Zenoh client of the router. The supervisor restarts a service that exits
+(policy ``on-failure``: a non-zero exit; ``always``; ``no``) after a backoff that doubles at each
+restart up to ``backoff_max_s``, at most ``max_restarts`` times, and reports every change of state.
+Stopping sends SIGINT to every service (the recorder last, so it receives everything), waits, then
+SIGKILLs what is left, and stops the router.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from catavs.errors import CatavsError
+
+from .config import _check_key, free_port
+from .router import RouterProcess
+
+__all__ = ["Launch", "LaunchFile", "ServiceEntry", "default_launch", "load_launch"]
+
+SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
+_SCENARIO_PARAMS = {"scenario", "seed"}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RestartPolicy(_Strict):
+    policy: Literal["no", "on-failure", "always"] = "on-failure"
+    max_restarts: int = Field(3, ge=0)
+    backoff_s: float = Field(0.5, ge=0)
+    backoff_max_s: float = Field(5.0, ge=0)
+
+
+class RouterSpec(_Strict):
+    port: int = Field(0, ge=0, le=65535, description="0: a free port.")
+
+
+class ServiceEntry(_Strict):
+    name: str = Field(min_length=1)
+    service: Literal[SERVICE_KINDS]  # type: ignore[valid-type]
+    params: dict = Field(default_factory=dict)
+    restart: RestartPolicy | None = None
+
+    @model_validator(mode="after")
+    def _name(self) -> ServiceEntry:
+        _check_key(self.name, "service name")
+        return self
+
+
+class LaunchFile(_Strict):
+    name: str = Field(min_length=1)
+    router: RouterSpec = RouterSpec()
+    namespace: str | None = None
+    params: dict = Field(default_factory=dict)
+    restart: RestartPolicy = RestartPolicy()
+    services: list[ServiceEntry] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _unique(self) -> LaunchFile:
+        names = [s.name for s in self.services]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"service names must be unique; repeated: {', '.join(dup)}")
+        if self.namespace is not None:
+            _check_key(self.namespace, "namespace")
+        return self
+
+    def params_of(self, entry: ServiceEntry) -> dict:
+        """The parameters ``entry`` runs with: the launch's common ones it takes, then its own;
+        the simulator waits for every other service unless told otherwise."""
+        common = {} if entry.service == "recorder" else {k: v for k, v in self.params.items() if k in _SCENARIO_PARAMS}
+        params = {**common, **entry.params}
+        if entry.service == "simulator" and "wait_for" not in params:
+            params["wait_for"] = [s.name for s in self.services if s.name != entry.name]
+        return params
+
+
+def load_launch(path: str | Path) -> LaunchFile:
+    """The launch file at ``path``; CatavsError (one line) when missing, not YAML, or invalid."""
+    p = Path(path)
+    if not p.is_file():
+        raise CatavsError(f"launch file {str(p)!r} not found")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CatavsError(f"launch file {p}: not valid YAML ({type(exc).__name__})") from None
+    try:
+        launch = LaunchFile.model_validate(data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(x) for x in e["loc"]) or "(file)"
+        raise CatavsError(f"launch file {p}: {where}: {e['msg']}") from None
+    from catavs.services import parse_params
+
+    for entry in launch.services:
+        parse_params(entry.service, launch.params_of(entry))
+    return launch
+
+
+def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw") -> LaunchFile:
+    """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
+    simulator (lock-step) and a recorder writing ``record`` (None: no recorder)."""
+    from catavs.scenario import ArmScenario, load_scenario
+
+    robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
+    services = [
+        {"name": "camera", "service": "camera", "params": {"format": camera_format}},
+        {"name": "tracker", "service": "tracker"},
+        {"name": "features", "service": "features"},
+        {"name": f"controller-{robot}", "service": f"controller-{robot}"},
+        {"name": "simulator", "service": "simulator", "params": {"mode": "lockstep"}},
+    ]
+    if record is not None:
+        services.append({"name": "recorder", "service": "recorder", "params": {"out": record.format(name=scenario)}})
+    return LaunchFile.model_validate({"name": scenario, "params": {"scenario": scenario}, "services": services})
+
+
+@dataclass
+class _Proc:
+    entry: ServiceEntry
+    params: dict
+    policy: RestartPolicy
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    restart_at: float | None = None
+    state: str = "starting"
+    exit_codes: list[int] = field(default_factory=list)
+
+
+class Launch:
+    """Runs a :class:`LaunchFile`: ``start()``, ``poll()`` (supervise; returns events),
+    ``stop()``; a context manager. ``on_event(name, state, detail)`` hears every change."""
+
+    def __init__(self, launch: LaunchFile, on_event: Callable[[str, str, str], None] | None = None,
+                 log_dir: str | Path | None = None) -> None:
+        self.launch = launch
+        self.port = launch.router.port or free_port()
+        self.on_event = on_event or (lambda *a: None)
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.router: RouterProcess | None = None
+        self.procs = [_Proc(e, launch.params_of(e), e.restart or launch.restart) for e in launch.services]
+
+    def __enter__(self) -> Launch:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def command(self, proc: _Proc) -> list[str]:
+        cmd = [sys.executable, "-m", "catavs.cli", "service", proc.entry.service, "--port", str(self.port),
+               "--name", proc.entry.name]
+        if self.launch.namespace:
+            cmd += ["--namespace", self.launch.namespace]
+        for key, value in proc.params.items():
+            cmd += ["--set", f"{key}={json.dumps(value)}"]
+        return cmd
+
+    def start(self) -> None:
+        self.router = RouterProcess(self.port)
+        self.router.__enter__()
+        self.on_event("router", "running", f"tcp/127.0.0.1:{self.port}")
+        for proc in self.procs:
+            self._spawn(proc)
+
+    def _spawn(self, proc: _Proc) -> None:
+        out = subprocess.DEVNULL
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{proc.entry.name}.log", "ab")  # noqa: SIM115 (kept by the child)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc.popen = subprocess.Popen(self.command(proc), stdout=out, stderr=subprocess.STDOUT if out is not
+                                      subprocess.DEVNULL else None, env=env)
+        proc.state, proc.restart_at = "running", None
+        self.on_event(proc.entry.name, "running", f"pid {proc.popen.pid}")
+
+    def poll(self) -> None:
+        """Supervise once: notice exits, restart per policy when the backoff has passed."""
+        now = time.monotonic()
+        for proc in self.procs:
+            if proc.state == "running" and proc.popen.poll() is not None:
+                code = proc.popen.returncode
+                proc.exit_codes.append(code)
+                p = proc.policy
+                again = p.policy == "always" or (p.policy == "on-failure" and code != 0)
+                if again and proc.restarts < p.max_restarts:
+                    delay = min(p.backoff_s * 2 ** proc.restarts, p.backoff_max_s)
+                    proc.state, proc.restart_at = "backoff", now + delay
+                    self.on_event(proc.entry.name, "exited", f"code {code}; restarting in {delay:.2f} s")
+                else:
+                    proc.state = "exited" if code == 0 else "failed"
+                    self.on_event(proc.entry.name, proc.state, f"code {code}")
+            elif proc.state == "backoff" and now >= proc.restart_at:
+                proc.restarts += 1
+                self._spawn(proc)
+                self.on_event(proc.entry.name, "restarted", f"restart {proc.restarts}")
+
+    def states(self) -> dict[str, str]:
+        return {p.entry.name: p.state for p in self.procs}
+
+    def pid(self, name: str) -> int | None:
+        for p in self.procs:
+            if p.entry.name == name and p.popen is not None and p.state == "running":
+                return p.popen.pid
+        return None
+
+    def stop(self, timeout_s: float = 15.0) -> None:
+        """SIGINT every service (the recorder last), wait, SIGKILL what is left; stop the router."""
+        order = sorted(self.procs, key=lambda p: p.entry.service == "recorder")
+        for group in ([p for p in order if p.entry.service != "recorder"],
+                      [p for p in order if p.entry.service == "recorder"]):
+            for p in group:
+                if p.popen is not None and p.popen.poll() is None:
+                    p.popen.send_signal(signal.SIGINT)
+            for p in group:
+                if p.popen is None:
+                    continue
+                try:
+                    p.popen.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    p.popen.kill()
+                    p.popen.wait()
+                    self.on_event(p.entry.name, "killed", f"no exit {timeout_s:g} s after SIGINT")
+                if p.state in ("running", "backoff"):
+                    p.state = "stopped"
+                    self.on_event(p.entry.name, "stopped", f"code {p.popen.returncode}")
+        if self.router is not None:
+            self.router.__exit__(None, None, None)
+            self.router = None
+            self.on_event("router", "stopped", "")

@@ -1,0 +1,120 @@
+"""Run a launch to the end of its run: start it, follow the controller's progress, wait for the
+simulator's RunEnd, stop every service cleanly, and collect each service's final counters (its
+last ServiceStatus, state "stopped")."""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from catavs.errors import CatavsError
+from catavs.schemas import ControllerStatus, RunEnd, ServiceStatus
+
+from .config import ROOT, loopback, zenoh_config
+from .keys import pipeline_keys
+from .launch import Launch, LaunchFile
+from .wire import DecodeError, decode
+
+__all__ = ["DistributedRun", "run_launch"]
+
+
+@dataclass
+class DistributedRun:
+    end: RunEnd | None
+    statuses: dict[str, ServiceStatus] = field(default_factory=dict)
+    events: list[tuple[float, str, str, str]] = field(default_factory=list)
+    port: int = 0
+
+    def published(self) -> dict[str, int]:
+        """Messages published per topic, summed over the services (their final counters)."""
+        out: dict[str, int] = {}
+        for st in self.statuses.values():
+            for k, v in st.counters.items():
+                if k.startswith("published:"):
+                    out[k[10:]] = out.get(k[10:], 0) + v
+        return out
+
+    def recorded(self) -> dict[str, int]:
+        """Messages the recorder(s) wrote per topic."""
+        out: dict[str, int] = {}
+        for st in self.statuses.values():
+            for k, v in st.counters.items():
+                if k.startswith("topic:"):
+                    out[k[6:]] = out.get(k[6:], 0) + v
+        return out
+
+
+def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
+               progress: Callable[[int, float], None] | None = None,
+               on_event: Callable[[str, str, str], None] | None = None,
+               during: Callable[[Launch, int], None] | None = None, log_dir=None) -> DistributedRun:
+    """Start ``launch``, wait for ``catavs/<robot>/sim/end`` (CatavsError after ``timeout_s`` or
+    when a service fails for good), stop it; ``progress(step, error)`` per controller status;
+    ``during(launch, step)`` after each (fault injection in tests)."""
+    keys = pipeline_keys(robot)
+    events: list = []
+
+    def event(name: str, state: str, detail: str) -> None:
+        events.append((time.monotonic(), name, state, detail))
+        if on_event is not None:
+            on_event(name, state, detail)
+
+    inbox: queue.Queue = queue.Queue()
+    run = DistributedRun(None, events=events)
+    with Launch(launch, event, log_dir=log_dir) as lx:
+        run.port = lx.port
+        config = zenoh_config("client", connect=[loopback(lx.port)], namespace=launch.namespace)
+        with zenoh.open(config) as session:
+            subs = [session.declare_subscriber(k, lambda s, k=k: inbox.put((k, s.payload.to_bytes(), str(s.encoding))))
+                    for k in (keys.end, keys.controller_status, f"{ROOT}/@control/status/*")]
+            deadline = time.monotonic() + timeout_s
+            try:
+                while run.end is None:
+                    lx.poll()
+                    failed = [n for n, s in lx.states().items() if s == "failed"]
+                    if failed:
+                        raise CatavsError(f"service {', '.join(failed)} failed (see the launch's logs)")
+                    if time.monotonic() > deadline:
+                        raise CatavsError(f"the run did not end within {timeout_s:g} s")
+                    try:
+                        key, payload, enc = inbox.get(timeout=0.1)
+                    except queue.Empty:
+                        continue
+                    _take(run, key, payload, enc, keys, progress, during, lx)
+            finally:
+                lx.stop()
+                t_end = time.monotonic() + 2.0
+                while time.monotonic() < t_end:  # the "stopped" statuses already sent
+                    try:
+                        key, payload, enc = inbox.get(timeout=0.1)
+                    except queue.Empty:
+                        if all(s.state == "stopped" for s in run.statuses.values()) and run.statuses:
+                            break
+                        continue
+                    _take(run, key, payload, enc, keys, None, None, lx)
+                for sub in subs:
+                    sub.undeclare()
+    return run
+
+
+def _take(run, key, payload, enc, keys, progress, during, lx) -> None:
+    try:
+        if key == keys.end:
+            run.end = decode(payload, enc, RunEnd)
+        elif key == keys.controller_status:
+            st = decode(payload, enc, ControllerStatus)
+            if st.phase == "run" and progress is not None:
+                progress(st.step, st.error_norm)
+            if during is not None:
+                during(lx, st.step)
+        else:
+            st = decode(payload, enc, ServiceStatus)
+            prev = run.statuses.get(st.name)
+            if prev is None or prev.state != "stopped" or st.state == "stopped":
+                run.statuses[st.name] = st
+    except DecodeError:
+        pass  # not ours to judge: the services count their own drops
