@@ -70,7 +70,10 @@ class ServiceEntry(_Strict):
 
     @model_validator(mode="after")
     def _name(self) -> ServiceEntry:
-        _check_key(self.name, "service name")
+        try:
+            _check_key(self.name, "service name")
+        except CatavsError as err:
+            raise ValueError(str(err)) from None
         return self
 
 
@@ -89,7 +92,10 @@ class LaunchFile(_Strict):
         if dup:
             raise ValueError(f"service names must be unique; repeated: {', '.join(dup)}")
         if self.namespace is not None:
-            _check_key(self.namespace, "namespace")
+            try:
+                _check_key(self.namespace, "namespace")
+            except CatavsError as err:
+                raise ValueError(str(err)) from None
         return self
 
     def params_of(self, entry: ServiceEntry) -> dict:
@@ -119,8 +125,11 @@ def load_launch(path: str | Path) -> LaunchFile:
         raise CatavsError(f"launch file {p}: {where}: {e['msg']}") from None
     from catavs.services import parse_params
 
-    for entry in launch.services:
-        parse_params(entry.service, launch.params_of(entry))
+    for i, entry in enumerate(launch.services):
+        try:
+            parse_params(entry.service, launch.params_of(entry))
+        except CatavsError as err:
+            raise CatavsError(f"launch file {p}: services.{i} ({entry.name}): {err}") from None
     return launch
 
 
@@ -255,3 +264,20 @@ class Launch:
             self.router.__exit__(None, None, None)
             self.router = None
             self.on_event("router", "stopped", "")
+
+
+LAUNCH_DIR = Path(__file__).resolve().parent.parent / "launch"
+
+
+def builtin_launch_text(scenario: str) -> str:
+    """The shipped launch file of built-in ``scenario`` (``catavs/launch/<scenario>.yaml``)."""
+    head = (f"# Launch of the built-in scenario {scenario}: catavs up catavs/launch/{scenario}.yaml --until-end\n"
+            "# (regenerate: python -m catavs.runtime.launch)\n")
+    return head + yaml.safe_dump(default_launch(scenario).model_dump(mode="json"), sort_keys=False)
+
+
+if __name__ == "__main__":  # regenerate the shipped launch files
+    from catavs.scenario import builtin_names
+
+    for _name in builtin_names():
+        (LAUNCH_DIR / f"{_name}.yaml").write_text(builtin_launch_text(_name), encoding="utf-8")

@@ -1,0 +1,163 @@
+"""The distributed pipeline (one process per service, over Zenoh on 127.0.0.1) against the same
+stages in one process; the recorder loses nothing; only loopback TCP is used; launch files."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from catavs.errors import CatavsError
+from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launch, load_launch
+from catavs.runtime.results import result_from_recording
+from catavs.runtime.run import run_launch
+from catavs.scenario import builtin_names, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _sockets(pid: int) -> tuple[set[str], int]:
+    """(remote/local IPv4 addresses of the TCP sockets of ``pid``, count of its UDP sockets)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().as_posix()
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    addrs, udp = set(), 0
+    for table in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            f = line.split()
+            if f[9] not in inodes:
+                continue
+            if table.startswith("udp"):
+                udp += 1
+                continue
+            for hexaddr in (f[1], f[2]):
+                ip = hexaddr.split(":")[0]
+                if len(ip) == 8:
+                    addrs.add(".".join(str(int(ip[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+                else:
+                    addrs.add("ipv6:" + ip)
+    return addrs, udp
+
+
+def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
+    rec = tmp_path / "run.mcap"
+    launch = default_launch(scenario, record=str(rec))
+    launch = launch.model_copy(update={"namespace": f"test-{tmp_path.name}"})
+    robot = "arm" if scenario.startswith("arm") or "arm" in str(scenario) else "pioneer"
+
+    def during(lx, step):
+        if audit is not None and step == 3 and not audit:
+            for p in lx.procs:
+                audit[p.entry.name] = _sockets(p.popen.pid)
+            audit["router"] = _sockets(lx.router.process.pid)
+
+    run = run_launch(launch, robot, during=during, log_dir=tmp_path / "logs", timeout_s=600)
+    return run, result_from_recording(rec)
+
+
+def _roundtrip_poses(monkeypatch) -> None:
+    """In process, move the camera's pose through the wire form (a quaternion), as the View does."""
+    import catavs.pipeline.arm as pa
+    from catavs.schemas.sim import matrix_from_pose, pose_from_matrix
+
+    orig = pa.ArmPlant.T_camera_target
+    monkeypatch.setattr(pa.ArmPlant, "T_camera_target", lambda self: matrix_from_pose(pose_from_matrix(orig(self))))
+
+
+@pytest.mark.parametrize("scenario", ["arm-eye-in-hand", "arm-eye-to-hand"])
+def test_distributed_arm_equals_in_process(tmp_path, monkeypatch, scenario):
+    from catavs.runner import simulate
+
+    audit: dict = {}
+    run, dist = _distributed(tmp_path, scenario, audit)
+    assert run.end is not None and run.end.converged, run.end
+    # the same stages in one process, the pose rounded as on the wire: the same run, step for step
+    _roundtrip_poses(monkeypatch)
+    ref = simulate(load_scenario(scenario), "image")
+    assert dist.s.shape == ref.s.shape
+    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
+    d, r = dist.summary(), ref.summary()
+    for key in ("iterations", "converged", "tracking_losses", "interaction_rank"):
+        assert d[key] == r[key], key
+    assert abs(d["final_translation_error_m"] - r["final_translation_error_m"]) < 1e-7
+    # the recorder lost nothing: every data topic published was recorded, message for message
+    published, recorded = run.published(), run.recorded()
+    data = {t: n for t, n in published.items() if t.startswith("catavs/") and "/@" not in t}
+    assert data and all(recorded.get(t) == n for t, n in data.items()), (data, recorded)
+    # sockets of every process: TCP on 127.0.0.1 only, no UDP
+    assert set(audit) >= {"camera", "tracker", "features", "simulator", "recorder", "router"}
+    for name, (addrs, udp) in audit.items():
+        assert udp == 0, name
+        assert addrs and addrs <= {"127.0.0.1", "0.0.0.0"}, (name, addrs)
+
+
+def test_distributed_pioneer_matches_in_process(tmp_path, monkeypatch):
+    """A shortened pioneer-para (2 m of line) through the services, against the same in process."""
+    from catavs.runner import simulate
+
+    data = yaml.safe_load((ROOT / "catavs/scenarios/pioneer-para.yaml").read_text())
+    data.update(name="pioneer-short", distance_m=2.0)
+    path = tmp_path / "pioneer-short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    run, dist = _distributed(tmp_path, str(path))
+    assert run.end is not None and run.end.status.startswith("covered"), run.end
+    import catavs.runner.pioneer as rp
+    from catavs.schemas.sim import matrix_from_pose, pose_from_matrix
+
+    orig = rp.camera_pose_world
+    monkeypatch.setattr(rp, "camera_pose_world", lambda st: matrix_from_pose(pose_from_matrix(orig(st))))
+    ref = simulate(load_scenario(str(path)), "image")
+    assert dist.s.shape == ref.s.shape
+    np.testing.assert_allclose(dist.state, ref.state, rtol=0, atol=1e-9)
+    assert dist.summary()["converged"] == ref.summary()["converged"]
+
+
+def test_shipped_launch_files_are_in_sync_and_load():
+    names = builtin_names()
+    assert sorted(p.stem for p in LAUNCH_DIR.glob("*.yaml")) == sorted(names)
+    for name in names:
+        path = LAUNCH_DIR / f"{name}.yaml"
+        assert path.read_text() == builtin_launch_text(name), "run python -m catavs.runtime.launch"
+        launch = load_launch(path)
+        sim = next(s for s in launch.services if s.service == "simulator")
+        assert set(launch.params_of(sim)["wait_for"]) == {s.name for s in launch.services} - {"simulator"}
+
+
+@pytest.mark.parametrize("text, message", [
+    ("services: []\nname: x\n", "services: List should have at least 1 item"),
+    ("name: x\nservices:\n  - {name: a, service: teleporter}\n", "services.0.service"),
+    ("name: x\nservices:\n  - {name: a, service: camera}\n  - {name: a, service: tracker}\n", "repeated: a"),
+    ("name: x\nservices:\n  - {name: a, service: camera, params: {fps: -1}}\n", "parameter fps"),
+    ("name: x\nservices:\n  - {name: a, service: camera, params: {colour: red}}\n", "parameter colour"),
+    ("name: x\nservices:\n  - {name: 'a b', service: camera}\n", "not a plain key"),
+    ("name: [unclosed\n", "not valid YAML"),
+])
+def test_bad_launch_files_are_one_line_errors(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(CatavsError, match=message.replace("[", r"\[").replace(".", r"\.")):
+        load_launch(path)
+    proc = subprocess.run([sys.executable, "-m", "catavs.cli", "up", str(path)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("catavs: error: launch file"), proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_bad_service_parameters_are_one_line_errors():
+    proc = subprocess.run([sys.executable, "-m", "catavs.cli", "service", "camera", "--set", "format=tiff"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "parameter format" in proc.stderr and proc.stderr.count("\n") == 1
+    proc = subprocess.run([sys.executable, "-m", "catavs.cli", "service", "teleporter"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "unknown service 'teleporter'" in proc.stderr
