@@ -309,6 +309,14 @@ class _ScenarioDoc(BaseModel):
 
 
 # ------------------------------------------------------------------------------------ loading
+def cameras(scenario: ArmScenario | PioneerScenario):
+    """(true camera, estimated camera) of a scenario: the true one draws the images, the estimated
+    one (``camera_estimate`` applied, or the true one) is what the tracker and controller use."""
+    spec = scenario.camera
+    est = scenario.camera_estimate.apply(spec) if scenario.camera_estimate else spec
+    return spec.build(), est.build()
+
+
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios, sorted."""
     folder = resources.files("catavs") / "scenarios"

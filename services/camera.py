@@ -20,12 +20,11 @@ import numpy as np
 from pydantic import Field
 
 from catavs.errors import CatavsError
-from catavs.pipeline.arm import build_lines
 from catavs.pipeline.camera import CameraStage
-from catavs.pipeline.scene import image_setup, pioneer_line
+from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.streams import render_rng
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario
+from catavs.scenario import cameras
 from catavs.schemas import CameraInfo, CompressedImage, FrameInfo, RawImage, Timestamp, View
 from catavs.schemas.sim import matrix_from_pose
 
@@ -53,16 +52,14 @@ class CameraService(Service):
         self.params = params
         sc, seed, self.keys = params.load()
         self.scenario = sc
-        est = sc.camera_estimate.apply(sc.camera) if sc.camera_estimate else sc.camera
-        self.camera_true, self.camera_est = sc.camera.build(), est.build()
+        self.camera_true, self.camera_est = cameras(sc)
         self.outputs = [self.keys.camera_info, self.keys.frame, self.keys.image]
         self._capture = None
         self._step = 0
         if params.source == "sim":
-            lines = build_lines(sc) if isinstance(sc, ArmScenario) else pioneer_line(sc)
-            self.setup = image_setup(sc, lines)
+            self.setup = scenario_image_setup(sc)
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
-                                     render_rng(seed), lines)
+                                     render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]
         else:
             self.tick_period_s = 1.0 / params.fps

@@ -22,6 +22,7 @@ from catavs.pipeline.pioneer import desired_view, pioneer_config, pioneer_target
 from catavs.pipeline.scene import pioneer_line
 from catavs.pipeline.streams import model_rng
 from catavs.runtime.service import Service
+from catavs.scenario import cameras
 from catavs.schemas import (
     ArmCommandMessage,
     ControllerStatus,
@@ -44,9 +45,7 @@ class _Controller(Service):
     def __init__(self, params: ControllerParams) -> None:
         self.params = params
         self.scenario, self.seed, self.keys = params.load()
-        est = self.scenario.camera_estimate.apply(self.scenario.camera) if self.scenario.camera_estimate \
-            else self.scenario.camera
-        self.camera_true, self.camera_est = self.scenario.camera.build(), est.build()
+        self.camera_true, self.camera_est = cameras(self.scenario)
         self.inputs = [(self.keys.estimate, FeatureEstimate)]
         self.outputs = [self.keys.controller_features, self.keys.controller_command, self.keys.controller_status]
         self._teach: list[np.ndarray] = []

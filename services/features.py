@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from catavs.pipeline.arm import build_lines
 from catavs.pipeline.estimate import FeatureStage
-from catavs.pipeline.scene import image_setup, pioneer_line
+from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, LineTracks
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario
+from catavs.scenario import cameras
 from catavs.schemas import Dots, EdgeSites, FeatureEstimate
 
 from .common import ServiceParams
@@ -38,9 +37,8 @@ class FeaturesService(Service):
 
     def __init__(self, params: FeaturesParams) -> None:
         sc, _, self.keys = params.load()
-        est = sc.camera_estimate.apply(sc.camera) if sc.camera_estimate else sc.camera
-        setup = image_setup(sc, build_lines(sc) if isinstance(sc, ArmScenario) else pioneer_line(sc))
-        self.stage = FeatureStage(est.build(), setup.me_config, setup.pairs)
+        setup = scenario_image_setup(sc)
+        self.stage = FeatureStage(cameras(sc)[1], setup.me_config, setup.pairs)
         self.inputs = [(self.keys.tracker_all, (EdgeSites, Dots))]
         self.outputs = [self.keys.estimate]
 

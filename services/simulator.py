@@ -92,6 +92,7 @@ class SimulatorService(Service):
         self.finished = False
         self.step = 0
         self.last_error = 0.0
+        self.wheel_limited = 0
         if params.mode == "realtime":
             self.tick_period_s = self.dt
             self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None
@@ -189,7 +190,7 @@ class SimulatorService(Service):
         x, y, th = self.robot.state[0]
         rep = self.robot.step(cmd.v, cmd.omega, self.dt)
         av, aw = float(rep.applied_v[0]), float(rep.applied_omega[0])
-        self.wheel_limited = getattr(self, "wheel_limited", 0) + int(rep.wheel_limited[0])
+        self.wheel_limited += int(rep.wheel_limited[0])
         out = [(self.keys.command, cmd.model_copy(update={"applied_v": av, "applied_omega": aw})),
                (self.keys.state, PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y),
                                                      theta=float(th), distance_travelled=self.distance))]
@@ -207,7 +208,7 @@ class SimulatorService(Service):
                                        velocity_limited_steps=lim.get("velocity", 0),
                                        position_limited_steps=lim.get("position", 0),
                                        near_singular_steps=lim.get("near_singular", 0),
-                                       wheel_limited_steps=getattr(self, "wheel_limited", 0)))]
+                                       wheel_limited_steps=self.wheel_limited))]
 
     # --- real time ------------------------------------------------------------------------------------
     def _realtime_status(self, st: ControllerStatus) -> list:

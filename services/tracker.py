@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from catavs.pipeline.arm import build_lines
-from catavs.pipeline.scene import image_setup, pioneer_line
+from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, TrackerStage
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario
+from catavs.scenario import cameras
 from catavs.schemas import CameraInfo, CompressedImage, Dots, EdgeSites, FrameInfo, RawImage
 
 from .common import ServiceParams, frame_image
@@ -31,9 +30,8 @@ class TrackerService(Service):
 
     def __init__(self, params: TrackerParams) -> None:
         sc, _, self.keys = params.load()
-        est = sc.camera_estimate.apply(sc.camera) if sc.camera_estimate else sc.camera
-        setup = image_setup(sc, build_lines(sc) if isinstance(sc, ArmScenario) else pioneer_line(sc))
-        self.stage = TrackerStage(est.build(), setup.me_config, setup.n_dots, setup.spec.dot_search_px)
+        setup = scenario_image_setup(sc)
+        self.stage = TrackerStage(cameras(sc)[1], setup.me_config, setup.n_dots, setup.spec.dot_search_px)
         self.inputs = [(self.keys.camera_all, (FrameInfo, RawImage, CompressedImage, CameraInfo))]
         self.outputs = [self.keys.dots if setup.n_dots is not None else self.keys.sites]
         self._info: FrameInfo | None = None

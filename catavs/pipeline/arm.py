@@ -32,7 +32,7 @@ from catavs.features import (
 )
 from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp
 from catavs.lines import PluckerLine, stack_lines
-from catavs.scenario import ArmScenario
+from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
 
@@ -121,8 +121,6 @@ class ArmTask:
 
 def arm_task(scenario: ArmScenario) -> ArmTask:
     """The task of ``scenario``: cameras (true, estimated), lines, desired and initial poses."""
-    cam_spec = scenario.camera
-    est_spec = scenario.camera_estimate.apply(cam_spec) if scenario.camera_estimate else cam_spec
     eye_in_hand = scenario.configuration == "eye-in-hand"
     disp = scenario.displacement
     if eye_in_hand:
@@ -134,7 +132,7 @@ def arm_task(scenario: ArmScenario) -> ArmTask:
         R0 = so3_exp(np.radians(disp.rotation_deg)) @ T_c_o_star[:3, :3]
         T_w_o_star, T_w_o = T_c_o_star, pose(R0, T_c_o_star[:3, 3] + np.array(disp.translation_m))
         T_w_c0 = T_w_c_star
-    return ArmTask(scenario, cam_spec.build(), est_spec.build(), build_lines(scenario), eye_in_hand,
+    return ArmTask(scenario, *cameras(scenario), build_lines(scenario), eye_in_hand,
                    T_w_c_star, T_w_o_star, T_w_c0, T_w_o)
 
 

@@ -18,7 +18,7 @@ from catavs.image.render import Scene
 from catavs.lines import PluckerLine
 from catavs.scenario import ArmScenario, PioneerScenario, RenderSpec
 
-__all__ = ["ImageSetup", "image_setup", "pioneer_line"]
+__all__ = ["ImageSetup", "image_measurer", "image_setup", "pioneer_line", "scenario_image_setup"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,3 +52,20 @@ def image_setup(scenario: ArmScenario | PioneerScenario, lines_scene: PluckerLin
                           [tuple(p) for p in scenario.line_marks])
     normal = (0.0, 0.0, 1.0) if isinstance(scenario, PioneerScenario) else None
     return ImageSetup(line_scene(lines_scene, spec, surface_normal=normal), lines_scene, spec, me, None)
+
+
+def scenario_image_setup(scenario: ArmScenario | PioneerScenario) -> ImageSetup:
+    """:func:`image_setup` with the scenario's own lines (the arm's target, the Pioneer's ceiling)."""
+    from catavs.pipeline.arm import build_lines
+
+    return image_setup(scenario, build_lines(scenario) if isinstance(scenario, ArmScenario) else pioneer_line(scenario))
+
+
+def image_measurer(scenario: ArmScenario | PioneerScenario, lines_scene: PluckerLine, camera_true, camera_est,
+                   rng: np.random.Generator, average_frames: int = 1):
+    """The in-process ``--features image`` measurer (camera, tracker and feature stages chained)."""
+    from catavs.image.measure import ImageMeasurer
+
+    setup = image_setup(scenario, lines_scene)
+    return ImageMeasurer(setup.scene, camera_true, camera_est, setup.spec, rng, pairs=setup.pairs,
+                         me_config=setup.me_config, average_frames=average_frames)

@@ -33,6 +33,7 @@ from catavs.pipeline.arm import (
     near_degenerate,
     perturb_directions,
 )
+from catavs.pipeline.scene import image_measurer
 from catavs.pipeline.streams import model_rng, render_rng
 from catavs.scenario import ArmScenario
 
@@ -99,15 +100,6 @@ class ArmRunResult:
         }
 
 
-def _image_measurer(scenario, lines_scene: PluckerLine, camera_true, camera_est, rng, average_frames: int = 1):
-    from catavs.image.measure import ImageMeasurer
-    from catavs.pipeline.scene import image_setup
-
-    setup = image_setup(scenario, lines_scene)
-    return ImageMeasurer(setup.scene, camera_true, camera_est, setup.spec, rng, pairs=setup.pairs,
-                         me_config=setup.me_config, average_frames=average_frames)
-
-
 def simulate_arm(
     scenario: ArmScenario,
     feature_mode: str | None = None,
@@ -128,7 +120,7 @@ def simulate_arm(
     # s* through the same measurement model as s, without noise (teach by showing); for images,
     # the desired image tracked the same way, over a few frames
     if mode is FeatureMode.IMAGE:
-        teach = _image_measurer(scenario, lines_o, camera_true, camera_est, rng, average_frames=TEACH_FRAMES)
+        teach = image_measurer(scenario, lines_o, camera_true, camera_est, rng, average_frames=TEACH_FRAMES)
     else:
         teach = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px, 0.0,
                                 fit=scenario.features.fit)
@@ -141,7 +133,7 @@ def simulate_arm(
 
     ctrl = scenario.control
     if mode is FeatureMode.IMAGE:
-        measurer = _image_measurer(scenario, lines_o, camera_true, camera_est, rng)
+        measurer = image_measurer(scenario, lines_o, camera_true, camera_est, rng)
     else:
         measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
                                    scenario.features.amplitude_px(), rng, scenario.features.fit)

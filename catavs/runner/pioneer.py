@@ -21,7 +21,6 @@ from catavs.control.pioneer import (
 )
 from catavs.errors import GeometryError, ScenarioError
 from catavs.geometry import pose_inverse
-from catavs.lines import PluckerLine
 from catavs.measurement import FeatureMeasurer, FeatureMode
 from catavs.pipeline.pioneer import (
     camera_pose_world,
@@ -32,9 +31,9 @@ from catavs.pipeline.pioneer import (
     pioneer_step_budget,
     pioneer_target,
 )
-from catavs.pipeline.scene import pioneer_line
+from catavs.pipeline.scene import image_measurer, pioneer_line
 from catavs.pipeline.streams import render_rng
-from catavs.scenario import PioneerScenario
+from catavs.scenario import PioneerScenario, cameras
 from catavs.sim.pioneer import settling_distance
 
 
@@ -113,15 +112,6 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _image_measurer(scenario, lines_scene: PluckerLine, camera_true, camera_est, rng, average_frames: int = 1):
-    from catavs.image.measure import ImageMeasurer
-    from catavs.pipeline.scene import image_setup
-
-    setup = image_setup(scenario, lines_scene)
-    return ImageMeasurer(setup.scene, camera_true, camera_est, setup.spec, rng, pairs=setup.pairs,
-                         me_config=setup.me_config, average_frames=average_frames)
-
-
 def simulate_pioneer(
     scenario: PioneerScenario,
     feature_mode: str | None = None,
@@ -134,9 +124,7 @@ def simulate_pioneer(
     seed = scenario.seed if seed is None else seed
     mode = FeatureMode(feature_mode or scenario.features.mode)
     rng = render_rng(seed)
-    cam_spec = scenario.camera
-    est_spec = scenario.camera_estimate.apply(cam_spec) if scenario.camera_estimate else cam_spec
-    camera_true, camera_est = cam_spec.build(), est_spec.build()
+    camera_true, camera_est = cameras(scenario)
     h = scenario.line_height_m
     line_w = pioneer_line(scenario)
     c = scenario.control
@@ -147,7 +135,7 @@ def simulate_pioneer(
     # s* through the same measurement model as s, without noise (teach by showing); for images,
     # the desired image tracked the same way, over a few frames
     if mode is FeatureMode.IMAGE:
-        exact = _image_measurer(scenario, line_w, camera_true, camera_est, rng, average_frames=5)
+        exact = image_measurer(scenario, line_w, camera_true, camera_est, rng, average_frames=5)
     else:
         exact = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px, 0.0,
                                 fit=scenario.features.fit)
@@ -160,7 +148,7 @@ def simulate_pioneer(
     s_star = s_k[0]
     target = pioneer_target(scenario, s_star)
     if mode is FeatureMode.IMAGE:
-        measurer = _image_measurer(scenario, line_w, camera_true, camera_est, rng)
+        measurer = image_measurer(scenario, line_w, camera_true, camera_est, rng)
     else:
         measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
                                    scenario.features.amplitude_px(), rng, scenario.features.fit)

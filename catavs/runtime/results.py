@@ -95,7 +95,7 @@ def _arm(sc, seed, msgs, keys, end, S, s_star, T, losses) -> ArmRunResult:
         final = q[-1] + np.array(last.joint_velocities) * sc.control.dt_s if n else np.zeros(6)
         joints = np.vstack([q, final]) if n else final[None]
     model = ArmController(task, s_star, camera_from_base(task), model_rng(seed), "image").desired
-    fixed = np.broadcast_to(task.T_w_c_star if task.eye_in_hand else task.T_w_o_star, T.shape)
+    fixed = np.broadcast_to(desired_T, T.shape)  # the frame that does not move sits at its desired pose
     return ArmRunResult(
         scenario=sc, feature_mode="image", seed=seed, t_s=np.arange(1, n + 1) * sc.control.dt_s, s=S,
         s_star=s_star, twist_commanded=tw, twist_applied=ap, gain=np.array([c.gain for c in C]),

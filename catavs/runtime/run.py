@@ -4,6 +4,7 @@ last ServiceStatus, state "stopped")."""
 
 from __future__ import annotations
 
+import logging
 import queue
 import time
 from collections.abc import Callable
@@ -21,6 +22,8 @@ from .wire import DecodeError, decode
 
 __all__ = ["DistributedRun", "run_launch"]
 
+log = logging.getLogger(__name__)
+
 
 @dataclass
 class DistributedRun:
@@ -28,6 +31,7 @@ class DistributedRun:
     statuses: dict[str, ServiceStatus] = field(default_factory=dict)
     events: list[tuple[float, str, str, str]] = field(default_factory=list)
     port: int = 0
+    undecodable: int = 0  # samples on the watched keys that did not decode (logged)
 
     def published(self) -> dict[str, int]:
         """Messages published per topic, summed over the services (their final counters)."""
@@ -116,5 +120,7 @@ def _take(run, key, payload, enc, keys, progress, during, lx) -> None:
             prev = run.statuses.get(st.name)
             if prev is None or prev.state != "stopped" or st.state == "stopped":
                 run.statuses[st.name] = st
-    except DecodeError:
-        pass  # not ours to judge: the services count their own drops
+    except DecodeError as exc:
+        run.undecodable += 1
+        if run.undecodable <= 10:
+            log.warning("run: a sample on %s does not decode: %s", key, exc)
