@@ -50,3 +50,46 @@ def tracker(
                   | {f"pixel-conic {k}": v for k, v in out["vga_4_lines"]["pixel_conic"].items()})
     for row in out["lines_growth_vga"] + out["resolution_growth_4_lines"] + out["accuracy_90deg_arcs"]:
         print_summary("", row)
+
+
+@app.command("loop")
+def loop(
+    scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="An arm scenario."),
+    max_steps: int = typer.Option(None, "--max-steps", min=2, help="Cap the run."),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Frame-to-command latency and loop rate across the services, against the same stages in one
+    process; each service's memory over the run.
+
+    Example: catavs bench loop --json
+    """
+    from catavs.runtime.bench import bench_loop
+
+    out = bench_loop(scenario, max_steps)
+    if as_json:
+        print_json(out)
+    else:
+        print_summary("distributed", out["distributed"])
+        print_summary("in one process", out["in_process"])
+        mem = out["memory_mb"]
+        print_summary("memory (MB)", {k: f"{v['first']:.0f} -> peak {v['peak']:.0f}" for k, v in mem.items()})
+
+
+@app.command("record")
+def record(
+    seconds: float = typer.Option(3.0, "--seconds", min=0.5, help="Time at each rate."),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Recorder throughput and loss at rising VGA image rates, its memory; replay speed.
+
+    Example: catavs bench record --json
+    """
+    from catavs.runtime.bench import bench_record
+
+    out = bench_record(seconds=seconds)
+    if as_json:
+        print_json(out)
+    else:
+        for row in out["rates"]:
+            print_summary("", row)
+        print_summary("replay", out["replay"])

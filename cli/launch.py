@@ -10,7 +10,7 @@ import typer
 from catavs.cli.output import print_json, print_summary, progress_bar, stdout
 from catavs.errors import CatavsError
 
-__all__ = ["demo", "up"]
+__all__ = ["dataset", "demo", "up"]
 
 
 def _event_printer(quiet: bool = False):
@@ -97,3 +97,33 @@ def demo(
         stdout.print(f"report: {report}/  recording: {rec}  logs: {report / 'logs'}/")
     if not summary["converged"] or lost:
         raise typer.Exit(1)
+
+
+def dataset(
+    scenario: str = typer.Argument(..., help="Built-in scenario (or YAML path)."),
+    out: Path = typer.Argument(..., help="MCAP file to write, e.g. datasets/arm-eye-in-hand.mcap."),
+    jpeg_quality: int = typer.Option(50, "--jpeg-quality", min=1, max=100, help="Quality of the JPEG images."),
+    max_steps: int = typer.Option(None, "--max-steps", min=1, help="Stop the run after this many steps."),
+) -> None:
+    """Record a dataset: the scenario through the distributed services, JPEG images, every topic.
+
+    Example: catavs dataset arm-eye-to-hand datasets/arm-eye-to-hand.mcap --jpeg-quality 50
+    """
+    from catavs.runtime.launch import default_launch
+    from catavs.runtime.run import run_launch
+    from catavs.scenario import ArmScenario, load_scenario
+
+    sc = load_scenario(scenario)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise CatavsError(f"{out}: cannot create the directory ({err.strerror})") from None
+    launch = default_launch(scenario, record=str(out), camera_format="jpeg", jpeg_quality=jpeg_quality,
+                            max_steps=max_steps)
+    robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
+    with progress_bar(f"dataset {sc.name}") as bar:
+        run = run_launch(launch, robot, on_event=_event_printer(quiet=True),
+                         progress=lambda step, err: bar(step + 1, max_steps or step + 1, err))
+    lost = sum(run.published().get(t, 0) - n for t, n in run.recorded().items())
+    stdout.print(f"{out}: {out.stat().st_size / 1e6:.2f} MB, {sum(run.recorded().values())} messages, "
+                 f"{lost} lost; run: {run.end.status if run.end else 'did not end'}")

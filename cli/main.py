@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from catavs.cli import bag, bench, launch, runtime, sim, study
+from catavs.cli import bag, bench, data, launch, runtime, sim, study
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -24,8 +24,11 @@ app.command("scenarios")(sim.scenarios)
 app.command("sim")(sim.sim)
 app.command("demo")(launch.demo)
 app.command("up")(launch.up)
+app.command("dataset")(launch.dataset)
 app.command("service")(runtime.service)
 app.command("router")(runtime.router)
+for _name in ("record", "replay", "reprocess", "topics", "echo", "hz", "status"):
+    app.command(_name)(getattr(data, _name))
 app.add_typer(study.app, name="study")
 app.add_typer(bench.app, name="bench")
 app.add_typer(bag.app, name="bag")

@@ -133,18 +133,22 @@ def load_launch(path: str | Path) -> LaunchFile:
     return launch
 
 
-def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw") -> LaunchFile:
+def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
+                   jpeg_quality: int | None = None, max_steps: int | None = None) -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
-    simulator (lock-step) and a recorder writing ``record`` (None: no recorder)."""
+    simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
+    recorder)."""
     from catavs.scenario import ArmScenario, load_scenario
 
     robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
     services = [
-        {"name": "camera", "service": "camera", "params": {"format": camera_format}},
+        {"name": "camera", "service": "camera", "params": {"format": camera_format,
+                                                           **({"jpeg_quality": jpeg_quality} if jpeg_quality else {})}},
         {"name": "tracker", "service": "tracker"},
         {"name": "features", "service": "features"},
         {"name": f"controller-{robot}", "service": f"controller-{robot}"},
-        {"name": "simulator", "service": "simulator", "params": {"mode": "lockstep"}},
+        {"name": "simulator", "service": "simulator",
+         "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {})}},
     ]
     if record is not None:
         services.append({"name": "recorder", "service": "recorder", "params": {"out": record.format(name=scenario)}})

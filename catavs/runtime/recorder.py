@@ -22,7 +22,7 @@ the OS chunk by chunk; every ``flush_period_s`` (None: only when a chunk is full
 progress is written too, so a crash loses at most one chunk or one period. Every
 ``status_period_s`` a :class:`~catavs.schemas.runtime.ServiceStatus` is published on
 ``catavs/@control/status/<name>`` (counters ``received``, ``written``, ``unknown_schema``,
-``write_error`` and ``topic:<topic>``). With
+``write_error`` and ``topic:<topic>``). ``topics`` (key expressions) keeps only what matches one. With
 ``split_bytes``, files are ``<stem>-000.mcap``, ``<stem>-001.mcap``, ... each started once the
 previous one holds ``split_bytes``. :func:`run_recorder` runs one until SIGINT/SIGTERM.
 """
@@ -72,8 +72,9 @@ class Recorder:
                  chunk_size: int = 1024 * 1024, compression: str = "zstd",
                  split_bytes: int | None = None, status_period_s: float = 1.0,
                  flush_period_s: float | None = 1.0, name: str = "recorder",
-                 fifo_capacity: int = 1024) -> None:
+                 fifo_capacity: int = 1024, topics: list[str] | None = None) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
+        self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
         self._config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
         self._sink_args = {"chunk_size": chunk_size, "compression": compression}
         self._split_bytes, self._capacity = split_bytes, fifo_capacity
@@ -179,6 +180,8 @@ class Recorder:
             except zenoh.ZError:  # undeclared and drained
                 return
             log_time = time.time_ns()
+            if self._topics is not None and not any(t.intersects(sample.key_expr) for t in self._topics):
+                continue  # not asked for (``topics``)
             topic, data = str(sample.key_expr), sample.payload.to_bytes()
             with self._lock:
                 self.counters["received"] += 1

@@ -1,0 +1,97 @@
+"""Replay a recording onto Zenoh: every message republished on its topic, in its wire form
+(:mod:`catavs.runtime.wire`: images back to binary), with the recording's timing.
+
+Timing: message ``i`` is sent ``(log_time_i - log_time_first) / rate`` after the start, where
+"first" is the first message at or after ``start_offset_s``; ``rate = 0`` sends as fast as the
+router takes them (BLOCK congestion control: nothing dropped). ``loop`` starts over at the end.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from catavs.errors import CatavsError, RecordingError
+from catavs.recording import read_run
+from catavs.schemas.runtime import MESSAGE_REGISTRY
+
+from .config import loopback, zenoh_config
+from .wire import encode
+
+__all__ = ["ReplayReport", "recorded_messages", "replay"]
+
+
+@dataclass
+class ReplayReport:
+    sent: Counter = field(default_factory=Counter)  # per topic
+    skipped_unknown_schema: int = 0
+    elapsed_s: float = 0.0
+    recording_span_s: float = 0.0
+
+    @property
+    def total(self) -> int:
+        return sum(self.sent.values())
+
+
+def recorded_messages(path: str | Path, topics: Iterable[str] | None = None):
+    """``(topic, log_time_ns, message)`` of a recording (messages validated by schema name); a
+    schema catavs does not know yields ``message = None``."""
+    for rm in read_run(path, topics):
+        cls = MESSAGE_REGISTRY.get(rm.schema_name)
+        yield rm.topic, rm.log_time_ns, (cls.model_validate(rm.data) if cls is not None else None)
+
+
+def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False,
+           topics: Iterable[str] | None = None, start_offset_s: float = 0.0, namespace: str | None = None,
+           progress: Callable[[int, int], None] | None = None, stop_event=None) -> ReplayReport:
+    """Republish ``path`` on the router at ``tcp/127.0.0.1:<port>``; ``progress(sent, total)``."""
+    if rate < 0:
+        raise CatavsError(f"--rate {rate:g}: must be >= 0 (0: as fast as possible)")
+    if start_offset_s < 0:
+        raise CatavsError(f"--start-offset {start_offset_s:g}: must be >= 0")
+    items = list(recorded_messages(path, topics))
+    if not items:
+        raise RecordingError(f"{path}: no message to replay" + (" on those topics" if topics else ""))
+    t_first = min(t for _, t, _ in items)
+    items = [it for it in items if it[1] - t_first >= start_offset_s * 1e9]
+    items.sort(key=lambda it: it[1])  # log-time order (stable: write order among equal times)
+    report = ReplayReport()
+    if not items:
+        return report
+    t0 = items[0][1]
+    report.recording_span_s = (items[-1][1] - t0) / 1e9
+    config = zenoh_config("client", connect=[loopback(port)], namespace=namespace)
+    with zenoh.open(config) as session:
+        pubs: dict[str, zenoh.Publisher] = {}
+        start = time.monotonic()
+        while True:
+            lap = time.monotonic()
+            for i, (topic, t_ns, message) in enumerate(items):
+                if stop_event is not None and stop_event.is_set():
+                    loop = False
+                    break
+                if message is None:
+                    report.skipped_unknown_schema += 1
+                    continue
+                if rate > 0:
+                    delay = lap + (t_ns - t0) / 1e9 / rate - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)  # the recording's timing
+                pub = pubs.get(topic)
+                if pub is None:
+                    pub = pubs[topic] = session.declare_publisher(
+                        topic, congestion_control=zenoh.CongestionControl.BLOCK)
+                payload, encoding = encode(message)
+                pub.put(payload, encoding=encoding)
+                report.sent[topic] += 1
+                if progress is not None:
+                    progress(i + 1, len(items))
+            if not loop:
+                break
+        report.elapsed_s = time.monotonic() - start
+    return report
