@@ -161,3 +161,30 @@ def test_bad_service_parameters_are_one_line_errors():
     proc = subprocess.run([sys.executable, "-m", "catavs.cli", "service", "teleporter"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "unknown service 'teleporter'" in proc.stderr
+
+
+def test_feature_stage_lost_and_empty_lines_are_invalid_not_nan_crashes():
+    """Degenerate input of the feature stage: a lost line, a line with no site, one with 3 sites."""
+    from catavs.pipeline.estimate import FeatureStage
+    from catavs.pipeline.tracking import LineTracks
+
+    sc = load_scenario("arm-eye-in-hand")
+    from catavs.scenario import cameras
+
+    cam = cameras(sc)[1]
+    n_true = np.array([0.3, -0.2, 0.93])
+    n_true /= np.linalg.norm(n_true)
+    a = np.cross(n_true, [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n_true, a)
+    psi = np.linspace(-0.6, 0.6, 40)
+    X = np.cos(psi)[:, None] * a + np.sin(psi)[:, None] * b
+    X = np.where(X[:, 2:] < 0, -X, X)
+    uv, seen = cam.project(X)
+    good = uv[seen]
+    tracks = LineTracks([good, np.zeros((0, 2)), good[:3], good], np.array([n_true, n_true, n_true, [np.nan] * 3]),
+                        np.array([True, True, True, False]), np.array(["tracked", "tracked", "tracked", "lost"]))
+    est = FeatureStage(cam).estimate(tracks)
+    assert est.valid.tolist() == [True, False, False, False]
+    np.testing.assert_allclose(est.s[0], n_true[:2] / n_true[2], atol=1e-9)
+    assert np.isnan(est.s[1:]).all()

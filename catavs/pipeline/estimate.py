@@ -17,6 +17,7 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.image.dots import features_from_dot_pairs
+from catavs.image.fit import MIN_INLIERS
 from catavs.image.me import MEConfig
 from catavs.image.me_conic import fit_spheres
 
@@ -57,15 +58,17 @@ class FeatureStage:
         for i, p in enumerate(tracks.sites):
             P[i, : len(p)], mask[i, : len(p)] = p, True
         P[~mask] = self.camera.K[:2, 2]  # padding: lifted, then masked out
-        ok_in = np.asarray(tracks.valid, bool) & np.isfinite(tracks.n).all(axis=1)
-        n0 = np.where(ok_in[:, None], np.nan_to_num(tracks.n), [0.0, 0.0, 1.0])
-        mask &= ok_in[:, None]
-        cfg = self.me_config
-        n, cov, ok = fit_spheres(self.camera, P, mask, n0, np.zeros(k, bool), cfg.feature_iter,
-                                 cfg.feature_fit == "robust")
-        ok = ok & ok_in
-        n = np.where(n[:, 2:] < 0, -n, n)
-        s, nondeg = features_from_normal(np.where(ok[:, None], n, [0.0, 0.0, 1.0]))
+        # lines the tracker lost, or with too few sites to fit, are not fitted: invalid, s NaN
+        fit = np.flatnonzero(np.asarray(tracks.valid, bool) & np.isfinite(tracks.n).all(axis=1)
+                             & (counts >= MIN_INLIERS))
+        n, cov, ok = np.full((k, 3), np.nan), np.full((k, 2, 2), np.nan), np.zeros(k, bool)
+        if fit.size:
+            cfg = self.me_config
+            n[fit], cov[fit], ok[fit] = fit_spheres(self.camera, P[fit], mask[fit], tracks.n[fit],
+                                                    np.zeros(fit.size, bool), cfg.feature_iter,
+                                                    cfg.feature_fit == "robust")
+        n = np.where(ok[:, None], np.where(n[:, 2:] < 0, -n, n), [0.0, 0.0, 1.0])
+        s, nondeg = features_from_normal(n)
         ok &= nondeg
         return FeatureEstimate(np.where(ok[:, None], s, np.nan), np.where(ok[:, None, None], cov, np.nan),
                                ok, np.where(ok, counts, 0))

@@ -115,7 +115,6 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None) 
 
 def _in_process(sc, steps: int) -> dict:
     """The same stages in one process (arm): render, track, features, control, plant; timed."""
-    from catavs.measurement import FeatureMeasurer, FeatureMode
     from catavs.pipeline.arm import ArmController, ArmPlant, arm_task
     from catavs.pipeline.camera import CameraStage
     from catavs.pipeline.estimate import FeatureStage
@@ -129,7 +128,16 @@ def _in_process(sc, steps: int) -> dict:
     cam = CameraStage(setup.scene, ct, ce, setup.spec, render_rng(sc.seed), setup.lines_scene)
     tracker = TrackerStage(ce, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
     feats = FeatureStage(ce, setup.me_config, setup.pairs)
-    s_star, _, _ = FeatureMeasurer(ct, ce, FeatureMode.EXACT).measure(task.lines_o.transformed(task.T_c_o_star))
+    # s* taught as the services do: 5 frames of the desired pose through a tracker of their own
+    teach = TrackerStage(ce, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
+    taught = []
+    for i in range(5):
+        frame = cam.render(task.T_c_o_star)
+        first = i == 0
+        taught.append(feats.estimate(teach.process(
+            frame.image, cam.expected_s(task.T_c_o_star) if first and not setup.pairs else None,
+            frame.marks_px if first and setup.pairs else None)).s)
+    s_star = np.mean(taught, axis=0)
     ctrl = ArmController(task, s_star, plant.T_c_b, model_rng(sc.seed), "image")
     f2c, total = [], []
     for k in range(steps):
@@ -137,8 +145,9 @@ def _in_process(sc, steps: int) -> dict:
         T = plant.T_camera_target()
         frame = cam.render(T)
         b = time.perf_counter()
-        init = cam.expected_s(T) if k == 0 else None
-        est = feats.estimate(tracker.process(frame.image, init, frame.marks_px if k == 0 and setup.pairs else None))
+        first = k == 0
+        est = feats.estimate(tracker.process(frame.image, cam.expected_s(T) if first and not setup.pairs else None,
+                                             frame.marks_px if first and setup.pairs else None))
         out = ctrl.step(k, est.s, est.valid)
         c = time.perf_counter()
         if out.command is None:
@@ -218,9 +227,26 @@ def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str |
             rec.wait(60)
         from .replay import replay
 
-        rep = replay(out, port, rate=0)
+        with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
+            got, last = [0], [0.0]
+
+            def count(sample) -> None:  # callback: a counter and a clock, nothing else
+                got[0] += 1
+                last[0] = time.perf_counter()
+            sub = session.declare_subscriber("catavs/**", count)
+            time.sleep(0.5)  # let the subscription reach the router before replaying
+            t0 = time.perf_counter()
+            rep = replay(out, port, rate=0)
+            deadline = time.monotonic() + 60
+            while got[0] < rep.total and time.monotonic() < deadline:
+                time.sleep(0.01)
+            sub.undeclare()
     size = out.stat().st_size
     out.unlink()
+    span = last[0] - t0 - rep.load_s
     return {"rates": rows, "file_mb": size / 1e6,
-            "replay": {"messages": rep.total, "seconds": rep.elapsed_s, "messages_per_s": rep.total / rep.elapsed_s,
-                       "mb_per_s": size / 1e6 / rep.elapsed_s}}
+            "replay": {"messages": rep.total, "received": got[0], "load_s": rep.load_s,
+                       "publish_to_last_receipt_s": span,
+                       "messages_per_s": got[0] / span if span > 0 else None,
+                       "mb_per_s": size / 1e6 / span if span > 0 else None,
+                       "recording_span_s": rep.recording_span_s}}

@@ -30,7 +30,8 @@ __all__ = ["ReplayReport", "recorded_messages", "replay"]
 class ReplayReport:
     sent: Counter = field(default_factory=Counter)  # per topic
     skipped_unknown_schema: int = 0
-    elapsed_s: float = 0.0
+    elapsed_s: float = 0.0  # publishing (after loading)
+    load_s: float = 0.0  # reading and validating the recording
     recording_span_s: float = 0.0
 
     @property
@@ -54,13 +55,14 @@ def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False
         raise CatavsError(f"--rate {rate:g}: must be >= 0 (0: as fast as possible)")
     if start_offset_s < 0:
         raise CatavsError(f"--start-offset {start_offset_s:g}: must be >= 0")
+    t_load = time.monotonic()
     items = list(recorded_messages(path, topics))
     if not items:
         raise RecordingError(f"{path}: no message to replay" + (" on those topics" if topics else ""))
     t_first = min(t for _, t, _ in items)
     items = [it for it in items if it[1] - t_first >= start_offset_s * 1e9]
     items.sort(key=lambda it: it[1])  # log-time order (stable: write order among equal times)
-    report = ReplayReport()
+    report = ReplayReport(load_s=time.monotonic() - t_load)
     if not items:
         return report
     t0 = items[0][1]
