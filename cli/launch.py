@@ -55,7 +55,8 @@ def up(
 def demo(
     scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="Scenario to run."),
     report: Path = typer.Option(Path("reports/demo"), "--report", help="Directory for the plots and the recording."),
-    camera_format: str = typer.Option("raw", "--camera-format", help="raw, jpeg or png images on the wire."),
+    camera_format: str = typer.Option("jpeg", "--camera-format", help="jpeg (quality 90), png or raw images "
+                                      "on the wire and in the recording (raw: ~250 MB for the eye-in-hand run)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """The main job: a scenario (default arm-eye-in-hand) through the full distributed pipeline
@@ -75,6 +76,9 @@ def demo(
         report.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise CatavsError(f"--report {report}: cannot create the directory ({err.strerror})") from None
+    from catavs.services import parse_params
+
+    parse_params("camera", {"format": camera_format})  # a bad format: one line, before anything starts
     rec = report / "run.mcap"
     launch = default_launch(scenario, record=str(rec), camera_format=camera_format)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"

@@ -48,7 +48,7 @@ def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
     }
 
 
-SERVICES = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
+from catavs.runtime.launch import SERVICE_KINDS as SERVICES  # noqa: E402  (one list of service kinds)
 
 
 def parse_params(kind: str, params: dict) -> BaseModel:

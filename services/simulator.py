@@ -93,6 +93,7 @@ class SimulatorService(Service):
         self.step = 0
         self.last_error = 0.0
         self.wheel_limited = 0
+        self._held = None  # realtime: the command being held until the next one (or the timeout)
         if params.mode == "realtime":
             self.tick_period_s = self.dt
             self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None

@@ -52,7 +52,9 @@ def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
     rec = tmp_path / "run.mcap"
     launch = default_launch(scenario, record=str(rec))
     launch = launch.model_copy(update={"namespace": f"test-{tmp_path.name}"})
-    robot = "arm" if scenario.startswith("arm") or "arm" in str(scenario) else "pioneer"
+    from catavs.scenario import ArmScenario
+
+    robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
 
     def during(lx, step):
         if audit is not None and step == 3 and not audit:

@@ -209,8 +209,11 @@ class Launch:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{proc.entry.name}.log", "ab")  # noqa: SIM115 (kept by the child)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        proc.popen = subprocess.Popen(self.command(proc), stdout=out, stderr=subprocess.STDOUT if out is not
-                                      subprocess.DEVNULL else None, env=env)
+        logged = out is not subprocess.DEVNULL
+        proc.popen = subprocess.Popen(self.command(proc), stdout=out, stderr=subprocess.STDOUT if logged else None,
+                                      env=env)
+        if logged:
+            out.close()  # the child has its own copy
         proc.state, proc.restart_at = "running", None
         self.on_event(proc.entry.name, "running", f"pid {proc.popen.pid}")
 
