@@ -45,7 +45,7 @@ from catavs.schemas.base import Message
 from catavs.schemas.runtime import ServiceStatus
 
 from .config import ROOT, live_key, loopback, status_key, zenoh_config
-from .wire import DecodeError, decode, decode_any, encode, parse_encoding, schema_tag
+from .wire import DecodeError, by_schema_tag, decode, decode_any, encode, parse_encoding, schema_tag
 
 __all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "encode", "parse_encoding",
            "run_service", "schema_tag", "wait_alive"]
@@ -144,6 +144,7 @@ class _Runner:
             self.publish(outputs)
 
     def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
+        classes = by_schema_tag(classes)
         while True:
             try:
                 sample = handler.recv()

@@ -83,11 +83,17 @@ def decode(payload: bytes, encoding: str, cls: type[Message]) -> Message:
     return decode_any(payload, encoding, (cls,))
 
 
-def decode_any(payload: bytes, encoding: str, classes: Iterable[type[Message]]) -> Message:
-    """The message a sample carries, of the class among ``classes`` its encoding names;
-    DecodeError (with its drop reason: see :mod:`catavs.runtime.service`) otherwise."""
+def by_schema_tag(classes: Iterable[type[Message]]) -> dict[str, type[Message]]:
+    """``{schema_tag(cls): cls}``, what :func:`decode_any` looks classes up in."""
+    return {schema_tag(c): c for c in classes}
+
+
+def decode_any(payload: bytes, encoding: str, classes: Iterable[type[Message]] | dict[str, type[Message]]) -> Message:
+    """The message a sample carries, of the class among ``classes`` (or a :func:`by_schema_tag`
+    mapping, built once per subscription) its encoding names; DecodeError (with its drop reason:
+    see :mod:`catavs.runtime.service`) otherwise."""
     mime, schema = parse_encoding(encoding)
-    by_tag = {schema_tag(c): c for c in classes}
+    by_tag = classes if isinstance(classes, dict) else by_schema_tag(classes)
     cls = by_tag.get(schema or "")
     expected = " or ".join(sorted(by_tag))
     if cls is None:
