@@ -66,24 +66,14 @@ def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
     return run, result_from_recording(rec)
 
 
-def _roundtrip_poses(monkeypatch) -> None:
-    """In process, move the camera's pose through the wire form (a quaternion), as the View does."""
-    import catavs.pipeline.arm as pa
-    from catavs.schemas.sim import matrix_from_pose, pose_from_matrix
-
-    orig = pa.ArmPlant.T_camera_target
-    monkeypatch.setattr(pa.ArmPlant, "T_camera_target", lambda self: matrix_from_pose(pose_from_matrix(orig(self))))
-
-
 @pytest.mark.parametrize("scenario", ["arm-eye-in-hand", "arm-eye-to-hand"])
-def test_distributed_arm_equals_in_process(tmp_path, monkeypatch, scenario):
+def test_distributed_arm_equals_in_process(tmp_path, scenario):
     from catavs.runner import simulate
 
     audit: dict = {}
     run, dist = _distributed(tmp_path, scenario, audit)
     assert run.end is not None and run.end.converged, run.end
-    # the same stages in one process, the pose rounded as on the wire: the same run, step for step
-    _roundtrip_poses(monkeypatch)
+    # the same stages in one process (catavs sim --features image): the same run, step for step
     ref = simulate(load_scenario(scenario), "image")
     assert dist.s.shape == ref.s.shape
     np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
@@ -103,7 +93,7 @@ def test_distributed_arm_equals_in_process(tmp_path, monkeypatch, scenario):
         assert addrs and addrs <= {"127.0.0.1", "0.0.0.0"}, (name, addrs)
 
 
-def test_distributed_pioneer_matches_in_process(tmp_path, monkeypatch):
+def test_distributed_pioneer_matches_in_process(tmp_path):
     """A shortened pioneer-para (2 m of line) through the services, against the same in process."""
     from catavs.runner import simulate
 
@@ -113,11 +103,6 @@ def test_distributed_pioneer_matches_in_process(tmp_path, monkeypatch):
     path.write_text(yaml.safe_dump(data))
     run, dist = _distributed(tmp_path, str(path))
     assert run.end is not None and run.end.status.startswith("covered"), run.end
-    import catavs.runner.pioneer as rp
-    from catavs.schemas.sim import matrix_from_pose, pose_from_matrix
-
-    orig = rp.camera_pose_world
-    monkeypatch.setattr(rp, "camera_pose_world", lambda st: matrix_from_pose(pose_from_matrix(orig(st))))
     ref = simulate(load_scenario(str(path)), "image")
     assert dist.s.shape == ref.s.shape
     np.testing.assert_allclose(dist.state, ref.state, rtol=0, atol=1e-9)
