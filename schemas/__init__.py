@@ -9,7 +9,7 @@ stores with each channel.
 """
 
 from .base import Base64Bytes, CatavsMessage, FoxgloveMessage, Message, Model, Timestamp
-from .pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View
+from .pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View, Watchdog
 from .runtime import (
     MESSAGE_REGISTRY,
     RUNTIME_MESSAGES,
@@ -43,6 +43,7 @@ __all__ = [
     "FeatureEstimate",
     "FrameInfo",
     "RunEnd",
+    "Watchdog",
     "View",
     "ALL_MESSAGES",
     "MESSAGE_REGISTRY",

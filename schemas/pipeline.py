@@ -124,16 +124,17 @@ class FeatureEstimate(CatavsMessage):
 
 class ControllerStatus(CatavsMessage):
     """The controller's state after each features message: ``mode`` "teach" (averaging s*),
-    "servo" (a command was published just before, same step) or "stopped" (no command: the
-    reason is in ``status``); the error and gain; ``converged`` once the error stayed below
-    tolerance for the convergence window."""
+    "servo" (a command was published just before, same step), "hold" (a zero command was published:
+    lines lost or features stale; servoing resumes when they are back) or "stopped" (no command,
+    for good: the reason is in ``status``); the error and gain; ``converged`` once the error stayed
+    below tolerance for the convergence window."""
 
     SCHEMA_NAME = "catavs.ControllerStatus"
 
     timestamp: Timestamp
     step: StepIndex
     phase: Phase
-    mode: Literal["teach", "servo", "stopped"]
+    mode: Literal["teach", "servo", "hold", "stopped"]
     error_norm: float = Field(ge=0.0)
     gain: float
     converged: bool
@@ -156,4 +157,20 @@ class RunEnd(CatavsMessage):
     wheel_limited_steps: Annotated[int, Field(ge=0)] = 0
 
 
-PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, FeatureEstimate, ControllerStatus, RunEnd]
+class Watchdog(CatavsMessage):
+    """The robot's safety watchdog changed state: ``stopped`` (zero velocity applied from this
+    step on: ``reason`` says why: no command for the timeout, the controller's liveliness lost,
+    the controller holding) or ``running`` (commands are back). ``command_age_s`` is how long
+    before the trip the last command arrived; ``wall_time_ns`` when it happened (UNIX time)."""
+
+    SCHEMA_NAME = "catavs.Watchdog"
+
+    timestamp: Timestamp
+    step: StepIndex
+    state: Literal["stopped", "running"]
+    reason: str
+    command_age_s: float | None = Field(None, ge=0.0)
+    wall_time_ns: Annotated[int, Field(ge=0)]
+
+
+PIPELINE_MESSAGES = [View, FrameInfo, EdgeSites, Dots, FeatureEstimate, ControllerStatus, RunEnd, Watchdog]

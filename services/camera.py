@@ -6,7 +6,8 @@ Sources (``source``):
   of each phase it adds to the FrameInfo what the tracker initialises from.
 * ``video:PATH`` / ``device:N``: ``cv2.VideoCapture`` frames at ``fps``, wall-clock timestamps.
 * ``mcap:PATH``: the images of a recording, at ``fps``.
-Images travel raw (``format: raw``, mono8, binary on the wire) or compressed (``jpeg``, ``png``).
+Images travel raw (``format: raw``, mono8, binary on the wire) or compressed (``jpeg``, ``png``),
+optionally downsampled (``scale``; the tracker brings them back to the calibrated size).
 The calibration published (CameraInfo) is the ESTIMATED camera, what the other stages use.
 """
 
@@ -38,6 +39,9 @@ class CameraParams(ServiceParams):
     format: Literal["raw", "jpeg", "png"] = "raw"
     jpeg_quality: int = Field(90, ge=1, le=100)
     fps: float = Field(30.0, gt=0, description="Frame rate of video, device and mcap sources.")
+    scale: float = Field(1.0, gt=0, le=1, description="Downsample the images sent by this factor (a slow link).")
+    init_every_frame: bool = Field(False, description="sim: offer the tracker its initialisation on every "
+                                   "frame, not only the first of a phase (a restarted tracker picks up).")
 
 
 def camera_info(camera) -> CameraInfo:
@@ -87,6 +91,10 @@ class CameraService(Service):
 
     def image_message(self, image: np.ndarray, stamp: Timestamp):
         fmt = self.params.format
+        if self.params.scale != 1.0:
+            h, w = image.shape
+            size = (max(1, round(w * self.params.scale)), max(1, round(h * self.params.scale)))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         if fmt == "raw":
             h, w = image.shape
             return RawImage(timestamp=stamp, frame_id="camera", width=w, height=h, encoding="mono8", step=w,
@@ -106,6 +114,7 @@ class CameraService(Service):
         init_marks: tuple = ()
         if view.step == 0:  # the first frame of a phase: the tracker (re)initialises
             out.append((self.keys.camera_info, camera_info(self.camera_est)))
+        if view.step == 0 or self.params.init_every_frame:
             if self.setup.pairs is not None:
                 if frame.marks_visible.all():
                     init_marks = tuple(frame.marks_px.reshape(-1).tolist())

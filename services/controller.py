@@ -4,11 +4,21 @@ Per FeatureEstimate: in the "teach" phase the features are averaged (s* taught f
 image: ``s_star: taught``) -- or ignored with ``s_star: scenario`` (s* predicted by the exact
 model at the desired pose); in the "run" phase the law of the robot gives the command. Published
 in this order, same step: ``controller/features`` (s, s*, error), ``controller/command`` (when
-there is one), ``controller/status`` (mode teach / servo / stopped, error, gain, converged).
+there is one), ``controller/status`` (mode teach / servo / hold / stopped, error, gain, converged).
+
+Losing a line (or a degenerate one) ends the run (``on_loss: stop``, as in ``catavs sim``), or
+(``on_loss: hold``, deployments) publishes a zero command, mode "hold", and servoing resumes when
+the lines are back. With ``feature_timeout_s``, features that stop coming for that long (a stalled
+tracker, a cut link) get the same zero command once, mode "hold". ``s_star_file`` keeps a taught
+s* on disk: a controller restarted in the middle of a run reads it back instead of stopping.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import time
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -39,6 +49,11 @@ __all__ = ["ArmControllerService", "ControllerParams", "PioneerControllerService
 class ControllerParams(ServiceParams):
     s_star: Literal["taught", "scenario"] = Field("taught", description="s* from the teach frames, "
                                                   "or predicted by the exact model at the desired pose.")
+    on_loss: Literal["stop", "hold"] = Field("stop", description="Lines lost: end the run, or hold (zero "
+                                             "command) until they are back.")
+    feature_timeout_s: float | None = Field(None, gt=0, description="hold: zero command when no features "
+                                            "arrived for this long.")
+    s_star_file: str | None = Field(None, description="Where a taught s* is kept (read back on a restart).")
 
 
 class _Controller(Service):
@@ -52,6 +67,25 @@ class _Controller(Service):
         self._teach_ok = True
         self.s_star: np.ndarray | None = None
         self.stopped: str | None = None
+        self._last: FeatureEstimate | None = None  # the last run-phase features (staleness)
+        self._last_time = 0.0
+        self._stale = False
+        if params.feature_timeout_s is not None:
+            self.tick_period_s = min(0.05, params.feature_timeout_s / 4)
+
+    def _stored_s_star(self) -> np.ndarray | None:
+        path = self.params.s_star_file
+        if path is None or not Path(path).is_file():
+            return None
+        return np.array(json.loads(Path(path).read_text(encoding="utf-8"))["s_star"], float)
+
+    def _store_s_star(self, s_star: np.ndarray) -> None:
+        path = self.params.s_star_file
+        if path is None or self.params.s_star != "taught":
+            return
+        tmp = f"{path}.tmp"
+        Path(tmp).write_text(json.dumps({"s_star": s_star.reshape(-1).tolist()}), encoding="utf-8")
+        os.replace(tmp, path)
 
     def predicted_s_star(self) -> np.ndarray:
         raise NotImplementedError
@@ -70,6 +104,7 @@ class _Controller(Service):
             return [self._status(m, "teach", 0.0, 0.0, False, f"teaching s* ({len(self._teach)} frames)")]
         if self.stopped is not None:
             return [self._status(m, "stopped", 0.0, 0.0, False, self.stopped)]
+        self._last, self._last_time, self._stale = m, time.monotonic(), False
         if self.s_star is None:
             try:
                 self.s_star = self._start()
@@ -79,16 +114,42 @@ class _Controller(Service):
         return self.control(m, s, valid)
 
     def _start(self) -> np.ndarray:
+        stored = self._stored_s_star() if not self._teach else None
         if self.params.s_star == "scenario":
             s_star = self.predicted_s_star()
+        elif stored is not None:
+            s_star = stored.reshape(-1, 2)
         elif not self._teach:
             raise ScenarioError("s* not taught: no teach frame arrived before the first run frame")
         elif not self._teach_ok:
             raise ScenarioError("lines not visible (or degenerate) at the desired pose: s* cannot be taught")
         else:
             s_star = np.mean(self._teach, axis=0)
+            self._store_s_star(s_star)
         self.build(s_star)
         return s_star.reshape(-1)
+
+    def zero_command(self, m: FeatureEstimate):
+        raise NotImplementedError
+
+    def lost(self, m: FeatureEstimate, out: list, why: str) -> list:
+        """Lines lost or degenerate: stop for good, or (hold) a zero command until they are back."""
+        if self.params.on_loss == "stop":
+            self.stopped = why
+            return [*out, self._status(m, "stopped", 0.0, 0.0, False, why)]
+        return [*out, self.zero_command(m), self._status(m, "hold", 0.0, 0.0, False, f"hold: {why}")]
+
+    def tick(self) -> list:
+        """hold: a zero command, once, when features stopped coming for ``feature_timeout_s``."""
+        m, timeout = self._last, self.params.feature_timeout_s
+        if m is None or self._stale or self.stopped is not None or self.s_star is None or timeout is None:
+            return []
+        age = time.monotonic() - self._last_time
+        if age <= timeout:
+            return []
+        self._stale = True
+        why = f"hold: no features for {age * 1000:.0f} ms (after step {m.step})"
+        return [self.zero_command(m), self._status(m, "hold", 0.0, 0.0, False, why)]
 
     def build(self, s_star: np.ndarray) -> None:
         raise NotImplementedError
@@ -127,12 +188,16 @@ class ArmControllerService(_Controller):
                                 "controller has no current pose of the lines; use 'desired' (or catavs sim)")
         self.controller = ArmController(self.task, s_star, camera_from_base(self.task), model_rng(self.seed), "image")
 
+    def zero_command(self, m: FeatureEstimate):
+        return (self.keys.controller_command, ArmCommandMessage(
+            timestamp=m.timestamp, step=m.step, frame=self.task.twist_frame, v_x=0.0, v_y=0.0, v_z=0.0,
+            w_x=0.0, w_y=0.0, w_z=0.0, gain=0.0, saturated=False, rank=0, condition_number=None))
+
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         out = [self.features_message(m, s, valid)]
         r = self.controller.step(m.step, s, valid)
         if r.command is None:
-            self.stopped = r.status
-            return [*out, self._status(m, "stopped", 0.0, 0.0, False, r.status)]
+            return self.lost(m, out, r.status)
         c = r.command
         v = c.twist_vw
         cond = float(c.condition_number) if np.isfinite(c.condition_number) else None
@@ -164,11 +229,15 @@ class PioneerControllerService(_Controller):
     def build(self, s_star: np.ndarray) -> None:
         self.target = pioneer_target(self.scenario, s_star.reshape(-1)[:2])
 
+    def zero_command(self, m: FeatureEstimate):
+        return (self.keys.controller_command, PioneerCommandMessage(
+            timestamp=m.timestamp, step=m.step, v=0.0, omega=0.0, y_hat=0.0, theta_hat=0.0, lateral_error=0.0,
+            stage=0, status="hold"))
+
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         out = [self.features_message(m, s, valid)]
         if not valid.all():
-            self.stopped = f"step {m.step}: the line is lost (out of view, or y <= 0)"
-            return [*out, self._status(m, "stopped", 0.0, 0.0, False, self.stopped)]
+            return self.lost(m, out, f"step {m.step}: the line is lost (out of view, or y <= 0)")
         cmd, self.state = pioneer_control_step(s[0], self.config, self.target, self.state)
         out.append((self.keys.controller_command, PioneerCommandMessage(
             timestamp=m.timestamp, step=m.step, v=float(cmd.v), omega=float(cmd.omega), y_hat=float(cmd.y_hat),

@@ -8,14 +8,26 @@ it applies the step's command (limits applied and reported in the executed comma
 the next view, with the true pose and the robot state. The run ends when the controller reports
 convergence or stops, the step budget runs out, or (Pioneer) the distance is covered: RunEnd.
 
-``mode: realtime``: every ``dt_s`` of wall-clock time the latest command is applied (zero when
-none arrived for ``command_timeout_s``: the robot stops, and says so in the executed command's
-status) and a view is published; frames the pipeline cannot keep up with are its problem.
+``mode: realtime`` (deployments): every ``dt_s`` of wall-clock time the latest command is
+applied and a view is published; frames the pipeline cannot keep up with are its problem. The
+safety watchdog of the driver: when no command arrived for ``command_timeout_s``, or a service
+in ``watch`` (the controller) lost its liveliness token (it died, or the link to its host is
+down), zero velocity is applied (and published as the executed command) and a Watchdog
+"stopped" says why; the first fresh command after that publishes Watchdog "running" and the robot
+moves again. A command for a frame older than the timeout (a backlog flushed after a link came
+back) is ignored and counted. ``state_file`` keeps the robot's state on disk at every tick: a
+driver restarted in the middle of a run puts the robot back where it was (hardware would not
+have moved) and carries on with the run.
 """
 
 from __future__ import annotations
 
+import json
+import logging
+import math
+import os
 import time
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -45,12 +57,15 @@ from catavs.schemas import (
     RunEnd,
     ScenarioMessage,
     View,
+    Watchdog,
 )
 from catavs.schemas.sim import pose_from_matrix
 
 from .common import ServiceParams, sim_time
 
 __all__ = ["SimulatorParams", "SimulatorService"]
+
+log = logging.getLogger(__name__)
 
 TEACH_FRAMES = 5
 
@@ -61,6 +76,9 @@ class SimulatorParams(ServiceParams):
     wait_for: list[str] = Field(default_factory=list, description="Services to wait for before starting.")
     max_steps: int | None = Field(None, gt=0, description="Step budget (default: the scenario's).")
     command_timeout_s: float = Field(0.2, gt=0, description="realtime: stop when commands stop for this long.")
+    watch: list[str] = Field(default_factory=list, description="realtime: stop when these services' liveliness "
+                             "goes (the controller: it died, or the link is down).")
+    state_file: str | None = Field(None, description="realtime: keep the robot's state here (restart mid-run).")
 
 
 class SimulatorService(Service):
@@ -76,7 +94,7 @@ class SimulatorService(Service):
         self.inputs = [(self.keys.controller_all, (ArmCommandMessage, PioneerCommandMessage, ControllerStatus,
                                                    FeaturesMessage))]
         self.outputs = [self.keys.scenario, self.keys.view, self.keys.pose, self.keys.state, self.keys.command,
-                        self.keys.end]
+                        self.keys.end] + ([self.keys.watchdog] if params.mode == "realtime" else [])
         if self.arm:
             self.task = arm_task(sc)
             self.plant = ArmPlant(self.task)
@@ -97,6 +115,13 @@ class SimulatorService(Service):
         if params.mode == "realtime":
             self.tick_period_s = self.dt
             self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None
+            self.watch = list(params.watch)
+            self._lost: set[str] = set()
+            self._watchdog = "running"
+            self._lag = max(1, math.ceil(params.command_timeout_s / self.dt))
+            self.stale_commands = 0
+            if params.state_file and Path(params.state_file).is_file():
+                self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
 
     # --- what the camera sees and the truth -------------------------------------------------------
     def _T_camera_scene(self, phase: str) -> np.ndarray:
@@ -132,6 +157,14 @@ class SimulatorService(Service):
         if self.finished or isinstance(message, FeaturesMessage):
             return []
         if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+            if self.params.mode == "realtime":
+                if message.step < self.step - self._lag:
+                    self.stale_commands += 1
+                    log.warning("simulator: ignored a command for step %d at step %d (older than the %g s "
+                                "timeout; %d so far)", message.step, self.step, self.params.command_timeout_s,
+                                self.stale_commands)
+                    return []
+                self._last_cmd_time = time.monotonic()
             self.command = message
             return []
         if self.params.mode == "realtime":
@@ -215,8 +248,32 @@ class SimulatorService(Service):
     def _realtime_status(self, st: ControllerStatus) -> list:
         self.last_error = st.error_norm
         if st.phase == "run" and (st.converged or st.mode == "stopped"):
-            return self._end(st.converged, st.status)
+            out = self._end(st.converged, st.status)
+            self._persist()
+            return out
         return []
+
+    def _zero(self, cmd):
+        zero = dict.fromkeys(("v_x", "v_y", "v_z", "w_x", "w_y", "w_z") if self.arm else ("v", "omega"), 0.0)
+        return cmd.model_copy(update={**zero, "step": self.step})
+
+    def _watch(self, state: str, reason: str, age: float | None) -> list:
+        if state == self._watchdog:
+            return []
+        self._watchdog = state
+        (log.warning if state == "stopped" else log.info)("simulator: watchdog %s: %s", state, reason)
+        return [(self.keys.watchdog, Watchdog(timestamp=sim_time(self.step, self.dt), step=self.step, state=state,
+                                              reason=reason, command_age_s=age, wall_time_ns=time.time_ns()))]
+
+    def on_liveliness(self, name: str, alive: bool) -> list:
+        if alive:
+            self._lost.discard(name)
+            return []
+        self._lost.add(name)
+        if self.finished or self._held is None:
+            return []
+        age = None if self._last_cmd_time is None else time.monotonic() - self._last_cmd_time
+        return self._watch("stopped", f"{name} lost (it stopped, or the link is down)", age)
 
     def tick(self) -> list:
         if self.finished:
@@ -228,17 +285,57 @@ class SimulatorService(Service):
             self._tick_phase = "run"
             return self._view(0, "run")
         now = time.monotonic()
-        cmd = self.command
-        if cmd is not None:
-            self._last_cmd_time = now
-        fresh = self._last_cmd_time is not None and now - self._last_cmd_time <= self.params.command_timeout_s
+        age = None if self._last_cmd_time is None else now - self._last_cmd_time
+        fresh = age is not None and age <= self.params.command_timeout_s and not self._lost
         out = []
-        if cmd is not None or fresh:
-            held = cmd if cmd is not None else self._held
+        if fresh:
+            held = self.command if self.command is not None else self._held
             self._held = held.model_copy(update={"step": self.step})
+            out += self._watch("running", "commands are back", age)
             out += self._apply(self._held)
+        elif self._held is not None:  # the robot was moving: the watchdog stops it
+            why = (f"{', '.join(sorted(self._lost))} lost (it stopped, or the link is down)" if self._lost else
+                   f"no command for {age * 1000:.0f} ms (timeout {self.params.command_timeout_s * 1000:.0f} ms)")
+            out += self._watch("stopped", why, age)
+            out += self._apply(self._zero(self._held))
         self.command = None
         self.step += 1
         if self.step >= self.max_steps:
-            return out + self._end(False, "step limit reached")
-        return out + self._view(self.step, "run")
+            out += self._end(False, "step limit reached")
+        else:
+            out += self._view(self.step, "run")
+        self._persist()
+        return out
+
+    # --- the driver's state on disk (realtime restarts) ---------------------------------------------
+    def _persist(self) -> None:
+        path = self.params.state_file
+        if path is None:
+            return
+        state = {"step": self.step, "last_error": self.last_error, "finished": self.finished}
+        if self.arm:
+            state["arm"] = self.plant.snapshot()
+        else:
+            state["pioneer"] = {"state": self.robot.state[0].tolist(), "x0": self.x0.tolist(),
+                                "distance": self.distance, "wheel_limited": self.wheel_limited}
+            with open(f"{path}.states", "a", encoding="utf-8") as f:
+                f.write(json.dumps(self.robot.state[0].tolist()) + "\n")
+        tmp = f"{path}.tmp"
+        Path(tmp).write_text(json.dumps(state), encoding="utf-8")
+        os.replace(tmp, path)
+
+    def _restore(self, state: dict) -> None:
+        from catavs.sim.pioneer import SimulatedPioneer
+
+        self.step, self.last_error = int(state["step"]), float(state["last_error"])
+        self.finished = bool(state["finished"])
+        self._tick_phase = "run"
+        if self.arm:
+            self.plant.restore(state["arm"])
+        else:
+            p = state["pioneer"]
+            self.robot = SimulatedPioneer(np.array(p["state"], float), self.robot.limits)
+            self.x0, self.distance, self.wheel_limited = np.array(p["x0"], float), p["distance"], p["wheel_limited"]
+            lines = Path(f"{self.params.state_file}.states").read_text(encoding="utf-8").splitlines()
+            self.states = [self.x0] + [np.array(json.loads(x), float) for x in lines]
+        log.warning("simulator: restarted at step %d from %s", self.step, self.params.state_file)

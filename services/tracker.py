@@ -4,10 +4,17 @@ Subscribes ``catavs/<robot>/camera/*`` with ONE subscription, so each FrameInfo 
 image; the FrameInfo gives the frame's step and phase and, on a (re)initialisation, what the
 tracker starts from. An image with no FrameInfo of the same timestamp (a camera that does not send
 them) is tracked as the next "run" frame. The calibration is the scenario's estimated camera.
+
+What a FrameInfo offers to initialise from is used on the first frame of a phase (step 0), or when
+the tracker has nothing to track from yet (a tracker restarted in the middle of a run, fed by a
+camera with ``init_every_frame``); otherwise the tracker tracks. An image smaller than the
+calibration (downsampled for the link: ``camera.scale``) is brought back to the calibrated size
+before tracking.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from catavs.pipeline.scene import scenario_image_setup
@@ -31,11 +38,20 @@ class TrackerService(Service):
     def __init__(self, params: TrackerParams) -> None:
         sc, _, self.keys = params.load()
         setup = scenario_image_setup(sc)
-        self.stage = TrackerStage(cameras(sc)[1], setup.me_config, setup.n_dots, setup.spec.dot_search_px)
+        self.camera = cameras(sc)[1]
+        self.stage = TrackerStage(self.camera, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
         self.inputs = [(self.keys.camera_all, (FrameInfo, RawImage, CompressedImage, CameraInfo))]
         self.outputs = [self.keys.dots if setup.n_dots is not None else self.keys.sites]
         self._info: FrameInfo | None = None
         self._next_step = 0
+
+    def _full_size(self, image: np.ndarray) -> np.ndarray:
+        w, h = self.camera.width_px, self.camera.height_px
+        if image.shape == (h, w):
+            return image
+        if abs(image.shape[0] * w / image.shape[1] - h) > w / image.shape[1]:
+            raise ValueError(f"image {image.shape[1]}x{image.shape[0]}: not the calibrated {w}x{h} nor a scaled copy")
+        return cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
 
     def handle(self, key: str, message) -> list:
         if isinstance(message, CameraInfo):
@@ -47,9 +63,10 @@ class TrackerService(Service):
         if info is None or info.timestamp != message.timestamp:
             info = FrameInfo(timestamp=message.timestamp, step=self._next_step, phase="run")
         self._next_step = info.step + 1
-        image = frame_image(message)
-        init_s = np.array(info.init_s).reshape(-1, 2) if info.init_s else None
-        init_marks = np.array(info.init_marks_px).reshape(-1, 2) if info.init_marks_px else None
+        image = self._full_size(frame_image(message))
+        init = info.step == 0 or not self.stage.initialised
+        init_s = np.array(info.init_s).reshape(-1, 2) if info.init_s and init else None
+        init_marks = np.array(info.init_marks_px).reshape(-1, 2) if info.init_marks_px and init else None
         tracks = self.stage.process(image, init_s, init_marks)
         head = {"timestamp": info.timestamp, "step": info.step, "phase": info.phase}
         if isinstance(tracks, DotTracks):

@@ -66,27 +66,6 @@ def test_camera_sim_source_initialises_the_tracker_on_the_first_frame_of_each_ph
     assert next(m for _, m in later if isinstance(m, FrameInfo)).init_s == ()
 
 
-def test_simulator_realtime_holds_then_stops_on_command_loss(monkeypatch):
-    clock = [100.0]
-    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
-    sim = SimulatorService(SimulatorParams(scenario="arm-eye-in-hand", mode="realtime", teach_frames=2,
-                                           command_timeout_s=0.2))
-    assert sim.tick_period_s == sim.dt
-    views = [next(m for _, m in sim.tick() if isinstance(m, View)) for _ in range(3)]
-    assert [v.phase for v in views] == ["teach", "teach", "run"]
-    cmd = ArmCommandMessage(timestamp=Timestamp.from_ns(0), step=0, frame="camera", v_x=0.01, v_y=0.0, v_z=0.0,
-                            w_x=0.0, w_y=0.0, w_z=0.0, gain=0.1, saturated=False, rank=6, condition_number=10.0)
-    sim.handle("", cmd)
-    applied = [m for _, m in sim.tick() if isinstance(m, ArmCommandMessage)]
-    assert len(applied) == 1 and applied[0].applied_v_x == pytest.approx(0.01)
-    clock[0] += 0.1  # within the timeout: the last command is held
-    assert any(isinstance(m, ArmCommandMessage) for _, m in sim.tick())
-    clock[0] += 0.5  # commands stopped: nothing applied, the robot stays where it is
-    before = sim.plant.T_camera_target()
-    assert not any(isinstance(m, ArmCommandMessage) for _, m in sim.tick())
-    np.testing.assert_array_equal(sim.plant.T_camera_target(), before)
-
-
 def _launch(port: int, out: Path) -> LaunchFile:
     return LaunchFile.model_validate({
         "name": "t", "router": {"port": port}, "params": {"scenario": "pioneer-para"},

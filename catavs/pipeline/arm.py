@@ -214,6 +214,26 @@ class ArmPlant:
             te, re = pose_error(self.T_world_target()[None], self.task.T_w_o_star[None])
         return float(te[0]), float(re[0])
 
+    def snapshot(self) -> dict:
+        """The robot's state as plain data (joint angles of the UR10, or the free flyer's pose)
+        and the limit counters: what :meth:`restore` takes back (a driver restarted mid-run)."""
+        snap = {"limits": dict(self.limits)}
+        if hasattr(self.robot, "joint_state"):
+            snap["q"] = self.robot.joint_state().tolist()
+        else:
+            snap["T_world_tool"] = self.robot.tool_pose_world().tolist()
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        """Put the robot back in the state of :meth:`snapshot` ``snap``."""
+        spec = self.task.scenario.robot
+        if "q" in snap:
+            self.robot = SimulatedArm(ur10(), np.array(snap["q"], float), spec.tool_in_flange.matrix(),
+                                      spec.base_in_world.matrix())
+        else:
+            self.robot = FreeFlyer(np.array(snap["T_world_tool"], float))
+        self.limits = {k: int(snap["limits"].get(k, 0)) for k in self.limits}
+
     def apply(self, twist_vw: np.ndarray, dt_s: float) -> ArmApplied:
         """Move for ``dt_s`` under the controller's twist (6,): camera-frame twist of the tool
         (eye-in-hand) or spatial twist of the target in the base frame (eye-to-hand)."""

@@ -64,6 +64,11 @@ class TrackerStage:
     def kind(self) -> str:
         return "lines" if self.n_dots is None else "dots"
 
+    @property
+    def initialised(self) -> bool:
+        """Whether there is something to track from (False until the first initialisation)."""
+        return (self._lines if self.n_dots is None else self._dots) is not None
+
     def process(self, image: np.ndarray, init_s: np.ndarray | None = None,
                 init_marks_px: np.ndarray | None = None) -> LineTracks | DotTracks:
         """Track one frame; ``init_s`` / ``init_marks_px`` (re)initialise first (required on the

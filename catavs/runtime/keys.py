@@ -9,6 +9,7 @@ key                                         message                             
 ``catavs/<r>/sim/state``                    catavs.ArmState / catavs.PioneerState  simulator
 ``catavs/<r>/sim/command``                  the command as executed (applied)      simulator
 ``catavs/<r>/sim/end``                      catavs.RunEnd                          simulator
+``catavs/<r>/sim/watchdog``                 catavs.Watchdog (robot stopped/running) simulator
 ``catavs/<r>/camera/info``                  catavs.CameraInfo                      camera
 ``catavs/<r>/camera/frame``                 catavs.FrameInfo                       camera
 ``catavs/<r>/camera/image``                 foxglove.RawImage / CompressedImage    camera
@@ -44,6 +45,7 @@ class PipelineKeys:
     state: str
     command: str
     end: str
+    watchdog: str
     camera_info: str
     frame: str
     image: str
@@ -64,6 +66,7 @@ def pipeline_keys(robot: str) -> PipelineKeys:
     return PipelineKeys(
         robot=robot, scenario=sim.scenario, view=topic(robot, "sim", "view"), pose=sim.pose,
         state=sim.state, command=sim.command, end=topic(robot, "sim", "end"),
+        watchdog=topic(robot, "sim", "watchdog"),
         camera_info=topic(robot, "camera", "info"), frame=topic(robot, "camera", "frame"),
         image=topic(robot, "camera", "image"), camera_all=f"catavs/{robot}/camera/*",
         sites=topic(robot, "tracker", "sites"), dots=topic(robot, "tracker", "dots"),

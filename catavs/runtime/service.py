@@ -8,7 +8,8 @@ A :class:`Service` names its ``inputs`` [(key expression, message class or class
 ``outputs`` (keys), and implements ``handle(key, message) -> [(key, message), ...]``. Optional
 hooks: ``on_start()`` (outputs once everything is subscribed and the services named in
 ``wait_for`` are alive), ``tick()`` every ``tick_period_s`` (sources, real-time clocks,
-watchdogs), ``on_stop()``. :class:`StepService` builds one from a pure
+watchdogs), ``on_liveliness(name, alive)`` for the services named in ``watch`` (their liveliness
+token appeared or went: the service stopped, or the link to its host is down), ``on_stop()``. :class:`StepService` builds one from a pure
 ``step(key, message, state, config) -> (outputs, state)``.
 
 :func:`run_service` connects a client session, subscribes to each input through a FIFO channel
@@ -63,6 +64,7 @@ class Service:
     inputs: Sequence[tuple[str, Any]] = ()
     outputs: Sequence[str] = ()
     wait_for: Sequence[str] = ()
+    watch: Sequence[str] = ()
     tick_period_s: float | None = None
     done: bool = False
 
@@ -77,6 +79,9 @@ class Service:
         return []
 
     def on_stop(self) -> list[Output]:
+        return []
+
+    def on_liveliness(self, name: str, alive: bool) -> list[Output]:
         return []
 
 
@@ -165,6 +170,17 @@ class _Runner:
                     continue
                 self.publish(outputs)
 
+    def liveliness(self, handler) -> None:
+        while True:
+            try:
+                sample = handler.recv()
+            except zenoh.ZError:  # the subscriber was undeclared: stop
+                return
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            if name in self.service.watch:
+                alive = sample.kind == zenoh.SampleKind.PUT
+                self.call(lambda n=name, a=alive: self.service.on_liveliness(n, a), "on_liveliness")
+
     def publish_status(self, state: str) -> None:
         with self.lock:
             counters = dict(self.counters)
@@ -192,13 +208,15 @@ def wait_alive(session: zenoh.Session, names: Sequence[str], stop_event, timeout
 
 def run_service(service: Service, connect_port: int, stop_event, namespace: str | None = None,
                 *, status_period_s: float = 1.0, fifo_capacity: int = 256,
-                wait_timeout_s: float = 60.0) -> dict[str, int]:
+                wait_timeout_s: float = 60.0, config: zenoh.Config | None = None) -> dict[str, int]:
     """Run ``service`` on the router at ``tcp/127.0.0.1:<connect_port>`` until ``stop_event`` is
     set (or the service sets ``done``); returns the final counters. ``namespace`` prefixes every
-    key (Zenoh session namespace)."""
+    key (Zenoh session namespace). ``config`` replaces the client config (a deployment's: user
+    and password; see :mod:`catavs.deploy.zenoh_configs`)."""
     if not service.name or not (service.inputs or service.tick_period_s):
         raise ValueError("a service needs a name and at least one input or a tick period")
-    config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
+    if config is None:
+        config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
     with zenoh.open(config) as session:
         runner = _Runner(service, session)
         subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
@@ -206,6 +224,12 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
         threads = [threading.Thread(target=runner.receive, args=(sub.handler, _classes(spec)), daemon=True,
                                     name=f"{service.name}-recv-{i}")
                    for i, (sub, (_, spec)) in enumerate(zip(subs, service.inputs, strict=True))]
+        if service.watch:
+            live_sub = session.liveliness().declare_subscriber(f"{ROOT}/@live/*", zenoh.handlers.FifoChannel(64),
+                                                              history=True)
+            subs.append(live_sub)
+            threads.append(threading.Thread(target=runner.liveliness, args=(live_sub.handler,), daemon=True,
+                                            name=f"{service.name}-live"))
         for thread in threads:
             thread.start()
         token = session.liveliness().declare_token(live_key(service.name))

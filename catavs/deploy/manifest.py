@@ -1,0 +1,247 @@
+"""The deployment manifest: two hosts (robot, base), the services placed on each, the link.
+
+Example (``catavs/deploy/examples/arm-two-hosts.yaml``)::
+
+    name: arm-two-hosts
+    params: {scenario: arm-eye-in-hand}
+    hosts:
+      robot:
+        address: 10.77.0.1          # where the base reaches the robot (the robot's router listens)
+        local_port: 7450            # this host's services connect to tcp/127.0.0.1:7450
+        services:
+          - {name: camera, service: camera, params: {format: jpeg}}
+          - {name: simulator, service: simulator}
+      base:
+        address: 10.77.0.2
+        local_port: 7450
+        services: [...]             # tracker, features, controller-arm, recorder
+    link:
+      port: 7447                    # TLS port of the robot's router
+      certs: certs                  # catavs certs make MANIFEST writes them (relative to the manifest)
+      topics: [catavs/arm/camera/*, catavs/arm/controller/*, catavs/arm/sim/*]
+      images: {format: jpeg, jpeg_quality: 80, scale: 1.0}
+      lease_ms: 1000
+    watchdog: {command_timeout_ms: 200, feature_timeout_ms: 200}
+
+The robot's router listens for the base on ``tls/<robot address>:<link.port>`` (mutual TLS, and
+the base's router logs in with a user name and password); each host's services are Zenoh clients
+of their own router on 127.0.0.1, each logging in as its own service name. Only the key
+expressions in ``link.topics`` (plus liveliness and status) cross the link; on each router only a
+service that publishes a topic may put on it (access control, default deny), so only the base's
+controller can send the robot velocity commands. Runs are real time: the simulator (the robot's
+driver) stops the robot when commands stop for ``command_timeout_ms`` or the controller's
+liveliness token goes (link down), the controller stops commanding when features are stale or
+lines lost; both resume.
+
+:func:`check_manifest` lists every problem (a service placed nowhere or twice, a topic nobody
+publishes, a topic needed across the link but not listed, missing or expired certificates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from catavs.errors import CatavsError
+from catavs.runtime.config import validate_endpoint
+from catavs.runtime.launch import RestartPolicy, ServiceEntry
+
+__all__ = ["HOSTS", "DeployManifest", "HostSpec", "Placement", "check_manifest", "load_manifest", "placement"]
+
+HOSTS = ("robot", "base")
+_ROBOT_SIDE = {"camera", "simulator"}  # what a robot carries (the driver and its camera)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class HostSpec(_Strict):
+    address: str = Field(description="IPv4 address of the host on the link.")
+    local_port: int = Field(7450, ge=1, le=65535, description="Router port on 127.0.0.1 for this host's services.")
+    services: list[ServiceEntry] = Field(default_factory=list)
+
+
+class ImageLink(_Strict):
+    format: Literal["raw", "jpeg", "png"] = "jpeg"
+    jpeg_quality: int = Field(80, ge=1, le=100)
+    scale: float = Field(1.0, gt=0, le=1, description="Downsampling of the images sent over the link.")
+
+
+class LinkSpec(_Strict):
+    port: int = Field(7447, ge=1, le=65535, description="TLS port of the robot's router.")
+    certs: str = Field("certs", description="Directory of ca.pem, <host>.pem/.key, users (catavs certs make).")
+    topics: list[str] = Field(min_length=1, description="Key expressions allowed across the link.")
+    images: ImageLink = ImageLink()
+    lease_ms: int = Field(1000, ge=100, description="A silent link is declared down after this long.")
+
+
+class WatchdogSpec(_Strict):
+    command_timeout_ms: float = Field(200.0, gt=0, description="Robot: stop when commands stop this long.")
+    feature_timeout_ms: float = Field(200.0, gt=0, description="Controller: stop commanding when features "
+                                      "are older than this.")
+
+
+class DeployManifest(_Strict):
+    name: str = Field(min_length=1)
+    params: dict = Field(default_factory=dict, description="Given to every service that takes them (scenario, seed).")
+    hosts: dict[Literal["robot", "base"], HostSpec]
+    link: LinkSpec
+    watchdog: WatchdogSpec = WatchdogSpec()
+    restart: RestartPolicy = RestartPolicy(max_restarts=10, backoff_s=0.25, backoff_max_s=4.0)
+
+    @model_validator(mode="after")
+    def _shape(self) -> DeployManifest:
+        missing = [h for h in HOSTS if h not in self.hosts]
+        if missing:
+            raise ValueError(f"hosts: {', '.join(missing)} missing (a deployment has a robot and a base)")
+        for h, spec in self.hosts.items():
+            try:
+                validate_endpoint(f"tcp/{spec.address}:{self.link.port}", allow_netns=True)
+            except CatavsError as err:
+                raise ValueError(f"hosts.{h}.address: {err}") from None
+        names = [s.name for spec in self.hosts.values() for s in spec.services]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"service names must be unique across hosts; repeated: {', '.join(dup)}")
+        return self
+
+    # where things are -----------------------------------------------------------------------------
+    def host_of(self, name: str) -> str | None:
+        for h, spec in self.hosts.items():
+            if any(s.name == name for s in spec.services):
+                return h
+        return None
+
+    def entries(self) -> list[tuple[str, ServiceEntry]]:
+        return [(h, s) for h, spec in self.hosts.items() for s in spec.services]
+
+    @property
+    def robot_kind(self) -> str:
+        from catavs.scenario import ArmScenario, load_scenario
+
+        sc = load_scenario(self.params.get("scenario", "arm-eye-in-hand"))
+        return "arm" if isinstance(sc, ArmScenario) else "pioneer"
+
+
+def load_manifest(path: str | Path) -> tuple[DeployManifest, Path]:
+    """The manifest at ``path`` and its directory; CatavsError (one line) when missing, not YAML or
+    invalid."""
+    p = Path(path)
+    if not p.is_file():
+        raise CatavsError(f"manifest {str(p)!r} not found")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CatavsError(f"manifest {p}: not valid YAML ({type(exc).__name__})") from None
+    try:
+        return DeployManifest.model_validate(data), p.resolve().parent
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(x) for x in e["loc"]) or "(file)"
+        raise CatavsError(f"manifest {p}: {where}: {e['msg']}") from None
+
+
+@dataclass
+class Placement:
+    """What each placed service publishes and subscribes (concrete keys / key expressions), and
+    what must cross the link."""
+
+    publishes: dict[str, list[str]] = field(default_factory=dict)   # service -> keys
+    subscribes: dict[str, list[str]] = field(default_factory=dict)  # service -> key expressions
+    host: dict[str, str] = field(default_factory=dict)              # service -> host
+    crossing: list[tuple[str, str, str, str]] = field(default_factory=list)  # (key, from host, publisher, subscriber)
+
+
+def service_params(m: DeployManifest, host: str, entry: ServiceEntry) -> dict:
+    """The parameters ``entry`` runs with in deployment ``m``: the common ones it takes, the link's
+    image settings (camera), real-time mode, watchdogs, who the simulator waits for and watches."""
+    common = {} if entry.service == "recorder" else {k: v for k, v in m.params.items() if k in ("scenario", "seed")}
+    extra: dict = {}
+    if entry.service == "camera":
+        img = m.link.images
+        extra = {"format": img.format, "jpeg_quality": img.jpeg_quality, "scale": img.scale, "init_every_frame": True}
+    elif entry.service == "simulator":
+        others = [s.name for _, s in m.entries() if s.name != entry.name]
+        controllers = [s.name for _, s in m.entries() if s.service.startswith("controller-")]
+        extra = {"mode": "realtime", "wait_for": others, "watch": controllers,
+                 "command_timeout_s": m.watchdog.command_timeout_ms / 1000.0}
+    elif entry.service.startswith("controller-"):
+        extra = {"on_loss": "hold", "feature_timeout_s": m.watchdog.feature_timeout_ms / 1000.0}
+    return {**common, **extra, **entry.params}
+
+
+def placement(m: DeployManifest) -> Placement:
+    """The topics of every placed service (from the services themselves) and the crossings."""
+    import zenoh
+
+    from catavs.services import make_service
+
+    pl = Placement()
+    for host, entry in m.entries():
+        pl.host[entry.name] = host
+        if entry.service == "recorder":
+            pl.publishes[entry.name], pl.subscribes[entry.name] = [], []
+            continue
+        params = {k: v for k, v in service_params(m, host, entry).items() if k not in ("state_file", "s_star_file")}
+        svc = make_service(entry.service, params, entry.name)
+        pl.publishes[entry.name] = list(svc.outputs)
+        pl.subscribes[entry.name] = [key for key, _ in svc.inputs]
+    for sub, exprs in pl.subscribes.items():
+        for expr in exprs:
+            for pub, keys in pl.publishes.items():
+                for key in keys:
+                    if pl.host[pub] != pl.host[sub] and zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key)):
+                        pl.crossing.append((key, pl.host[pub], pub, sub))
+    return pl
+
+
+def check_manifest(m: DeployManifest, base_dir: Path) -> list[str]:
+    """Every problem with ``m`` (empty: deployable), one sentence each."""
+    import zenoh
+
+    from catavs.services import parse_params
+
+    from .certs import check_certs
+
+    problems: list[str] = []
+    kinds = {s.service for _, s in m.entries()}
+    robot = m.robot_kind
+    needed = {"camera", "tracker", "features", f"controller-{robot}", "simulator"}
+    for kind in sorted(needed - kinds):
+        problems.append(f"service {kind} is placed nowhere: add it to hosts.robot.services or hosts.base.services")
+    for host, entry in m.entries():
+        if entry.service in _ROBOT_SIDE and host != "robot":
+            problems.append(f"service {entry.name} ({entry.service}) runs on the {host}: it drives or sees the robot, "
+                            "place it on the robot")
+    for host, entry in m.entries():
+        try:
+            parse_params(entry.service, service_params(m, host, entry))
+        except CatavsError as err:
+            problems.append(f"hosts.{host}.services ({entry.name}): {err}")
+    if problems:
+        return problems
+    pl = placement(m)
+    published = [k for keys in pl.publishes.values() for k in keys]
+    for sub, exprs in pl.subscribes.items():
+        for expr in exprs:
+            if not any(zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(k)) for k in published):
+                problems.append(f"topic {expr} (subscribed by {sub}) is published by nobody")
+    listed = [zenoh.KeyExpr(t) for t in m.link.topics]
+    for t in m.link.topics:
+        if not any(zenoh.KeyExpr(t).intersects(zenoh.KeyExpr(k)) for k in published):
+            problems.append(f"link.topics: {t} is published by nobody")
+    for key, src, pub, sub in pl.crossing:
+        if not any(t.includes(zenoh.KeyExpr(key)) for t in listed):
+            problems.append(f"topic {key}: {pub} on the {src} publishes it for {sub} on the "
+                            f"{'base' if src == 'robot' else 'robot'}, but link.topics does not let it cross")
+    cert_dir = base_dir / m.link.certs
+    problems += check_certs(cert_dir, {h: s.address for h, s in m.hosts.items()})
+    from .users import check_users
+
+    problems += check_users(cert_dir, m)
+    return problems

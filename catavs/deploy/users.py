@@ -1,0 +1,80 @@
+"""User names and passwords of a deployment (Zenoh ``usrpwd`` authentication).
+
+Every session logs in to its host's router: each service as its own name, each host's deploy
+supervisor as ``supervisor-<host>``, and the base's router to the robot's as ``link-base``. The
+access-control rules are written for these names. :func:`make_users` (part of ``catavs certs
+make``) writes, next to the certificates::
+
+    users.yaml           name: password, for every session (mode 600)
+    <host>-users.txt     the router's dictionary: user:password lines of who may log in to it
+
+Passwords are 32 random URL-safe characters (``secrets.token_urlsafe``).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+
+import yaml
+
+from catavs.errors import CatavsError
+
+__all__ = ["LINK_USER", "check_users", "host_users", "load_users", "make_users", "supervisor_user"]
+
+LINK_USER = "link-base"
+
+
+def supervisor_user(host: str) -> str:
+    return f"supervisor-{host}"
+
+
+def host_users(m, host: str) -> list[str]:
+    """Who logs in to ``host``'s router: its services, its supervisor, and (robot) the base's router."""
+    names = [s.name for s in m.hosts[host].services] + [supervisor_user(host)]
+    return names + ([LINK_USER] if host == "robot" else [])
+
+
+def make_users(cert_dir: str | Path, m) -> list[Path]:
+    d = Path(cert_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    users = {name: secrets.token_urlsafe(24) for host in m.hosts for name in host_users(m, host)}
+    written = [d / "users.yaml"]
+    written[0].write_text(yaml.safe_dump(users, sort_keys=True), encoding="utf-8")
+    for host in m.hosts:
+        path = d / f"{host}-users.txt"
+        path.write_text("".join(f"{u}:{users[u]}\n" for u in host_users(m, host)), encoding="utf-8")
+        written.append(path)
+    for p in written:
+        os.chmod(p, 0o600)
+    return written
+
+
+def load_users(cert_dir: str | Path) -> dict[str, str]:
+    path = Path(cert_dir) / "users.yaml"
+    if not path.is_file():
+        raise CatavsError(f"{path}: missing (make it with: catavs certs make MANIFEST)")
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+        raise CatavsError(f"{path}: not a mapping of user name to password")
+    return data
+
+
+def check_users(cert_dir: str | Path, m) -> list[str]:
+    """Problems with the users of ``m`` in ``cert_dir`` (a missing file, a session without a
+    password, a router dictionary out of date)."""
+    try:
+        users = load_users(cert_dir)
+    except CatavsError as err:
+        return [str(err)]
+    problems = []
+    for host in m.hosts:
+        missing = [u for u in host_users(m, host) if u not in users]
+        if missing:
+            problems.append(f"{Path(cert_dir) / 'users.yaml'}: no password for {', '.join(missing)} "
+                            "(the manifest changed: catavs certs make MANIFEST)")
+        path = Path(cert_dir) / f"{host}-users.txt"
+        if not path.is_file():
+            problems.append(f"{path}: missing (make it with: catavs certs make MANIFEST)")
+    return problems
