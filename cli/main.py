@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from catavs.cli import bag, bench, data, launch, runtime, sim, study
+from catavs.cli import bag, bench, data, deploy, launch, runtime, sim, study
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -27,6 +27,8 @@ app.command("up")(launch.up)
 app.command("dataset")(launch.dataset)
 app.command("service")(runtime.service)
 app.command("router")(runtime.router)
+app.command("deploy")(deploy.deploy)
+app.add_typer(deploy.certs_app, name="certs")
 for _name in ("record", "replay", "reprocess", "topics", "echo", "hz", "status"):
     app.command(_name)(getattr(data, _name))
 app.add_typer(study.app, name="study")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import typer
 
@@ -34,6 +35,8 @@ def service(
     namespace: str = typer.Option(None, "--namespace", help="Zenoh namespace (prefixes every key)."),
     instance: str = typer.Option(None, "--name", help="Instance name (liveliness, status; default: NAME)."),
     sets: list[str] = typer.Option(None, "--set", "-s", help="Parameter key=value (repeatable)."),
+    zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Client config (JSON5) to use instead of "
+                                      "tcp/127.0.0.1:PORT: a deployment's, with the service's user and password."),
 ) -> None:
     """Run one service until Ctrl-C (a client of the router at tcp/127.0.0.1:PORT)."""
     from catavs.runtime.router import wait_for_router
@@ -41,18 +44,35 @@ def service(
 
     params = parse_sets(sets)
     parse_params(name, params)  # bad parameters: one line, before connecting
-    wait_for_router(port, timeout_s=10.0)
-    run_named_service(name, params, port, namespace, instance)
+    config = text = None
+    if zenoh_config is not None:
+        import zenoh
+
+        from catavs.deploy.zenoh_configs import read_client_config
+
+        text = read_client_config(zenoh_config)
+        config = zenoh.Config.from_json5(text)
+    wait_for_router(port, timeout_s=10.0, config_json5=text)
+    run_named_service(name, params, port, namespace, instance, config=config)
 
 
-def router(port: int = typer.Option(7447, "--port", "-p", help="Port to listen on, on 127.0.0.1.")) -> None:
+def router(
+    port: int = typer.Option(7447, "--port", "-p", help="Port to listen on, on 127.0.0.1."),
+    zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Router config (JSON) instead: a "
+                                      "deployment's (catavs deploy MANIFEST --dry-run prints them)."),
+) -> None:
     """Run a Zenoh router on tcp/127.0.0.1:PORT (multicast scouting off) until Ctrl-C."""
     import signal
 
     from catavs.runtime.router import run_router
 
+    text = None
+    if zenoh_config is not None:
+        from catavs.deploy.zenoh_configs import read_client_config
+
+        text = read_client_config(zenoh_config)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    typer.echo(f"router listening on tcp/127.0.0.1:{port}", err=True)
-    run_router(port, stop)
+    typer.echo(f"router listening on {'its config endpoints' if text else f'tcp/127.0.0.1:{port}'}", err=True)
+    run_router(port, stop, config_json5=text)

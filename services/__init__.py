@@ -28,6 +28,8 @@ class RecorderParams(BaseModel):
     key_expr: str = Field("catavs/**", description="What to record.")
     split_mb: float | None = Field(None, gt=0)
     chunk_kb: int = Field(1024, gt=0)
+    keep_existing: bool = Field(False, description="Never write over an existing file (a restarted recorder "
+                                "writes <stem>.1.mcap, ...).")
 
 
 def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
@@ -75,8 +77,9 @@ def make_service(kind: str, params: dict, name: str | None = None):
 
 
 def run_named_service(kind: str, params: dict, port: int, namespace: str | None = None,
-                      name: str | None = None, stop_event=None) -> dict:
-    """Run service ``kind`` until SIGINT/SIGTERM (or ``stop_event``); returns its final counters."""
+                      name: str | None = None, stop_event=None, config=None) -> dict:
+    """Run service ``kind`` until SIGINT/SIGTERM (or ``stop_event``); returns its final counters.
+    ``config`` (a zenoh.Config) replaces the loopback client config of ``port``."""
     from catavs.runtime.recorder import run_recorder
     from catavs.runtime.service import run_service
 
@@ -88,6 +91,7 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
         p = parse_params(kind, params)
         Path(p.out).parent.mkdir(parents=True, exist_ok=True)
         return run_recorder(p.out, port, stop_event, namespace=namespace, key_expr=p.key_expr, name=name or "recorder",
-                            split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024)
+                            split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024,
+                            config=config, keep_existing=p.keep_existing)
     service = make_service(kind, params, name)
-    return run_service(service, port, stop_event, namespace)
+    return run_service(service, port, stop_event, namespace, config=config)

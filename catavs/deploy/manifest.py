@@ -218,13 +218,14 @@ def check_manifest(m: DeployManifest, base_dir: Path) -> list[str]:
         if entry.service in _ROBOT_SIDE and host != "robot":
             problems.append(f"service {entry.name} ({entry.service}) runs on the {host}: it drives or sees the robot, "
                             "place it on the robot")
+    bad_params = []
     for host, entry in m.entries():
         try:
             parse_params(entry.service, service_params(m, host, entry))
         except CatavsError as err:
-            problems.append(f"hosts.{host}.services ({entry.name}): {err}")
-    if problems:
-        return problems
+            bad_params.append(f"hosts.{host}.services ({entry.name}): {err}")
+    if bad_params:  # the services cannot be built to ask them their topics
+        return problems + bad_params
     pl = placement(m)
     published = [k for keys in pl.publishes.values() for k in keys]
     for sub, exprs in pl.subscribes.items():

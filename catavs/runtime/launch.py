@@ -172,8 +172,13 @@ class Launch:
     ``stop()``; a context manager. ``on_event(name, state, detail)`` hears every change."""
 
     def __init__(self, launch: LaunchFile, on_event: Callable[[str, str, str], None] | None = None,
-                 log_dir: str | Path | None = None) -> None:
+                 log_dir: str | Path | None = None, *, router_json5: str | None = None,
+                 probe_json5: str | None = None, client_configs: dict[str, Path] | None = None) -> None:
+        """``router_json5``, ``probe_json5`` and ``client_configs`` (service name -> client config
+        file) replace the loopback configs: a deployment's host (:mod:`catavs.deploy.host`)."""
         self.launch = launch
+        self.router_json5, self.probe_json5 = router_json5, probe_json5
+        self.client_configs = client_configs or {}
         self.port = launch.router.port or free_port()
         self.on_event = on_event or (lambda *a: None)
         self.log_dir = Path(log_dir) if log_dir else None
@@ -192,12 +197,14 @@ class Launch:
                "--name", proc.entry.name]
         if self.launch.namespace:
             cmd += ["--namespace", self.launch.namespace]
+        if proc.entry.name in self.client_configs:
+            cmd += ["--zenoh-config", str(self.client_configs[proc.entry.name])]
         for key, value in proc.params.items():
             cmd += ["--set", f"{key}={json.dumps(value)}"]
         return cmd
 
     def start(self) -> None:
-        self.router = RouterProcess(self.port)
+        self.router = RouterProcess(self.port, config_json5=self.router_json5, probe_json5=self.probe_json5)
         self.router.__enter__()
         self.on_event("router", "running", f"tcp/127.0.0.1:{self.port}")
         for proc in self.procs:

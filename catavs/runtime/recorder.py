@@ -72,10 +72,13 @@ class Recorder:
                  chunk_size: int = 1024 * 1024, compression: str = "zstd",
                  split_bytes: int | None = None, status_period_s: float = 1.0,
                  flush_period_s: float | None = 1.0, name: str = "recorder",
-                 fifo_capacity: int = 1024, topics: list[str] | None = None) -> None:
+                 fifo_capacity: int = 1024, topics: list[str] | None = None,
+                 config: zenoh.Config | None = None, keep_existing: bool = False) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
         self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
-        self._config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
+        self._config = config if config is not None else zenoh_config("client", connect=[loopback(connect_port)],
+                                                                      namespace=namespace)
+        self._keep_existing = keep_existing
         self._sink_args = {"chunk_size": chunk_size, "compression": compression}
         self._split_bytes, self._capacity = split_bytes, fifo_capacity
         self._status_period_s, self._flush_period_s = status_period_s, flush_period_s
@@ -147,6 +150,10 @@ class Recorder:
             path = self.path
         else:
             path = self.path.with_name(f"{self.path.stem}-{len(self.files):03d}{self.path.suffix}")
+        n = 0
+        while self._keep_existing and path.exists():  # a restarted recorder: never over an earlier file
+            n += 1
+            path = self.path.with_name(f"{self.path.stem}.{n}{self.path.suffix}")
         self._sink = McapSink(path, created_by=f"catavs {self.name}", **self._sink_args)
         self._channels = {}
         self.files.append(path)

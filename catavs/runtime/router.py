@@ -27,27 +27,32 @@ from .config import free_port, loopback, zenoh_config
 __all__ = ["RouterProcess", "run_router", "wait_for_router"]
 
 
-def run_router(port: int, stop_event, ready_event=None) -> None:
+def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None) -> None:
     """Run a router listening on ``tcp/127.0.0.1:<port>`` until ``stop_event`` is set.
 
     ``stop_event`` and ``ready_event`` are ``threading``/``multiprocessing`` events; ``ready_event``
-    (optional) is set once the router listens.
+    (optional) is set once the router listens. ``config_json5`` replaces the loopback config (a
+    deployment's router: TLS link, users, access control; :mod:`catavs.deploy.zenoh_configs`).
     """
-    with zenoh.open(zenoh_config("router", listen=[loopback(port)])):
+    config = zenoh_config("router", listen=[loopback(port)]) if config_json5 is None else \
+        zenoh.Config.from_json5(config_json5)
+    with zenoh.open(config):
         if ready_event is not None:
             ready_event.set()
         stop_event.wait()
 
 
-def wait_for_router(port: int, timeout_s: float = 10.0) -> None:
+def wait_for_router(port: int, timeout_s: float = 10.0, config_json5: str | None = None) -> None:
     """Return once a client session can connect to ``tcp/127.0.0.1:<port>``; CatavsError after
     ``timeout_s``. Each attempt opens and closes a client session (it fails at once if nothing
-    listens)."""
+    listens); ``config_json5`` is the client's config when it must log in."""
     deadline = time.monotonic() + timeout_s
     last: Exception | None = None
     while time.monotonic() < deadline:
         try:
-            with zenoh.open(zenoh_config("client", connect=[loopback(port)])):
+            config = zenoh_config("client", connect=[loopback(port)]) if config_json5 is None else \
+                zenoh.Config.from_json5(config_json5)
+            with zenoh.open(config):
                 return
         except zenoh.ZError as exc:
             last = exc
@@ -64,14 +69,16 @@ class RouterProcess:
     event, then terminate, then kill if it does not exit).
     """
 
-    def __init__(self, port: int | None = None, timeout_s: float = 10.0) -> None:
+    def __init__(self, port: int | None = None, timeout_s: float = 10.0, config_json5: str | None = None,
+                 probe_json5: str | None = None) -> None:
         self.port = free_port() if port is None else int(port)
         self.endpoint = loopback(self.port)
         self._timeout_s = timeout_s
+        self._probe = probe_json5
         ctx = multiprocessing.get_context("spawn")
         self._stop = ctx.Event()
         self._ready = ctx.Event()
-        self.process = ctx.Process(target=run_router, args=(self.port, self._stop, self._ready),
+        self.process = ctx.Process(target=run_router, args=(self.port, self._stop, self._ready, config_json5),
                                    name=f"catavs-router-{self.port}", daemon=True)
 
     def __enter__(self) -> RouterProcess:
@@ -82,7 +89,7 @@ class RouterProcess:
                 if not self.process.is_alive() or time.monotonic() > deadline:
                     raise CatavsError(f"router on {self.endpoint} did not start "
                                       f"(exit code {self.process.exitcode})")
-            wait_for_router(self.port, max(0.1, deadline - time.monotonic()))
+            wait_for_router(self.port, max(0.1, deadline - time.monotonic()), self._probe)
         except BaseException:
             self.stop()
             raise

@@ -55,10 +55,12 @@ class DistributedRun:
 def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
                progress: Callable[[int, float], None] | None = None,
                on_event: Callable[[str, str, str], None] | None = None,
-               during: Callable[[Launch, int], None] | None = None, log_dir=None) -> DistributedRun:
+               during: Callable[[Launch, int], None] | None = None, log_dir=None,
+               launch_options: dict | None = None, session_json5: str | None = None) -> DistributedRun:
     """Start ``launch``, wait for ``catavs/<robot>/sim/end`` (CatavsError after ``timeout_s`` or
     when a service fails for good), stop it; ``progress(step, error)`` per controller status;
-    ``during(launch, step)`` after each (fault injection in tests)."""
+    ``during(launch, step)`` after each (fault injection in tests). ``launch_options`` go to
+    :class:`Launch` and ``session_json5`` is the watching session's config (a deployment's host)."""
     keys = pipeline_keys(robot)
     events: list = []
 
@@ -69,9 +71,10 @@ def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
 
     inbox: queue.Queue = queue.Queue()
     run = DistributedRun(None, events=events)
-    with Launch(launch, event, log_dir=log_dir) as lx:
+    with Launch(launch, event, log_dir=log_dir, **(launch_options or {})) as lx:
         run.port = lx.port
-        config = zenoh_config("client", connect=[loopback(lx.port)], namespace=launch.namespace)
+        config = zenoh_config("client", connect=[loopback(lx.port)], namespace=launch.namespace) \
+            if session_json5 is None else zenoh.Config.from_json5(session_json5)
         with zenoh.open(config) as session:
             subs = [session.declare_subscriber(k, lambda s, k=k: inbox.put((k, s.payload.to_bytes(), str(s.encoding))))
                     for k in (keys.end, keys.controller_status, f"{ROOT}/@control/status/*")]

@@ -1,0 +1,131 @@
+"""The Zenoh configs of a deployment: each host's router, and the client config of each session.
+
+Every config has multicast scouting and gossip off and names its endpoints explicitly (validated
+by :func:`catavs.runtime.config.validate_endpoint`):
+
+* the robot's router listens on ``tcp/127.0.0.1:<local_port>`` for its services and on
+  ``tls/<robot address>:<link.port>`` for the base (mutual TLS: both sides present a certificate
+  signed by the deployment's CA);
+* the base's router listens on ``tcp/127.0.0.1:<local_port>`` and connects to the robot's TLS
+  endpoint (retrying forever: the link may come and go), logging in as ``link-base``;
+* every client logs in to its own router with its service name and password.
+
+Access control, default deny, on both routers (:func:`acl`): a local session may put only on
+the topics its service publishes (and its own status and liveliness), and subscribe to anything;
+across the link, only the key expressions in ``link.topics`` are put or subscribed, plus
+liveliness and status. So a base session that is not the controller cannot put a velocity
+command, and nothing unlisted leaves the robot.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from catavs.errors import CatavsError
+from catavs.runtime.config import ROOT, validate_endpoint
+
+from .manifest import DeployManifest, Placement
+from .users import LINK_USER, host_users, supervisor_user
+
+__all__ = ["acl", "client_config", "read_client_config", "router_config"]
+
+_LIVE = f"{ROOT}/@live/**"
+_STATUS = f"{ROOT}/@control/**"
+_PUBSUB = ["put", "delete", "declare_subscriber"]
+_LIVELINESS = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query", "reply"]
+
+
+def _base(mode: str, listen: list[str], connect: list[str]) -> dict:
+    for e in (*listen, *connect):
+        scheme, _, rest = e.partition("/")
+        if scheme not in ("tcp", "tls"):
+            raise CatavsError(f"endpoint {e!r} refused: catavs uses tcp/ and tls/ endpoints only")
+        validate_endpoint(f"tcp/{rest}", allow_netns=True)
+    return {"mode": mode, "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "listen": {"endpoints": listen}, "connect": {"endpoints": connect}}
+
+
+def _tls(cert_dir: Path, host: str) -> dict:
+    pem, key = str(cert_dir / f"{host}.pem"), str(cert_dir / f"{host}.key")
+    return {"root_ca_certificate": str(cert_dir / "ca.pem"), "enable_mtls": True,
+            "listen_certificate": pem, "listen_private_key": key,
+            "connect_certificate": pem, "connect_private_key": key, "verify_name_on_connect": True}
+
+
+def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, users: dict[str, str]) -> dict:
+    """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
+    spec, robot = m.hosts[host], m.hosts["robot"]
+    cert_dir = (base_dir / m.link.certs).resolve()
+    link = f"tls/{robot.address}:{m.link.port}"
+    listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
+    connect = [link] if host == "base" else []
+    cfg = _base("router", listen, connect)
+    auth = {"dictionary_file": str(cert_dir / f"{host}-users.txt")}
+    if host == "base":
+        auth.update(user=LINK_USER, password=users[LINK_USER])
+    cfg["transport"] = {"link": {"tls": _tls(cert_dir, host),
+                                 "tx": {"lease": m.link.lease_ms, "keep_alive": 4}},
+                        "auth": {"usrpwd": auth}}
+    if host == "base":
+        cfg["connect"].update({"timeout_ms": -1, "exit_on_failure": False,
+                               "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
+    cfg["access_control"] = acl(m, host, pl)
+    return cfg
+
+
+def client_config(m: DeployManifest, host: str, user: str, password: str) -> dict:
+    """The config of a session on ``host`` logging in as ``user``."""
+    cfg = _base("client", [], [f"tcp/127.0.0.1:{m.hosts[host].local_port}"])
+    cfg["transport"] = {"auth": {"usrpwd": {"user": user, "password": password}}}
+    return cfg
+
+
+def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
+    """Access-control rules of ``host``'s router (default deny)."""
+    rules, subjects, policies = [], [], []
+
+    def rule(rid: str, messages: list[str], keys: list[str], flows: list[str]) -> str:
+        rules.append({"id": rid, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": keys})
+        return rid
+
+    def policy(sid: str, subject: dict, rule_ids: list[str]) -> None:
+        subjects.append({"id": sid, **subject})
+        policies.append({"id": f"{sid}-policy", "subjects": [sid], "rules": rule_ids})
+
+    everything = [f"{ROOT}/**", _LIVE, _STATUS]
+    receive = rule("receive", _PUBSUB + _LIVELINESS, everything, ["egress"])
+    subscribe = rule("subscribe", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                     everything, ["ingress"])
+    local = [u for u in host_users(m, host) if u != LINK_USER]
+    for user in local:
+        own = pl.publishes.get(user, [])
+        keys = [*own, f"{ROOT}/@control/status/{user}", f"{ROOT}/@live/{user}"]
+        put = rule(f"put-{user}", ["put", "delete", "liveliness_token", "reply"], keys, ["ingress"])
+        policy(f"local-{user}", {"usernames": [user]}, [put, subscribe, receive])
+    topics = list(m.link.topics)
+    other = "base" if host == "robot" else "robot"
+    cross = rule("link", _PUBSUB, topics + [_STATUS], ["ingress", "egress"])
+    live = rule("link-liveliness", _LIVELINESS, [_LIVE], ["ingress", "egress"])
+    link_subject = {"cert_common_names": [other]}
+    policy("link", link_subject, [cross, live])
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def read_client_config(path: str | Path) -> str:
+    """The JSON text of a (client or router) config file; CatavsError when missing or unsafe
+    (multicast on, an endpoint other than loopback or the deployment's)."""
+    p = Path(path)
+    if not p.is_file():
+        raise CatavsError(f"--zenoh-config {p}: not found")
+    try:
+        cfg = json.loads(p.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError):
+        raise CatavsError(f"--zenoh-config {p}: not JSON") from None
+    scouting = cfg.get("scouting", {}) if isinstance(cfg, dict) else {}
+    if scouting.get("multicast", {}).get("enabled", True) or scouting.get("gossip", {}).get("enabled", True):
+        raise CatavsError(f"--zenoh-config {p}: multicast scouting and gossip must be off")
+    for e in cfg.get("connect", {}).get("endpoints", []) + cfg.get("listen", {}).get("endpoints", []):
+        _base("client", [], [e])
+    return json.dumps(cfg)

@@ -1,0 +1,98 @@
+"""``catavs deploy``, ``catavs certs``: a deployment across a robot and a base station."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import typer
+
+from catavs.cli.output import stdout
+from catavs.errors import CatavsError
+
+__all__ = ["certs_app", "deploy"]
+
+certs_app = typer.Typer(help="Certificates and passwords of a deployment's link.", no_args_is_help=True)
+
+
+def _event_printer():
+    from catavs.cli.launch import _event_printer as printer
+
+    return printer()
+
+
+def deploy(
+    target: str = typer.Argument(..., help="MANIFEST to deploy, or 'check' followed by MANIFEST."),
+    manifest: Path = typer.Argument(None, help="With 'check': the manifest to validate."),
+    host: str = typer.Option(None, "--host", help="robot or base: the part of the deployment to start here."),
+    run_dir: Path = typer.Option(None, "--run-dir", help="State, client configs, logs and recordings "
+                                 "(default: runs/<manifest name>-<host>)."),
+    until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print each host's launch and Zenoh configs, start nothing."),
+) -> None:
+    """Start one host's part of a deployment (its router and services, supervised), or check a manifest.
+
+    Examples: catavs deploy check catavs/deploy/examples/arm-two-hosts.yaml;
+    catavs deploy catavs/deploy/examples/arm-two-hosts.yaml --host robot --until-end
+    """
+    from catavs.deploy.host import deploy_host, plan_host
+    from catavs.deploy.manifest import HOSTS, check_manifest, load_manifest
+
+    if target == "check":
+        if manifest is None:
+            raise CatavsError("deploy check: give the manifest: catavs deploy check MANIFEST")
+        m, base = load_manifest(manifest)
+        problems = check_manifest(m, base)
+        for p in problems:
+            typer.echo(f"  - {p}", err=True)
+        if problems:
+            raise CatavsError(f"{manifest}: {len(problems)} problem(s) (listed above)")
+        typer.echo(f"{manifest}: ok ({len(m.entries())} services on 2 hosts, {len(m.link.topics)} key expressions "
+                   "cross the link)")
+        return
+    if manifest is not None:
+        raise CatavsError(f"deploy: unexpected argument {str(manifest)!r} (catavs deploy MANIFEST --host robot|base)")
+    m, base = load_manifest(target)
+    hosts = list(HOSTS) if dry_run and host is None else [host]
+    if hosts[0] not in HOSTS:
+        raise CatavsError(f"--host {host!r}: use robot or base")
+    if dry_run:
+        problems = check_manifest(m, base)
+        if problems:
+            raise CatavsError(f"{target}: {problems[0]} (catavs deploy check lists every problem)")
+        for h in hosts:
+            rd = run_dir or Path("runs") / f"{m.name}-{h}"
+            stdout.print_json(json.dumps(plan_host(m, base, h, rd).redacted()))
+        return
+    rd = run_dir or Path("runs") / f"{m.name}-{host}"
+    stop = threading.Event()
+    if until_end:
+        run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer())
+        typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
+        raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
+    try:
+        typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
+        deploy_host(m, base, host, rd, on_event=_event_printer(), stop_event=stop)
+    except KeyboardInterrupt:
+        typer.echo("stopping", err=True)
+
+
+@certs_app.command("make")
+def make(
+    manifest: Path = typer.Argument(..., help="The deployment manifest (its hosts and link.certs)."),
+    days: int = typer.Option(365, "--days", min=1, help="Validity of the certificates."),
+) -> None:
+    """Make the link's CA, one certificate per host and a password per session, in link.certs.
+
+    Example: catavs certs make catavs/deploy/examples/arm-two-hosts.yaml
+    """
+    from catavs.deploy.certs import make_certs
+    from catavs.deploy.manifest import load_manifest
+    from catavs.deploy.users import make_users
+
+    m, base = load_manifest(manifest)
+    out = base / m.link.certs
+    files = make_certs(out, {h: s.address for h, s in m.hosts.items()}, days=days) + make_users(out, m)
+    typer.echo(f"{out}: {len(files)} files ({', '.join(p.name for p in files)}); copy to each host only its own "
+               "<host>.pem/.key, ca.pem, <host>-users.txt and users.yaml; keep ca.key off the robot")
