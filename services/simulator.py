@@ -149,6 +149,8 @@ class SimulatorService(Service):
         out = [(self.keys.scenario, ScenarioMessage(scenario_json=scenario_to_json(sc), name=sc.name,
                                                     catavs_version=__version__, seed=self.seed, feature_mode="image"))]
         if self.params.mode == "realtime":
+            if getattr(self, "_restored", False):  # a driver restarted mid-run: stopped until commands come
+                out += self._watch("stopped", f"driver restarted at step {self.step}: waiting for commands", None)
             return out
         return out + (self._view(0, "teach") if self.params.teach_frames else self._view(0, "run"))
 
@@ -312,7 +314,8 @@ class SimulatorService(Service):
         path = self.params.state_file
         if path is None:
             return
-        state = {"step": self.step, "last_error": self.last_error, "finished": self.finished}
+        state = {"step": self.step, "last_error": self.last_error, "finished": self.finished,
+                 "watchdog": self._watchdog}
         if self.arm:
             state["arm"] = self.plant.snapshot()
         else:
@@ -330,6 +333,7 @@ class SimulatorService(Service):
         self.step, self.last_error = int(state["step"]), float(state["last_error"])
         self.finished = bool(state["finished"])
         self._tick_phase = "run"
+        self._restored = True
         if self.arm:
             self.plant.restore(state["arm"])
         else:

@@ -130,17 +130,19 @@ class Deployment:
         except (OSError, ValueError):
             return None
 
-    def wait_step(self, step: int, timeout_s: float = 120.0) -> dict:
-        """Poll the driver's state file until the run reached ``step`` (deadline-bounded)."""
+    def wait_step(self, step: int, timeout_s: float = 120.0, watchdog: str | None = None) -> dict:
+        """Poll the driver's state file until the run reached ``step`` (and, if given, the
+        watchdog is in state ``watchdog``); deadline-bounded."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             st = self.robot_state()
-            if st is not None and st["step"] >= step:
+            if st is not None and st["step"] >= step and watchdog in (None, st.get("watchdog")):
                 return st
             if any(p.poll() is not None for p in self.procs.values()):
                 raise AssertionError(f"a host stopped early:\n{self.output('robot')}\n{self.output('base')}")
             time.sleep(0.05)  # poll interval of a deadline-bounded wait
-        raise AssertionError(f"the run did not reach step {step} in {timeout_s} s")
+        raise AssertionError(f"the run did not reach step {step} (watchdog {watchdog}) in {timeout_s} s; "
+                             f"state: {self.robot_state()}")
 
     def pid(self, host: str, name: str) -> int | None:
         """The pid of service ``name`` of ``host`` (the process whose command line names its client config)."""

@@ -187,3 +187,95 @@ def test_split_pipeline_converges(pair, tmp_path):
     # the base saw the robot's images over the link, and the robot the base's commands
     assert len(_messages(tmp_path / "base" / "base.mcap", "catavs/arm/camera/image")) > 100
     assert len(_messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/controller/command")) > 100
+
+
+def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04):
+    """(Watchdog events, executed commands by step) of the robot's black box, with the checks every
+    stop must pass: before each stop the last command was held for at most the timeout's worth of
+    ticks (ticks are at least dt apart, so this bounds the time too, whatever the load); from the
+    stop to the next "running", every executed command is zero."""
+    events = [m.data for m in _messages(robot_mcap, "catavs/arm/sim/watchdog")]
+    cmds = {m.data["step"]: m.data for m in _messages(robot_mcap, "catavs/arm/sim/command")}
+    vel = ("applied_v_x", "applied_v_y", "applied_v_z", "applied_w_x", "applied_w_y", "applied_w_z")
+    max_holds = math.ceil(timeout_s / dt_s)
+    for i, ev in enumerate(events):
+        if ev["state"] != "stopped":
+            continue
+        resumed = next((e["step"] for e in events[i + 1:] if e["state"] == "running"), max(cmds) + 1)
+        moving = [cmds[k] for k in range(ev["step"], resumed) if k in cmds and any(cmds[k][f] != 0 for f in vel)]
+        assert not moving, f"the robot moved after the watchdog stopped it at step {ev['step']}: {moving[:2]}"
+        before = [cmds[k] for k in range(ev["step"] - 1, -1, -1) if k in cmds]
+        same = [(c["timestamp"], *(c[f] for f in vel)) for c in before]  # one command, held tick after tick
+        held = 0
+        for c in same[1:]:
+            if c != same[0]:
+                break
+            held += 1
+        assert held <= max_holds, f"the last command was held for {held} ticks (timeout: {max_holds})"
+    return events, cmds
+
+
+@needs_netns
+def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
+    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    try:
+        dep.wait_step(80)
+        t_cut = time.time_ns()
+        pair.cut()
+        cut_at = dep.robot_state()["step"]
+        dep.wait_step(cut_at + 40)  # 1.6 s of driver ticks without the base
+        pair.restore()
+        codes = dep.wait()
+    finally:
+        pair.restore()
+        dep.stop()
+    assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
+    events, cmds = _watchdog_story(tmp_path / "robot" / "robot.mcap")
+    stops = [e for e in events if e["state"] == "stopped" and e["wall_time_ns"] > t_cut]
+    assert stops, events
+    stop = stops[0]
+    assert "no command for" in stop["reason"] or "controller-arm lost" in stop["reason"]
+    assert any(e["state"] == "running" and e["step"] > stop["step"] for e in events), events
+    (end,) = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
+    assert end.data["converged"] is True and end.data["steps"] > stop["step"]
+
+
+@needs_netns
+def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pair, tmp_path):
+    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    order = [("base", "tracker"), ("robot", "camera"), ("base", "features"), ("base", "controller-arm"),
+             ("robot", "simulator"), ("base", "recorder")]
+    killed = {}
+    try:
+        step = dep.wait_step(40)["step"]
+        for host, name in order:
+            pid = dep.pid(host, name)
+            assert pid is not None, f"no process for {name}"
+            os.kill(pid, signal.SIGKILL)
+            killed[name] = (pid, time.time_ns())
+            deadline = time.monotonic() + 60
+            while (dep.pid(host, name) in (None, pid)) and time.monotonic() < deadline:
+                time.sleep(0.05)  # poll interval of a deadline-bounded wait for the restart
+            assert dep.pid(host, name) not in (None, pid), f"{name} was not restarted"
+            if name != "recorder":  # the loop broke: the robot stops, then moves again once it is back
+                step = dep.wait_step(step, timeout_s=90, watchdog="stopped")["step"]
+            step = dep.wait_step(step + 10, timeout_s=90, watchdog="running")["step"]
+        codes = dep.wait()
+    finally:
+        dep.stop()
+    assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
+    for host, name in order:
+        assert f"{name:20s} restarted" in dep.output(host), name
+    events, _ = _watchdog_story(tmp_path / "robot" / "robot.mcap")
+    for name in ("tracker", "camera", "features", "controller-arm", "simulator"):  # the robot stopped
+        t_kill = killed[name][1]
+        assert any(e["state"] == "stopped" and e["wall_time_ns"] > t_kill for e in events), (name, events)
+    ends = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
+    assert ends and ends[-1].data["converged"] is True
+    # the recorder killed with SIGKILL left a file that recovers; its successor finished a new one
+    from catavs.runtime.bag import bag_info, bag_recover
+
+    assert bag_info(tmp_path / "base" / "base.mcap")["finished"] is False
+    rec = bag_recover(tmp_path / "base" / "base.mcap", tmp_path / "recovered.mcap")
+    assert rec["messages"] > 0
+    assert bag_info(tmp_path / "base" / "base.1.mcap")["finished"] is True
