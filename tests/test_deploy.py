@@ -279,3 +279,132 @@ def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pa
     rec = bag_recover(tmp_path / "base" / "base.mcap", tmp_path / "recovered.mcap")
     assert rec["messages"] > 0
     assert bag_info(tmp_path / "base" / "base.1.mcap")["finished"] is True
+
+
+PROBE = [sys.executable, str(Path(__file__).resolve().parent / "zenoh_probe.py")]
+
+
+class Routers:
+    """The two routers of a deployment (``catavs router --zenoh-config``), no services."""
+
+    def __init__(self, pair: NetnsPair, tmp: Path, m: dict) -> None:
+        self.pair, self.tmp = pair, tmp
+        mf, base = load_manifest(write_manifest(tmp, m))
+        self.plans = {h: plan_host(mf, base, h, tmp / h) for h in ("robot", "base")}
+        self.procs = []
+        for h, plan in self.plans.items():
+            plan.write()
+            (tmp / f"{h}-router.json").write_text(json.dumps(plan.router))
+            self.procs.append(subprocess.Popen(pair.exec(h, [sys.executable, "-m", "catavs.cli", "router",
+                                                              "--zenoh-config", str(tmp / f"{h}-router.json")]),
+                                               stderr=subprocess.DEVNULL))
+        for h in ("robot", "base"):
+            deadline = time.monotonic() + 30
+            while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
+                assert time.monotonic() < deadline, f"the {h} router did not start"
+                time.sleep(0.1)  # retry interval of a deadline-bounded wait
+
+    def config(self, host: str, session: str) -> Path:
+        return self.plans[host].client_files()[session]
+
+    def write_config(self, name: str, cfg: dict) -> Path:
+        path = self.tmp / f"{name}.json5"
+        path.write_text(json.dumps(cfg))
+        return path
+
+    def connect(self, host: str, config: Path) -> dict:
+        out = subprocess.run(self.pair.exec(host, [*PROBE, "connect", str(config)]), capture_output=True, text=True,
+                             timeout=60)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    def subscribe(self, host: str, session: str, key: str, n: int, timeout_s: float) -> subprocess.Popen:
+        proc = subprocess.Popen(self.pair.exec(host, [*PROBE, "sub", str(self.config(host, session)), key, str(n),
+                                                      str(timeout_s)]), stdout=subprocess.PIPE, text=True)
+        assert json.loads(proc.stdout.readline()) == {"ready": True}
+        return proc
+
+    def publish(self, host: str, session: str, key: str, n: int) -> subprocess.Popen:
+        proc = subprocess.Popen(self.pair.exec(host, [*PROBE, "pub", str(self.config(host, session)), key, str(n),
+                                                      session]), stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                                text=True)
+        assert "matching" in json.loads(proc.stdout.readline())
+        assert json.loads(proc.stdout.readline()) == {"sent": n}
+        return proc
+
+    def close(self) -> None:
+        for p in self.procs:
+            p.send_signal(signal.SIGINT)
+        for p in self.procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def routers(pair, tmp_path):
+    m = manifest_dict()
+    m["link"]["topics"] = ["catavs/arm/camera/*", "catavs/arm/controller/*", "catavs/arm/sim/end"]
+    r = Routers(pair, tmp_path, m)
+    yield r
+    r.close()
+
+
+def _received(proc: subprocess.Popen) -> list[dict]:
+    out, _ = proc.communicate(timeout=120)
+    return [json.loads(line) for line in out.splitlines() if line.strip()]
+
+
+@needs_netns
+def test_a_client_without_a_valid_certificate_cannot_connect(routers, tmp_path):
+    certs = tmp_path / "certs"
+    make_certs(tmp_path / "intruder", ADDRESSES)  # another CA: same names, not trusted
+    link = "tls/10.77.0.1:7447"
+
+    def client(cert_dir: Path | None, name: str) -> Path:
+        tls = {"root_ca_certificate": str(certs / "ca.pem"), "enable_mtls": True, "verify_name_on_connect": True}
+        if cert_dir is not None:
+            tls.update(connect_certificate=str(cert_dir / "base.pem"), connect_private_key=str(cert_dir / "base.key"))
+        users = yaml.safe_load((certs / "users.yaml").read_text())
+        return routers.write_config(name, {
+            "mode": "client", "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "connect": {"endpoints": [link]}, "transport": {"link": {"tls": tls},
+                                                            "auth": {"usrpwd": {"user": "link-base",
+                                                                                "password": users["link-base"]}}}})
+
+    assert routers.connect("base", client(certs, "valid"))["ok"] is True  # the control: the base's own certificate
+    for name, cert_dir in (("no-certificate", None), ("other-ca", tmp_path / "intruder")):
+        result = routers.connect("base", client(cert_dir, name))
+        assert result["ok"] is False, name
+
+
+@needs_netns
+def test_a_wrong_password_cannot_log_in(routers, tmp_path):
+    cfg = json.loads(routers.config("base", "tracker").read_text())
+    assert routers.connect("base", routers.config("base", "tracker"))["ok"] is True
+    cfg["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
+    assert routers.connect("base", routers.write_config("wrong", cfg))["ok"] is False
+
+
+@needs_netns
+def test_only_the_controller_can_command_the_robot(routers):
+    key = "catavs/arm/controller/command"
+    sub = routers.subscribe("robot", "simulator", key, 20, timeout_s=60)
+    pubs = [routers.publish("base", "tracker", key, 20),  # authenticated, not the controller: refused
+            routers.publish("base", "controller-arm", key, 20)]
+    got = _received(sub)
+    for p in pubs:
+        p.communicate("")
+    assert [g["from"] for g in got] == ["controller-arm"] * 20
+
+
+@needs_netns
+def test_only_listed_topics_cross_the_link(routers):
+    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 20, timeout_s=60)
+    pubs = [routers.publish("robot", "simulator", "catavs/arm/sim/pose", 20),  # not in link.topics
+            routers.publish("robot", "simulator", "catavs/arm/sim/end", 20)]
+    got = _received(sub)
+    for p in pubs:
+        p.communicate("")
+    assert {g["key"] for g in got} == {"catavs/arm/sim/end"} and len(got) == 20
