@@ -323,12 +323,12 @@ class Routers:
         assert json.loads(proc.stdout.readline()) == {"ready": True}
         return proc
 
-    def publish(self, host: str, session: str, key: str, n: int) -> subprocess.Popen:
-        proc = subprocess.Popen(self.pair.exec(host, [*PROBE, "pub", str(self.config(host, session)), key, str(n),
-                                                      session]), stdout=subprocess.PIPE, stdin=subprocess.PIPE,
-                                text=True)
+    def publish(self, host: str, session: str, key: str, rate_hz: int = 50) -> subprocess.Popen:
+        """A session publishing on ``key`` until the returned process's stdin is closed."""
+        proc = subprocess.Popen(self.pair.exec(host, [*PROBE, "pub", str(self.config(host, session)), key,
+                                                      str(rate_hz), session]),
+                                stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
         assert "matching" in json.loads(proc.stdout.readline())
-        assert json.loads(proc.stdout.readline()) == {"sent": n}
         return proc
 
     def close(self) -> None:
@@ -390,21 +390,21 @@ def test_a_wrong_password_cannot_log_in(routers, tmp_path):
 @needs_netns
 def test_only_the_controller_can_command_the_robot(routers):
     key = "catavs/arm/controller/command"
-    sub = routers.subscribe("robot", "simulator", key, 20, timeout_s=60)
-    pubs = [routers.publish("base", "tracker", key, 20),  # authenticated, not the controller: refused
-            routers.publish("base", "controller-arm", key, 20)]
+    sub = routers.subscribe("robot", "simulator", key, 40, timeout_s=60)
+    # both publish at the same rate all along; an authenticated session that is not the controller is refused
+    pubs = [routers.publish("base", "tracker", key), routers.publish("base", "controller-arm", key)]
     got = _received(sub)
     for p in pubs:
         p.communicate("")
-    assert [g["from"] for g in got] == ["controller-arm"] * 20
+    assert [g["from"] for g in got] == ["controller-arm"] * 40
 
 
 @needs_netns
 def test_only_listed_topics_cross_the_link(routers):
-    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 20, timeout_s=60)
-    pubs = [routers.publish("robot", "simulator", "catavs/arm/sim/pose", 20),  # not in link.topics
-            routers.publish("robot", "simulator", "catavs/arm/sim/end", 20)]
+    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 40, timeout_s=60)
+    pubs = [routers.publish("robot", "simulator", "catavs/arm/sim/pose"),  # not in link.topics
+            routers.publish("robot", "simulator", "catavs/arm/sim/end")]
     got = _received(sub)
     for p in pubs:
         p.communicate("")
-    assert {g["key"] for g in got} == {"catavs/arm/sim/end"} and len(got) == 20
+    assert {g["key"] for g in got} == {"catavs/arm/sim/end"} and len(got) == 40

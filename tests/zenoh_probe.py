@@ -4,14 +4,15 @@
     connect CONFIG                  open and close a session: {"ok": true} or {"ok": false, "error": ...}
     sub CONFIG KEYS N TIMEOUT_S     subscribe to each of KEYS (comma-separated), print {"ready": true}, then
                                     {"key", "from"} per sample until N samples or the timeout
-    pub CONFIG KEY N NAME           wait (deadline-bounded) for a matching subscriber, put N samples
-                                    {"from": NAME}, print {"sent": N}, keep the session until stdin closes
+    pub CONFIG KEY HZ NAME          wait (deadline-bounded) for a matching subscriber, print {"matching"},
+                                    then put {"from": NAME, "i"} HZ times a second until stdin closes
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -51,10 +52,12 @@ def main(argv: list[str]) -> int:
         while not pub.matching_status and time.monotonic() < deadline:
             time.sleep(0.02)  # poll interval of a deadline-bounded wait
         print(json.dumps({"matching": bool(pub.matching_status)}), flush=True)
-        for i in range(n):
+        closed = threading.Event()
+        threading.Thread(target=lambda: (sys.stdin.read(), closed.set()), daemon=True).start()
+        i = 0
+        while not closed.wait(1.0 / n):  # the publishing rate
             pub.put(json.dumps({"from": argv[4], "i": i}))
-        print(json.dumps({"sent": n}), flush=True)
-        sys.stdin.read()  # the test closes stdin once its subscriber is done
+            i += 1
     return 0
 
 
