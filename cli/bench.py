@@ -93,3 +93,35 @@ def record(
         for row in out["rates"]:
             print_summary("", row)
         print_summary("replay", out["replay"])
+
+
+@app.command("faults")
+def faults(
+    trials: int = typer.Option(5, "--trials", min=1, help="Short link cuts and command losses to try."),
+    long_trials: int = typer.Option(2, "--long-trials", min=0, help="Link cuts longer than the lease."),
+    latency_runs: int = typer.Option(2, "--latency-runs", min=1, help="Fault-free runs per link kind (TLS, TCP)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+) -> None:
+    """Faults in a two-host deployment (network namespaces; root): stop latency, recovery, messages lost, TLS cost.
+
+    Example: sudo catavs bench faults --json
+    """
+    from catavs.cli.output import print_json
+    from catavs.deploy.faults import bench_faults
+
+    result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs,
+                          progress=None if as_json else (lambda msg: typer.echo(msg, err=True)))
+    if as_json:
+        print_json(result)
+        return
+    typer.echo(f"{'fault':24s} {'trials':>6s} {'stopped':>7s} {'stop p50/p99 ms':>16s} {'recovery p50/p99 ms':>20s}")
+    for row in result["faults"]:
+        s, r = row["stop_latency"], row["recovery"]
+        def fmt(d):
+            return (f"{d['p50_ms']:.0f}/{d['p99_ms']:.0f}" if d["n"] else "-")
+        typer.echo(f"{row['fault']:24s} {row['trials']:6d} {row['stopped']:7d} {fmt(s):>16s} {fmt(r):>20s}")
+    lost = {t: v["lost"] for t, v in result["messages_lost_across_link"].items() if v["lost"]}
+    typer.echo(f"messages lost across the link: {lost or 'none'}")
+    f2c = result["frame_to_command"]
+    typer.echo(f"frame-to-command p50: TLS {f2c['p50_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} ms, "
+               f"ratio {f2c['tls_over_tcp_p50']:.2f}")

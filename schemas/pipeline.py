@@ -155,6 +155,12 @@ class RunEnd(CatavsMessage):
     position_limited_steps: Annotated[int, Field(ge=0)] = 0
     near_singular_steps: Annotated[int, Field(ge=0)] = 0
     wheel_limited_steps: Annotated[int, Field(ge=0)] = 0
+    frame_to_command_p50_ms: float | None = Field(None, ge=0.0, description="Real time: from a view's "
+                                                  "publication to its command's arrival at the driver, median.")
+    frame_to_command_p99_ms: float | None = Field(None, ge=0.0, description="... 99th percentile.")
+    commanded_frames: Annotated[int, Field(ge=0)] = 0
+    stale_commands: Annotated[int, Field(ge=0)] = Field(0, description="Real time: commands ignored as older "
+                                                        "than the watchdog timeout.")
 
 
 class Watchdog(CatavsMessage):

@@ -120,6 +120,8 @@ class SimulatorService(Service):
             self._watchdog = "running"
             self._lag = max(1, math.ceil(params.command_timeout_s / self.dt))
             self.stale_commands = 0
+            self._view_sent: dict[int, float] = {}  # step -> when its view left (frame-to-command latency)
+            self._latency_s: list[float] = []
             if params.state_file and Path(params.state_file).is_file():
                 self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
 
@@ -167,6 +169,9 @@ class SimulatorService(Service):
                                 self.stale_commands)
                     return []
                 self._last_cmd_time = time.monotonic()
+                sent = self._view_sent.pop(message.step, None)
+                if sent is not None:
+                    self._latency_s.append(self._last_cmd_time - sent)
             self.command = message
             return []
         if self.params.mode == "realtime":
@@ -238,13 +243,19 @@ class SimulatorService(Service):
         self.finished = True
         stamp = sim_time(self.step, self.dt)
         lim = self.plant.limits if self.arm else {}
+        timing = {}
+        if self.params.mode == "realtime" and self._latency_s:
+            ms = np.array(self._latency_s) * 1e3
+            timing = {"frame_to_command_p50_ms": float(np.percentile(ms, 50)),
+                      "frame_to_command_p99_ms": float(np.percentile(ms, 99)), "commanded_frames": len(ms),
+                      "stale_commands": self.stale_commands}
         return [(self.keys.pose, self._pose(stamp)),
                 (self.keys.end, RunEnd(timestamp=stamp, steps=self.step, converged=converged, status=status,
                                        final_feature_error=self.last_error,
                                        velocity_limited_steps=lim.get("velocity", 0),
                                        position_limited_steps=lim.get("position", 0),
                                        near_singular_steps=lim.get("near_singular", 0),
-                                       wheel_limited_steps=self.wheel_limited))]
+                                       wheel_limited_steps=self.wheel_limited, **timing))]
 
     # --- real time ------------------------------------------------------------------------------------
     def _realtime_status(self, st: ControllerStatus) -> list:
@@ -306,6 +317,9 @@ class SimulatorService(Service):
             out += self._end(False, "step limit reached")
         else:
             out += self._view(self.step, "run")
+            self._view_sent[self.step] = time.monotonic()
+            for old in [k for k in self._view_sent if k < self.step - self._lag]:
+                del self._view_sent[old]
         self._persist()
         return out
 

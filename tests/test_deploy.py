@@ -20,35 +20,13 @@ import pytest
 import yaml
 
 from catavs.deploy.certs import check_certs, make_certs
+from catavs.deploy.faults import example_manifest, write_manifest
 from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import check_manifest, load_manifest
-from catavs.deploy.users import make_users
-from catavs.errors import CatavsError
+from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason
 from catavs.recording import read_run
 
-from netns import ADDRESSES, Deployment, NetnsPair, skip_reason
-
-EXAMPLE = Path(__file__).resolve().parent.parent / "catavs" / "deploy" / "examples" / "arm-two-hosts.yaml"
-ROBOT = {"arm": "catavs/arm"}
-
-
-def manifest_dict(**changes) -> dict:
-    m = yaml.safe_load(EXAMPLE.read_text())
-    m["hosts"]["robot"]["services"].append({"name": "blackbox", "service": "recorder", "params": {"out": "robot.mcap"}})
-    for k, v in changes.items():
-        m[k] = v
-    return m
-
-
-def write_manifest(d: Path, m: dict | None = None, certs: bool = True) -> Path:
-    d.mkdir(parents=True, exist_ok=True)
-    path = d / "manifest.yaml"
-    path.write_text(yaml.safe_dump(m or manifest_dict()))
-    if certs:
-        mf, base = load_manifest(path)
-        make_certs(base / mf.link.certs, ADDRESSES)
-        make_users(base / mf.link.certs, mf)
-    return path
+manifest_dict = example_manifest
 
 
 def catavs(*args: str) -> subprocess.CompletedProcess:
@@ -184,8 +162,10 @@ def test_split_pipeline_converges(pair, tmp_path):
     assert "run ended: converged" in dep.output("base")
     (end,) = _messages(tmp_path / "base" / "base.mcap", "catavs/arm/sim/end")
     assert end.data["converged"] is True
-    # the base saw the robot's images over the link, and the robot the base's commands
-    assert len(_messages(tmp_path / "base" / "base.mcap", "catavs/arm/camera/image")) > 100
+    # everything listed crossed: the base recorded the robot's images and truth, the robot the base's commands
+    base = {t: len(_messages(tmp_path / "base" / "base.mcap", f"catavs/arm/{t}"))
+            for t in ("camera/image", "sim/pose", "sim/state", "sim/command", "sim/view")}
+    assert min(base.values()) > 100, base
     assert len(_messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/controller/command")) > 100
 
 

@@ -162,14 +162,16 @@ def _spawn_recorder(path: Path, router, namespace: str, **options):
     return proc
 
 
-def test_sigterm_finishes_the_file(router, tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_or_sigint_finishes_the_file_and_loses_nothing(router, tmp_path, signum):
     path = tmp_path / "term.mcap"
-    client = Session(router, "t_term")
-    proc = _spawn_recorder(path, router, "t_term")
+    ns = f"t_term{int(signum)}"
+    client = Session(router, ns)
+    proc = _spawn_recorder(path, router, ns)
     try:
         client.wait_alive()
         client.wait_written(client.publish_all())
-        os.kill(proc.pid, signal.SIGTERM)
+        os.kill(proc.pid, signum)
         proc.join(TIMEOUT_S)
         assert proc.exitcode == 0
         client.live.wait_for(lambda s: s.kind == zenoh.SampleKind.DELETE)

@@ -20,7 +20,7 @@ from catavs.runtime.config import free_port, loopback, zenoh_config
 from catavs.runtime.launch import Launch, LaunchFile
 from catavs.runtime.router import wait_for_router
 from catavs.runtime.service import wait_alive
-from catavs.schemas import ArmCommandMessage, CompressedImage, FrameInfo, RawImage, Timestamp, View
+from catavs.schemas import CompressedImage, FrameInfo, RawImage
 from catavs.services.camera import CameraParams, CameraService
 from catavs.services.simulator import SimulatorParams, SimulatorService
 

@@ -98,7 +98,7 @@ def test_driver_ignores_commands_older_than_its_timeout(clock):
 def test_driver_restarted_mid_run_puts_the_robot_back(clock, tmp_path):
     state = tmp_path / "robot.json"
     sim = _running_sim(state_file=str(state))
-    for k in range(6):
+    for _k in range(6):
         sim.handle("", _cmd(sim.step, v=0.05))
         sim.tick()
         clock[0] += 0.04
@@ -160,7 +160,8 @@ def test_controller_stops_commanding_when_features_go_stale(clock, tmp_path):
     clock[0] += 0.15
     out = c.tick()
     assert _of(out, ArmCommandMessage)[0].v_x == 0.0
-    assert _of(out, ControllerStatus)[0].mode == "hold" and "no features for 250 ms" in _of(out, ControllerStatus)[0].status
+    (st,) = _of(out, ControllerStatus)
+    assert st.mode == "hold" and "no features for 250 ms" in st.status
     assert c.tick() == []  # once
     out = c.handle("", _estimate(1, s_star + 0.05, [True] * 4))
     assert _of(out, ControllerStatus)[0].mode == "servo"

@@ -78,6 +78,8 @@ class LinkSpec(_Strict):
     topics: list[str] = Field(min_length=1, description="Key expressions allowed across the link.")
     images: ImageLink = ImageLink()
     lease_ms: int = Field(1000, ge=100, description="A silent link is declared down after this long.")
+    tls: bool = Field(True, description="Mutual TLS on the link. false (plain TCP, the routers told apart by "
+                      "their Zenoh ids only) exists to measure what TLS costs: catavs bench faults.")
 
 
 class WatchdogSpec(_Strict):

@@ -12,13 +12,17 @@ by :func:`catavs.runtime.config.validate_endpoint`):
 
 Access control, default deny, on both routers (:func:`acl`): a local session may put only on
 the topics its service publishes (and its own status and liveliness), and subscribe to anything;
-across the link, only the key expressions in ``link.topics`` are put or subscribed, plus
-liveliness and status. So a base session that is not the controller cannot put a velocity
-command, and nothing unlisted leaves the robot.
+across the link, subscriptions are declared freely but data is put only on the key expressions in
+``link.topics``, plus liveliness and status (checked in network namespaces; notes in the README:
+each router must announce the lease, ``enable_mtls`` is needed on both sides, identity across the
+link is the peer router's certificate, so per-user rules live on the router the user logs in to).
+So a base session that is not the controller cannot put a velocity command, and nothing unlisted
+leaves the robot.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -26,7 +30,7 @@ from catavs.errors import CatavsError
 from catavs.runtime.config import ROOT, validate_endpoint
 
 from .manifest import DeployManifest, Placement
-from .users import LINK_USER, host_users, supervisor_user
+from .users import LINK_USER, host_users
 
 __all__ = ["acl", "client_config", "read_client_config", "router_config"]
 
@@ -53,20 +57,26 @@ def _tls(cert_dir: Path, host: str) -> dict:
             "connect_certificate": pem, "connect_private_key": key, "verify_name_on_connect": True}
 
 
+def router_id(m: DeployManifest, host: str) -> str:
+    """The Zenoh id of ``host``'s router: 16 hex digits from the deployment and host names."""
+    return hashlib.sha256(f"catavs/{m.name}/{host}".encode()).hexdigest()[:16]
+
+
 def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, users: dict[str, str]) -> dict:
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
     cert_dir = (base_dir / m.link.certs).resolve()
-    link = f"tls/{robot.address}:{m.link.port}"
+    link = f"{'tls' if m.link.tls else 'tcp'}/{robot.address}:{m.link.port}"
     listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
     connect = [link] if host == "base" else []
     cfg = _base("router", listen, connect)
+    cfg["id"] = router_id(m, host)
     auth = {"dictionary_file": str(cert_dir / f"{host}-users.txt")}
     if host == "base":
         auth.update(user=LINK_USER, password=users[LINK_USER])
-    cfg["transport"] = {"link": {"tls": _tls(cert_dir, host),
-                                 "tx": {"lease": m.link.lease_ms, "keep_alive": 4}},
-                        "auth": {"usrpwd": auth}}
+    cfg["transport"] = {"link": {"tx": {"lease": m.link.lease_ms, "keep_alive": 4}}, "auth": {"usrpwd": auth}}
+    if m.link.tls:
+        cfg["transport"]["link"]["tls"] = _tls(cert_dir, host)
     if host == "base":
         cfg["connect"].update({"timeout_ms": -1, "exit_on_failure": False,
                                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
@@ -105,10 +115,13 @@ def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
         policy(f"local-{user}", {"usernames": [user]}, [put, subscribe, receive])
     topics = list(m.link.topics)
     other = "base" if host == "robot" else "robot"
-    cross = rule("link", _PUBSUB, topics + [_STATUS], ["ingress", "egress"])
+    # subscriptions may be declared across the link for anything (a rule of exact keys would also refuse
+    # wildcard subscriptions such as the recorder's catavs/**); the data itself crosses only for the listed keys
+    cross = rule("link", ["put", "delete"], topics + [_STATUS], ["ingress", "egress"])
+    declare = rule("link-subscribe", ["declare_subscriber"], everything, ["ingress", "egress"])
     live = rule("link-liveliness", _LIVELINESS, [_LIVE], ["ingress", "egress"])
-    link_subject = {"cert_common_names": [other]}
-    policy("link", link_subject, [cross, live])
+    link_subject = {"cert_common_names": [other]} if m.link.tls else {"zids": [router_id(m, other)]}
+    policy("link", link_subject, [cross, declare, live])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 

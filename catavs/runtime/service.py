@@ -9,8 +9,9 @@ A :class:`Service` names its ``inputs`` [(key expression, message class or class
 hooks: ``on_start()`` (outputs once everything is subscribed and the services named in
 ``wait_for`` are alive), ``tick()`` every ``tick_period_s`` (sources, real-time clocks,
 watchdogs), ``on_liveliness(name, alive)`` for the services named in ``watch`` (their liveliness
-token appeared or went: the service stopped, or the link to its host is down), ``on_stop()``. :class:`StepService` builds one from a pure
-``step(key, message, state, config) -> (outputs, state)``.
+token appeared or went: the service stopped, or the link to its host is down), ``on_stop()``.
+:class:`StepService` builds one from a pure ``step(key, message, state, config) -> (outputs,
+state)``.
 
 :func:`run_service` connects a client session, subscribes to each input through a FIFO channel
 drained by its own thread (never work in a Zenoh callback; one subscription keeps the order of

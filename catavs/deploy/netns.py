@@ -1,11 +1,11 @@
-"""Two hosts on one machine for the deployment tests: network namespaces joined by a veth pair.
+"""Two hosts on one machine (tests, ``catavs bench faults``): network namespaces joined by a veth pair.
 
 ``NetnsPair`` creates ``<prefix>-robot`` (10.77.0.1/24) and ``<prefix>-base`` (10.77.0.2/24),
 each with its loopback up, and removes them on close (the veth goes with them). ``cut()`` /
 ``restore()`` set the robot's end of the link down / up (``ip link set ... down``), which is what
 a cable pulled out looks like to both sides. ``skip_reason()`` says why namespaces cannot be
 made here (not root, no ``ip``), for ``pytest.skip``. ``Deployment`` runs ``catavs deploy`` for
-both hosts inside them and finds a service's process.
+both hosts inside them and finds a service's process. Needs root and iproute2.
 """
 
 from __future__ import annotations

@@ -1,0 +1,200 @@
+"""``catavs bench faults``: faults injected into a two-host deployment in network namespaces.
+
+One deployment of the eye-in-hand arm (robot: camera, driver, a black-box recorder; base: tracker,
+features, controller, recorder), real time, mutual TLS. While it runs:
+
+* link cuts shorter than the lease (``ip link set ... down`` for ``short_cut_s``), and longer ones
+  (``long_cut_s``: the routers declare the link dead, the controller's liveliness goes, the base
+  reconnects);
+* command loss: the controller frozen (SIGSTOP) for ``loss_s``, then SIGCONT;
+* kill -9 of each service once (the supervisor restarts it).
+
+For each fault: the stop latency (the fault to the driver's Watchdog "stopped", wall clock, the
+same machine), the recovery time (the fault's end to Watchdog "running"). Then messages lost per
+topic across the link (what the robot's black box recorded against what the base's recorder
+recorded, and the reverse), and two fault-free runs per link kind to compare frame-to-command
+latency over mutual TLS and over plain TCP (RunEnd's p50/p99, measured by the driver).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from catavs.errors import CatavsError
+
+from .netns import ADDRESSES, Deployment, NetnsPair, skip_reason
+
+__all__ = ["bench_faults", "example_manifest", "write_manifest"]
+
+EXAMPLE = Path(__file__).resolve().parent / "examples" / "arm-two-hosts.yaml"
+KILL_ORDER = [("base", "tracker"), ("robot", "camera"), ("base", "features"), ("base", "controller-arm"),
+              ("robot", "simulator"), ("base", "recorder")]
+
+
+def example_manifest(blackbox: bool = True, **changes) -> dict:
+    """The shipped two-host manifest as a dict, with a recorder on the robot (``blackbox``: what the
+    robot saw, link or not) and top-level ``changes``."""
+    m = yaml.safe_load(EXAMPLE.read_text(encoding="utf-8"))
+    if blackbox:
+        m["hosts"]["robot"]["services"].append({"name": "blackbox", "service": "recorder",
+                                                "params": {"out": "robot.mcap"}})
+    m.update(changes)
+    return m
+
+
+def write_manifest(d: Path, m: dict | None = None, certs: bool = True) -> Path:
+    """Write ``m`` (default: :func:`example_manifest`) as ``d/manifest.yaml``, with its certificates
+    and users unless ``certs`` is False."""
+    from .certs import make_certs
+    from .manifest import load_manifest
+    from .users import make_users
+
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / "manifest.yaml"
+    path.write_text(yaml.safe_dump(m or example_manifest()), encoding="utf-8")
+    if certs:
+        mf, base = load_manifest(path)
+        make_certs(base / mf.link.certs, ADDRESSES)
+        make_users(base / mf.link.certs, mf)
+    return path
+
+
+def _messages(path: Path):
+    from catavs.recording import read_run
+
+    return list(read_run(path)) if path.is_file() else []
+
+
+def _counts(paths: list[Path]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for p in paths:
+        for m in _messages(p):
+            out[m.topic] = out.get(m.topic, 0) + 1
+    return out
+
+
+def _stats(xs: list[float]) -> dict:
+    a = np.array([x for x in xs if x is not None], float)
+    if not len(a):
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    return {"n": int(len(a)), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max())}
+
+
+def _ticks(dep: Deployment, seconds: float, dt: float = 0.04) -> None:
+    """Let ``seconds`` of driver ticks pass (the driver ticks every dt, faster never)."""
+    step = dep.robot_state()["step"]
+    dep.wait_step(step + max(1, round(seconds / dt)), timeout_s=120)
+
+
+def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6, long_cut_s: float = 2.5,
+                 loss_s: float = 0.6, latency_steps: int = 200, latency_runs: int = 2,
+                 progress: Callable[[str], None] | None = None) -> dict:
+    """Run the fault campaign (module docstring); the figures as a dict."""
+    reason = skip_reason()
+    if reason is not None:
+        raise CatavsError(f"bench faults needs network namespaces (root, iproute2): {reason}")
+    say = progress or (lambda _: None)
+    work = Path(tempfile.mkdtemp(prefix="catavs-faults-"))
+    pair = NetnsPair("cvbench")
+    try:
+        return _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency_steps,
+                         latency_runs)
+    finally:
+        pair.close()
+
+
+def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency_steps, latency_runs):
+    faults: list[dict] = []
+    dep = Deployment(pair, write_manifest(work / "faults"), work / "faults").start()
+    try:
+        dep.wait_step(40, watchdog="running", timeout_s=180)
+
+        def fault(kind: str, start: Callable[[], None], end: Callable[[], None] | None, hold_s: float) -> None:
+            t0 = time.time_ns()
+            start()
+            t1 = None
+            if end is not None:
+                _ticks(dep, hold_s)
+                t1 = time.time_ns()
+                end()
+            dep.wait_step(dep.robot_state()["step"] + 10, watchdog="running", timeout_s=120)
+            faults.append({"fault": kind, "t0": t0, "t1": t1 or t0})
+            say(f"{kind}: done")
+
+        for _ in range(trials):
+            fault(f"link cut {short_cut_s:g} s", pair.cut, pair.restore, short_cut_s)
+        for _ in range(long_trials):
+            fault(f"link cut {long_cut_s:g} s", pair.cut, pair.restore, long_cut_s)
+        for _ in range(trials):
+            pid = dep.pid("base", "controller-arm")
+            fault(f"command loss {loss_s:g} s", lambda p=pid: os.kill(p, signal.SIGSTOP),
+                  lambda p=pid: os.kill(p, signal.SIGCONT), loss_s)
+        for host, name in KILL_ORDER:
+            pid = dep.pid(host, name)
+            fault(f"kill -9 {name}", lambda p=pid: os.kill(p, signal.SIGKILL), None, 0.0)
+        codes = dep.wait(timeout_s=600)
+    finally:
+        pair.restore()
+        dep.stop()
+    robot_mcap = work / "faults" / "robot" / "robot.mcap"
+    events = [m.data for m in _messages(robot_mcap) if m.topic.endswith("/sim/watchdog")]
+    table: dict[str, dict] = {}
+    for f in faults:
+        stop = next((e for e in events if e["state"] == "stopped" and e["wall_time_ns"] >= f["t0"]), None)
+        run = next((e for e in events if e["state"] == "running" and e["wall_time_ns"] >= f["t1"]), None)
+        row = table.setdefault(f["fault"], {"stop": [], "recovery": [], "reasons": set()})
+        if stop is not None and (run is None or stop["wall_time_ns"] <= run["wall_time_ns"]):
+            row["stop"].append((stop["wall_time_ns"] - f["t0"]) / 1e6)
+            row["reasons"].add(stop["reason"].split(" (")[0].split(" for ")[0])
+        row["recovery"].append(None if run is None else (run["wall_time_ns"] - f["t1"]) / 1e6)
+    base_dir = work / "faults" / "base"
+    robot_counts = _counts([robot_mcap])
+    base_counts = _counts(sorted(base_dir.glob("base*.mcap")))
+    lost = {}
+    for topic in sorted(set(robot_counts) | set(base_counts)):
+        a, b = robot_counts.get(topic, 0), base_counts.get(topic, 0)
+        if "/controller/" in topic:  # published on the base
+            lost[topic] = {"base": b, "robot": a, "lost": b - a}
+        elif "/sim/" in topic or "/camera/" in topic:  # published on the robot
+            lost[topic] = {"robot": a, "base": b, "lost": a - b}
+    ends = [m.data for m in _messages(robot_mcap) if m.topic.endswith("/sim/end")]
+    latency = {"tls": [], "tcp": []}
+    for i in range(latency_runs):
+        for kind in ("tls", "tcp"):
+            say(f"latency run {i + 1}/{latency_runs} over {kind}")
+            latency[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_steps))
+    p50 = {k: float(np.median([r["frame_to_command_p50_ms"] for r in v])) for k, v in latency.items()}
+    return {
+        "deployment_exit_codes": codes, "run_converged": bool(ends and ends[-1]["converged"]),
+        "run_steps": ends[-1]["steps"] if ends else None,
+        "stale_commands_ignored": ends[-1].get("stale_commands") if ends else None,
+        "faults": [{"fault": k, "trials": len(v["recovery"]), "stopped": len(v["stop"]),
+                    "stop_latency": _stats(v["stop"]), "recovery": _stats(v["recovery"]),
+                    "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
+        "messages_lost_across_link": lost,
+        "frame_to_command": {"runs": latency, "p50_ms": p50, "tls_over_tcp_p50": p50["tls"] / p50["tcp"]},
+        "work_dir": str(work),
+    }
+
+
+def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
+    m = example_manifest()
+    m["link"]["tls"] = tls
+    sim = next(s for s in m["hosts"]["robot"]["services"] if s["service"] == "simulator")
+    sim["params"] = {"max_steps": steps}
+    dep = Deployment(pair, write_manifest(d, m), d).start()
+    try:
+        dep.wait(timeout_s=300)
+    finally:
+        dep.stop()
+    (end,) = [x.data for x in _messages(d / "robot" / "robot.mcap") if x.topic.endswith("/sim/end")]
+    return {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}
