@@ -94,5 +94,5 @@ def make(
     m, base = load_manifest(manifest)
     out = base / m.link.certs
     files = make_certs(out, {h: s.address for h, s in m.hosts.items()}, days=days) + make_users(out, m)
-    typer.echo(f"{out}: {len(files)} files ({', '.join(p.name for p in files)}); copy to each host only its own "
-               "<host>.pem/.key, ca.pem, <host>-users.txt and users.yaml; keep ca.key off the robot")
+    typer.echo(f"{out}: {len(files)} files ({', '.join(p.name for p in files)}); give each host only ca.pem and "
+               "its own <host>.pem, <host>.key, <host>-users.txt, <host>-sessions.yaml; keep ca.key off both")

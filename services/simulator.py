@@ -112,6 +112,7 @@ class SimulatorService(Service):
         self.last_error = 0.0
         self.wheel_limited = 0
         self._held = None  # realtime: the command being held until the next one (or the timeout)
+        self._restored = False  # realtime: restarted mid-run from the state file
         if params.mode == "realtime":
             self.tick_period_s = self.dt
             self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None
@@ -151,7 +152,7 @@ class SimulatorService(Service):
         out = [(self.keys.scenario, ScenarioMessage(scenario_json=scenario_to_json(sc), name=sc.name,
                                                     catavs_version=__version__, seed=self.seed, feature_mode="image"))]
         if self.params.mode == "realtime":
-            if getattr(self, "_restored", False):  # a driver restarted mid-run: stopped until commands come
+            if self._restored:  # a driver restarted mid-run: stopped until commands come
                 out += self._watch("stopped", f"driver restarted at step {self.step}: waiting for commands", None)
             return out
         return out + (self._view(0, "teach") if self.params.teach_frames else self._view(0, "run"))

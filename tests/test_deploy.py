@@ -38,6 +38,7 @@ def test_the_example_checks_once_its_certificates_are_made(tmp_path):
     path = write_manifest(tmp_path, certs=False)
     bad = catavs("deploy", "check", str(path))
     assert bad.returncode == 2 and "ca.pem: missing" in bad.stderr and "Traceback" not in bad.stderr
+    assert "robot-sessions.yaml: missing" in bad.stderr
     assert catavs("certs", "make", str(path)).returncode == 0
     good = catavs("deploy", "check", str(path))
     assert good.returncode == 0, good.stderr
@@ -109,7 +110,8 @@ def test_dry_run_prints_both_hosts_without_passwords(tmp_path):
     path = write_manifest(tmp_path)
     r = catavs("deploy", str(path), "--dry-run", "--run-dir", str(tmp_path / "run"))
     assert r.returncode == 0, r.stderr
-    passwords = yaml.safe_load((tmp_path / "certs" / "users.yaml").read_text()).values()
+    passwords = [p for h in ("robot", "base") for p in
+                 yaml.safe_load((tmp_path / "certs" / f"{h}-sessions.yaml").read_text()).values()]
     assert not any(p in r.stdout for p in passwords)
     docs = [json.loads(x) for x in r.stdout.replace("}\n{", "}\x00{").split("\x00")]
     assert [d["host"] for d in docs] == ["robot", "base"]
@@ -156,7 +158,11 @@ def _final(run_dir: Path, name: str) -> Path:
 
 @needs_netns
 def test_split_pipeline_converges(pair, tmp_path):
+    from sockets import descendants, sockets
+
     dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    dep.wait_step(20, watchdog="running")
+    audit = {pid: sockets(pid) for proc in dep.procs.values() for pid in descendants(proc.pid)}
     codes = dep.wait()
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
     assert "run ended: converged" in dep.output("base")
@@ -167,6 +173,11 @@ def test_split_pipeline_converges(pair, tmp_path):
             for t in ("camera/image", "sim/pose", "sim/state", "sim/command", "sim/view")}
     assert min(base.values()) > 100, base
     assert len(_messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/controller/command")) > 100
+    # every process of both hosts: TCP on 127.0.0.1 or the link's 10.77.0.1/2 only, no UDP (no scouting)
+    assert len(audit) >= 2 + 2 + 7  # two deploy processes, two routers, seven services
+    addresses = set().union(*(a for a, _ in audit.values()))
+    assert addresses <= {"127.0.0.1", "10.77.0.1", "10.77.0.2", "0.0.0.0"}, addresses
+    assert "10.77.0.1" in addresses and sum(udp for _, udp in audit.values()) == 0
 
 
 def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04):
@@ -346,7 +357,7 @@ def test_a_client_without_a_valid_certificate_cannot_connect(routers, tmp_path):
         tls = {"root_ca_certificate": str(certs / "ca.pem"), "enable_mtls": True, "verify_name_on_connect": True}
         if cert_dir is not None:
             tls.update(connect_certificate=str(cert_dir / "base.pem"), connect_private_key=str(cert_dir / "base.key"))
-        users = yaml.safe_load((certs / "users.yaml").read_text())
+        users = yaml.safe_load((certs / "base-sessions.yaml").read_text())
         return routers.write_config(name, {
             "mode": "client", "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "connect": {"endpoints": [link]}, "transport": {"link": {"tls": tls},

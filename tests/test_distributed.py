@@ -16,36 +16,9 @@ from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launc
 from catavs.runtime.results import result_from_recording
 from catavs.runtime.run import run_launch
 from catavs.scenario import builtin_names, load_scenario
+from sockets import sockets as _sockets
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _sockets(pid: int) -> tuple[set[str], int]:
-    """(remote/local IPv4 addresses of the TCP sockets of ``pid``, count of its UDP sockets)."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = fd.readlink().as_posix()
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    addrs, udp = set(), 0
-    for table in ("tcp", "tcp6", "udp", "udp6"):
-        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
-            f = line.split()
-            if f[9] not in inodes:
-                continue
-            if table.startswith("udp"):
-                udp += 1
-                continue
-            for hexaddr in (f[1], f[2]):
-                ip = hexaddr.split(":")[0]
-                if len(ip) == 8:
-                    addrs.add(".".join(str(int(ip[i:i + 2], 16)) for i in (6, 4, 2, 0)))
-                else:
-                    addrs.add("ipv6:" + ip)
-    return addrs, udp
 
 
 def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):

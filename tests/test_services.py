@@ -20,7 +20,7 @@ from catavs.runtime.config import free_port, loopback, zenoh_config
 from catavs.runtime.launch import Launch, LaunchFile
 from catavs.runtime.router import wait_for_router
 from catavs.runtime.service import wait_alive
-from catavs.schemas import CompressedImage, FrameInfo, RawImage
+from catavs.schemas import CompressedImage, FrameInfo, RawImage, View
 from catavs.services.camera import CameraParams, CameraService
 from catavs.services.simulator import SimulatorParams, SimulatorService
 
@@ -115,3 +115,49 @@ def test_catavs_up_stops_everything_on_ctrl_c(tmp_path):
     from catavs.runtime.bag import bag_info
 
     assert bag_info(tmp_path / "r.mcap")["finished"] is True
+
+
+def test_images_downsampled_for_the_link_are_tracked_at_the_calibrated_size():
+    from catavs.schemas import EdgeSites
+    from catavs.services.tracker import TrackerParams, TrackerService
+
+    sim = SimulatorService(SimulatorParams(scenario="arm-eye-in-hand"))
+    view = next(m for _, m in sim.on_start() if isinstance(m, View))
+    results = {}
+    for scale in (1.0, 0.5):
+        camera = CameraService(CameraParams(scenario="arm-eye-in-hand", format="raw", scale=scale))
+        out = camera.handle("", view)
+        (image,) = [m for _, m in out if isinstance(m, RawImage)]
+        assert (image.width, image.height) == (round(1024 * scale), round(768 * scale))
+        tracker = TrackerService(TrackerParams(scenario="arm-eye-in-hand"))
+        for _, m in out:
+            if isinstance(m, (FrameInfo, RawImage)):
+                sites = tracker.handle("", m)
+        (msg,) = [m for _, m in sites if isinstance(m, EdgeSites)]
+        assert all(msg.valid)
+        results[scale] = np.array(msg.n).reshape(-1, 3)
+    # the same interpretation planes from the half-size image, to a fraction of a degree
+    cos = np.abs(np.sum(results[1.0] * results[0.5], axis=1))
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5
+
+
+def test_a_tracker_started_mid_run_initialises_from_the_camera_offer():
+    from catavs.schemas import EdgeSites
+    from catavs.services.tracker import TrackerParams, TrackerService
+
+    sim = SimulatorService(SimulatorParams(scenario="arm-eye-in-hand", teach_frames=0))
+    view = next(m for _, m in sim.on_start() if isinstance(m, View)).model_copy(update={"step": 7})
+    for every, valid in ((False, False), (True, True)):
+        camera = CameraService(CameraParams(scenario="arm-eye-in-hand", format="raw", init_every_frame=every))
+        tracker = TrackerService(TrackerParams(scenario="arm-eye-in-hand"))
+        out = camera.handle("", view)
+        (info,) = [m for _, m in out if isinstance(m, FrameInfo)]
+        assert bool(info.init_s) is every
+        tracker.handle("", info)
+        image = next(m for _, m in out if isinstance(m, RawImage))
+        if not valid:  # nothing to start from: refused (the runner counts it as a handler error)
+            with pytest.raises(CatavsError, match="no initialisation"):
+                tracker.handle("", image)
+            continue
+        (msg,) = [m for _, m in tracker.handle("", image) if isinstance(m, EdgeSites)]
+        assert all(msg.valid)

@@ -106,8 +106,12 @@ def test_driver_restarted_mid_run_puts_the_robot_back(clock, tmp_path):
     again = SimulatorService(sim.params)  # a new process after kill -9
     assert again.step == step and again._tick_phase == "run"
     np.testing.assert_allclose(again.plant.T_world_camera(), T, atol=1e-12)
-    (view,) = _of(again.tick(), View)
-    assert view.phase == "run" and view.step == step + 1
+    (wd,) = _of(again.on_start(), Watchdog)  # it says so, and moves nothing until commands come
+    assert wd.state == "stopped" and wd.reason.startswith(f"driver restarted at step {step}")
+    assert not _of(again.tick(), ArmCommandMessage)
+    again.handle("", _cmd(again.step - 1))
+    assert _of(again.tick(), Watchdog)[0].state == "running"
+
 
 
 def test_pioneer_driver_restarts_with_its_track(clock, tmp_path):

@@ -196,5 +196,9 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
         dep.wait(timeout_s=300)
     finally:
         dep.stop()
-    (end,) = [x.data for x in _messages(d / "robot" / "robot.mcap") if x.topic.endswith("/sim/end")]
+    ends = [x.data for x in _messages(d / "robot" / "robot.mcap") if x.topic.endswith("/sim/end")]
+    if len(ends) != 1:
+        tail = " | ".join(dep.output("robot").strip().splitlines()[-3:])
+        raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} did not end ({tail})")
+    end = ends[0]
     return {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}

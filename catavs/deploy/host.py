@@ -61,7 +61,7 @@ class HostPlan:
 def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> HostPlan:
     """What ``host`` runs (the manifest is assumed checked)."""
     pl = placement(m)
-    users = load_users(base_dir / m.link.certs)
+    users = load_users(base_dir / m.link.certs, host)
     run_dir = run_dir.resolve()
     services = []
     for entry in m.hosts[host].services:

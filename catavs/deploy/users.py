@@ -5,8 +5,11 @@ supervisor as ``supervisor-<host>``, and the base's router to the robot's as ``l
 access-control rules are written for these names. :func:`make_users` (part of ``catavs certs
 make``) writes, next to the certificates::
 
-    users.yaml           name: password, for every session (mode 600)
-    <host>-users.txt     the router's dictionary: user:password lines of who may log in to it
+    <host>-sessions.yaml   name: password of every session that runs on <host> (mode 600)
+    <host>-users.txt       the router's dictionary: user:password lines of who may log in to it
+
+so each host gets only its own files (the base's sessions include ``link-base``, the login of its
+router to the robot's).
 
 Passwords are 32 random URL-safe characters (``secrets.token_urlsafe``).
 """
@@ -21,13 +24,19 @@ import yaml
 
 from catavs.errors import CatavsError
 
-__all__ = ["LINK_USER", "check_users", "host_users", "load_users", "make_users", "supervisor_user"]
+__all__ = ["LINK_USER", "check_users", "host_sessions", "host_users", "load_users", "make_users", "supervisor_user"]
 
 LINK_USER = "link-base"
 
 
 def supervisor_user(host: str) -> str:
     return f"supervisor-{host}"
+
+
+def host_sessions(m, host: str) -> list[str]:
+    """Who runs on ``host`` and needs a password: its services, its supervisor, (base) its router."""
+    names = [s.name for s in m.hosts[host].services] + [supervisor_user(host)]
+    return names + ([LINK_USER] if host == "base" else [])
 
 
 def host_users(m, host: str) -> list[str]:
@@ -40,19 +49,22 @@ def make_users(cert_dir: str | Path, m) -> list[Path]:
     d = Path(cert_dir)
     d.mkdir(parents=True, exist_ok=True)
     users = {name: secrets.token_urlsafe(24) for host in m.hosts for name in host_users(m, host)}
-    written = [d / "users.yaml"]
-    written[0].write_text(yaml.safe_dump(users, sort_keys=True), encoding="utf-8")
+    written = []
     for host in m.hosts:
+        sessions = d / f"{host}-sessions.yaml"
+        sessions.write_text(yaml.safe_dump({u: users[u] for u in host_sessions(m, host)}, sort_keys=True),
+                            encoding="utf-8")
         path = d / f"{host}-users.txt"
         path.write_text("".join(f"{u}:{users[u]}\n" for u in host_users(m, host)), encoding="utf-8")
-        written.append(path)
+        written += [sessions, path]
     for p in written:
         os.chmod(p, 0o600)
     return written
 
 
-def load_users(cert_dir: str | Path) -> dict[str, str]:
-    path = Path(cert_dir) / "users.yaml"
+def load_users(cert_dir: str | Path, host: str) -> dict[str, str]:
+    """The passwords of the sessions of ``host``."""
+    path = Path(cert_dir) / f"{host}-sessions.yaml"
     if not path.is_file():
         raise CatavsError(f"{path}: missing (make it with: catavs certs make MANIFEST)")
     data = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -64,17 +76,23 @@ def load_users(cert_dir: str | Path) -> dict[str, str]:
 def check_users(cert_dir: str | Path, m) -> list[str]:
     """Problems with the users of ``m`` in ``cert_dir`` (a missing file, a session without a
     password, a router dictionary out of date)."""
-    try:
-        users = load_users(cert_dir)
-    except CatavsError as err:
-        return [str(err)]
     problems = []
     for host in m.hosts:
-        missing = [u for u in host_users(m, host) if u not in users]
+        try:
+            users = load_users(cert_dir, host)
+        except CatavsError as err:
+            problems.append(str(err))
+            continue
+        missing = [u for u in host_sessions(m, host) if u not in users]
         if missing:
-            problems.append(f"{Path(cert_dir) / 'users.yaml'}: no password for {', '.join(missing)} "
+            problems.append(f"{Path(cert_dir) / f'{host}-sessions.yaml'}: no password for {', '.join(missing)} "
                             "(the manifest changed: catavs certs make MANIFEST)")
         path = Path(cert_dir) / f"{host}-users.txt"
         if not path.is_file():
             problems.append(f"{path}: missing (make it with: catavs certs make MANIFEST)")
+        else:
+            known = {line.split(":", 1)[0] for line in path.read_text(encoding="utf-8").splitlines() if line}
+            absent = [u for u in host_users(m, host) if u not in known]
+            if absent:
+                problems.append(f"{path}: {', '.join(absent)} cannot log in (catavs certs make MANIFEST)")
     return problems

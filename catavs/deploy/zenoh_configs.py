@@ -73,7 +73,7 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
     cfg["id"] = router_id(m, host)
     auth = {"dictionary_file": str(cert_dir / f"{host}-users.txt")}
     if host == "base":
-        auth.update(user=LINK_USER, password=users[LINK_USER])
+        auth.update(user=LINK_USER, password=users[LINK_USER])  # users: the base's sessions
     cfg["transport"] = {"link": {"tx": {"lease": m.link.lease_ms, "keep_alive": 4}}, "auth": {"usrpwd": auth}}
     if m.link.tls:
         cfg["transport"]["link"]["tls"] = _tls(cert_dir, host)
