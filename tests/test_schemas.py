@@ -31,7 +31,7 @@ from catavs.schemas import (
     pose_from_matrix,
 )
 from catavs.schemas.generate import COMMENT, JSON_DIR, check_schemas, schema_json, write_schemas
-from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View
+from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View, Watchdog
 from catavs.schemas.runtime import (
     MESSAGE_REGISTRY,
     CameraInfo,
@@ -125,7 +125,10 @@ SAMPLES: dict[type[Message], dict[str, Any]] = {
     ControllerStatus: {"timestamp": TS, "step": 2, "phase": "run", "mode": "servo", "error_norm": 0.5,
                        "gain": 0.1, "converged": False, "status": "running"},
     RunEnd: {"timestamp": TS, "steps": 10, "converged": True, "status": "converged",
-             "final_feature_error": 0.003},
+             "final_feature_error": 0.003, "frame_to_command_p50_ms": 18.5, "frame_to_command_p99_ms": 30.0,
+             "commanded_frames": 9, "stale_commands": 1},
+    Watchdog: {"timestamp": TS, "step": 12, "state": "stopped", "reason": "no command for 240 ms",
+               "command_age_s": 0.24, "wall_time_ns": 1_797_000_000_000_000_000},
     ServiceStatus: {"name": "tracker", "counters": {"received": 10, "dropped_bad_json": 2}, "state": "running"},
 }
 
