@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from sockets import sockets as _sockets
 
 from catavs.errors import CatavsError
 from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launch, load_launch
 from catavs.runtime.results import result_from_recording
 from catavs.runtime.run import run_launch
 from catavs.scenario import builtin_names, load_scenario
-from sockets import sockets as _sockets
 
 ROOT = Path(__file__).resolve().parent.parent
 

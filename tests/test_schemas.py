@@ -31,7 +31,16 @@ from catavs.schemas import (
     pose_from_matrix,
 )
 from catavs.schemas.generate import COMMENT, JSON_DIR, check_schemas, schema_json, write_schemas
-from catavs.schemas.pipeline import ControllerStatus, Dots, EdgeSites, FeatureEstimate, FrameInfo, RunEnd, View, Watchdog
+from catavs.schemas.pipeline import (
+    ControllerStatus,
+    Dots,
+    EdgeSites,
+    FeatureEstimate,
+    FrameInfo,
+    RunEnd,
+    View,
+    Watchdog,
+)
 from catavs.schemas.runtime import (
     MESSAGE_REGISTRY,
     CameraInfo,

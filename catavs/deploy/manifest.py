@@ -43,8 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from catavs.errors import CatavsError
 from catavs.runtime.config import validate_endpoint
@@ -133,19 +132,9 @@ class DeployManifest(_Strict):
 def load_manifest(path: str | Path) -> tuple[DeployManifest, Path]:
     """The manifest at ``path`` and its directory; CatavsError (one line) when missing, not YAML or
     invalid."""
-    p = Path(path)
-    if not p.is_file():
-        raise CatavsError(f"manifest {str(p)!r} not found")
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise CatavsError(f"manifest {p}: not valid YAML ({type(exc).__name__})") from None
-    try:
-        return DeployManifest.model_validate(data), p.resolve().parent
-    except ValidationError as exc:
-        e = exc.errors()[0]
-        where = ".".join(str(x) for x in e["loc"]) or "(file)"
-        raise CatavsError(f"manifest {p}: {where}: {e['msg']}") from None
+    from catavs.runtime.launch import load_yaml_model
+
+    return load_yaml_model(path, DeployManifest, "manifest"), Path(path).resolve().parent
 
 
 @dataclass

@@ -108,21 +108,28 @@ class LaunchFile(_Strict):
         return params
 
 
-def load_launch(path: str | Path) -> LaunchFile:
-    """The launch file at ``path``; CatavsError (one line) when missing, not YAML, or invalid."""
+def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> BaseModel:
+    """``model`` validated from the YAML file at ``path``; CatavsError (one line, naming ``what``
+    and the first bad field) when the file is missing, not YAML, or invalid."""
     p = Path(path)
     if not p.is_file():
-        raise CatavsError(f"launch file {str(p)!r} not found")
+        raise CatavsError(f"{what} {str(p)!r} not found")
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise CatavsError(f"launch file {p}: not valid YAML ({type(exc).__name__})") from None
+        raise CatavsError(f"{what} {p}: not valid YAML ({type(exc).__name__})") from None
     try:
-        launch = LaunchFile.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         e = exc.errors()[0]
         where = ".".join(str(x) for x in e["loc"]) or "(file)"
-        raise CatavsError(f"launch file {p}: {where}: {e['msg']}") from None
+        raise CatavsError(f"{what} {p}: {where}: {e['msg']}") from None
+
+
+def load_launch(path: str | Path) -> LaunchFile:
+    """The launch file at ``path``; CatavsError (one line) when missing, not YAML, or invalid."""
+    p = Path(path)
+    launch = load_yaml_model(p, LaunchFile, "launch file")
     from catavs.services import parse_params
 
     for i, entry in enumerate(launch.services):
