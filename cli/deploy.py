@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import threading
 from pathlib import Path
 
 import typer
@@ -30,6 +29,8 @@ def deploy(
                                  "(default: runs/<manifest name>-<host>)."),
     until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print each host's launch and Zenoh configs, start nothing."),
+    allow_plain: bool = typer.Option(False, "--allow-plain", hidden=True,
+                                     help="Accept link.tls: false (catavs bench faults' TLS-cost runs)."),
 ) -> None:
     """Start one host's part of a deployment (its router and services, supervised), or check a manifest.
 
@@ -58,7 +59,7 @@ def deploy(
     if hosts[0] not in HOSTS:
         raise CatavsError(f"--host {host!r}: use robot or base")
     if dry_run:
-        problems = check_manifest(m, base)
+        problems = check_manifest(m, base, allow_plain=allow_plain)
         if problems:
             raise CatavsError(f"{target}: {problems[0]} (catavs deploy check lists every problem)")
         for h in hosts:
@@ -66,14 +67,13 @@ def deploy(
             stdout.print_json(json.dumps(plan_host(m, base, h, rd).redacted()))
         return
     rd = run_dir or Path("runs") / f"{m.name}-{host}"
-    stop = threading.Event()
     if until_end:
-        run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer())
+        run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer(), allow_plain=allow_plain)
         typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
         raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
     try:
         typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
-        deploy_host(m, base, host, rd, on_event=_event_printer(), stop_event=stop)
+        deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain)
     except KeyboardInterrupt:
         typer.echo("stopping", err=True)
 

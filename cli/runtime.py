@@ -45,6 +45,8 @@ def service(
     params = parse_sets(sets)
     parse_params(name, params)  # bad parameters: one line, before connecting
     config = text = None
+    if zenoh_config is not None and namespace:
+        raise CatavsError("--namespace and --zenoh-config: give the namespace in the config file")
     if zenoh_config is not None:
         import zenoh
 
@@ -58,8 +60,8 @@ def service(
 
 def router(
     port: int = typer.Option(7447, "--port", "-p", help="Port to listen on, on 127.0.0.1."),
-    zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Router config (JSON) instead: a "
-                                      "deployment's (catavs deploy MANIFEST --dry-run prints them)."),
+    zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Router config (JSON) instead, e.g. a "
+                                      "deployment's: catavs deploy writes it to <run dir>/zenoh/router.json5."),
 ) -> None:
     """Run a Zenoh router on tcp/127.0.0.1:PORT (multicast scouting off) until Ctrl-C."""
     import signal

@@ -166,7 +166,7 @@ class RunEnd(CatavsMessage):
 class Watchdog(CatavsMessage):
     """The robot's safety watchdog changed state: ``stopped`` (zero velocity applied from this
     step on: ``reason`` says why: no command for the timeout, the controller's liveliness lost,
-    the controller holding) or ``running`` (commands are back). ``command_age_s`` is how long
+    the controller holding, the driver restarted) or ``running`` (commands are back). ``command_age_s`` is how long
     before the trip the last command arrived; ``wall_time_ns`` when it happened (UNIX time)."""
 
     SCHEMA_NAME = "catavs.Watchdog"

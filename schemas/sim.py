@@ -125,6 +125,8 @@ class ArmCommandMessage(CatavsMessage):
         description="Condition number of the interaction matrix; null when it is rank-deficient "
         "(infinite condition number, which JSON cannot carry).",
     )
+    hold: bool = Field(False, description="A stop request (zero twist): the controller holds, lines lost or "
+                       "features stale. The driver stops at once and does not take it as a sign of life.")
 
 
 class PioneerCommandMessage(CatavsMessage):
@@ -145,6 +147,8 @@ class PioneerCommandMessage(CatavsMessage):
     lateral_error: float = Field(description="Estimated lateral error y_hat - y*, m (what the law regulates).")
     stage: int = Field(ge=0, description="Stage of the theta* strategy: 1 align (|theta| near pi/2), 2 follow.")
     status: str = Field(description="Controller status: 'follow' or 'align'.")
+    hold: bool = Field(False, description="A stop request (zero velocities): the controller holds. The driver "
+                       "stops at once and does not take it as a sign of life.")
 
 
 class PioneerStateMessage(CatavsMessage):

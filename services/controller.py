@@ -191,7 +191,7 @@ class ArmControllerService(_Controller):
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, ArmCommandMessage(
             timestamp=m.timestamp, step=m.step, frame=self.task.twist_frame, v_x=0.0, v_y=0.0, v_z=0.0,
-            w_x=0.0, w_y=0.0, w_z=0.0, gain=0.0, saturated=False, rank=0, condition_number=None))
+            w_x=0.0, w_y=0.0, w_z=0.0, gain=0.0, saturated=False, rank=0, condition_number=None, hold=True))
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         out = [self.features_message(m, s, valid)]
@@ -232,7 +232,7 @@ class PioneerControllerService(_Controller):
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, PioneerCommandMessage(
             timestamp=m.timestamp, step=m.step, v=0.0, omega=0.0, y_hat=0.0, theta_hat=0.0, lateral_error=0.0,
-            stage=0, status="hold"))
+            stage=0, status="hold", hold=True))
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         out = [self.features_message(m, s, valid)]

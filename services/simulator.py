@@ -105,6 +105,7 @@ class SimulatorService(Service):
             self.states = [self.x0]
             self.distance = 0.0
             budget = pioneer_step_budget(sc, sc.control.v_mps, self.dt)
+        self._states_saved = 1  # Pioneer: states already in the state file's track (x0 is in the state)
         self.max_steps = params.max_steps or budget
         self.command = None
         self.finished = False
@@ -162,6 +163,12 @@ class SimulatorService(Service):
         if self.finished or isinstance(message, FeaturesMessage):
             return []
         if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+            if self.params.mode == "realtime" and message.hold:  # a stop request: always honoured, at once
+                self.command = None
+                if self._held is None:
+                    return []
+                self._held = self._zero(self._held)
+                return self._watch("stopped", "the controller holds (lines lost, or features stale)", None)
             if self.params.mode == "realtime":
                 if message.step < self.step - self._lag:
                     self.stale_commands += 1
@@ -185,7 +192,7 @@ class SimulatorService(Service):
         if st.step != self.step:
             raise ValueError(f"controller status for step {st.step}, the simulator is at step {self.step}")
         if st.mode != "servo" or self.command is None or self.command.step != st.step:
-            return self._end(False, st.status if st.mode == "stopped" else f"step {st.step}: no command")
+            return self._end(False, st.status if st.mode in ("stopped", "hold") else f"step {st.step}: no command")
         self.last_error = st.error_norm
         out = self._apply(self.command)
         self.command = None
@@ -204,6 +211,15 @@ class SimulatorService(Service):
                 return self._pioneer_outcome(f"covered {self.scenario.distance_m:g} m along the line")
         if self.step >= self.max_steps:
             return (False, "step limit reached") if self.arm else self._pioneer_outcome("step limit reached")
+        return None
+
+    def _pioneer_done(self) -> tuple[bool, str] | None:
+        """Real time: the Pioneer's run ends under the line, or when it covered its distance."""
+        x, y, _ = self.robot.state[0]
+        if y <= 0:
+            return False, f"step {self.step}: the robot crossed under the line (y <= 0)"
+        if x - self.x0[0] >= self.scenario.distance_m:
+            return self._pioneer_outcome(f"covered {self.scenario.distance_m:g} m along the line")
         return None
 
     def _pioneer_outcome(self, status: str) -> tuple[bool, str]:
@@ -244,12 +260,11 @@ class SimulatorService(Service):
         self.finished = True
         stamp = sim_time(self.step, self.dt)
         lim = self.plant.limits if self.arm else {}
-        timing = {}
-        if self.params.mode == "realtime" and self._latency_s:
+        timing = {"stale_commands": self.stale_commands} if self.params.mode == "realtime" else {}
+        if self.params.mode == "realtime" and self._latency_s:  # since the driver's last start
             ms = np.array(self._latency_s) * 1e3
-            timing = {"frame_to_command_p50_ms": float(np.percentile(ms, 50)),
-                      "frame_to_command_p99_ms": float(np.percentile(ms, 99)), "commanded_frames": len(ms),
-                      "stale_commands": self.stale_commands}
+            timing.update(frame_to_command_p50_ms=float(np.percentile(ms, 50)),
+                          frame_to_command_p99_ms=float(np.percentile(ms, 99)), commanded_frames=len(ms))
         return [(self.keys.pose, self._pose(stamp)),
                 (self.keys.end, RunEnd(timestamp=stamp, steps=self.step, converged=converged, status=status,
                                        final_feature_error=self.last_error,
@@ -272,6 +287,7 @@ class SimulatorService(Service):
         return cmd.model_copy(update={**zero, "step": self.step})
 
     def _watch(self, state: str, reason: str, age: float | None) -> list:
+        """A Watchdog message when the state changes (none otherwise)."""
         if state == self._watchdog:
             return []
         self._watchdog = state
@@ -280,8 +296,9 @@ class SimulatorService(Service):
                                               reason=reason, command_age_s=age, wall_time_ns=time.time_ns()))]
 
     def on_liveliness(self, name: str, alive: bool) -> list:
-        if alive:
+        if alive:  # back: the robot moves again only on a command sent after this
             self._lost.discard(name)
+            self._last_cmd_time = None
             return []
         self._lost.add(name)
         if self.finished or self._held is None:
@@ -302,19 +319,26 @@ class SimulatorService(Service):
         age = None if self._last_cmd_time is None else now - self._last_cmd_time
         fresh = age is not None and age <= self.params.command_timeout_s and not self._lost
         out = []
-        if fresh:
+        if fresh and (self.command is not None or self._watchdog == "running"):
             held = self.command if self.command is not None else self._held
             self._held = held.model_copy(update={"step": self.step})
             out += self._watch("running", "commands are back", age)
             out += self._apply(self._held)
-        elif self._held is not None:  # the robot was moving: the watchdog stops it
-            why = (f"{', '.join(sorted(self._lost))} lost (it stopped, or the link is down)" if self._lost else
-                   f"no command for {age * 1000:.0f} ms (timeout {self.params.command_timeout_s * 1000:.0f} ms)")
+        elif self._held is not None:  # the robot was moving (or holds): the watchdog stops it
+            if self._lost:
+                why = f"{', '.join(sorted(self._lost))} lost (it stopped, or the link is down)"
+            elif age is None:
+                why = "no command since the controller came back"
+            else:
+                why = f"no command for {age * 1000:.0f} ms (timeout {self.params.command_timeout_s * 1000:.0f} ms)"
             out += self._watch("stopped", why, age)
             out += self._apply(self._zero(self._held))
         self.command = None
         self.step += 1
-        if self.step >= self.max_steps:
+        ended = None if self.arm else self._pioneer_done()
+        if ended is not None:
+            out += self._end(*ended)
+        elif self.step >= self.max_steps:
             out += self._end(False, "step limit reached")
         else:
             out += self._view(self.step, "run")
@@ -330,31 +354,58 @@ class SimulatorService(Service):
         if path is None:
             return
         state = {"step": self.step, "last_error": self.last_error, "finished": self.finished,
-                 "watchdog": self._watchdog}
+                 "watchdog": self._watchdog, "stale_commands": self.stale_commands}
         if self.arm:
             state["arm"] = self.plant.snapshot()
         else:
             state["pioneer"] = {"state": self.robot.state[0].tolist(), "x0": self.x0.tolist(),
                                 "distance": self.distance, "wheel_limited": self.wheel_limited}
-            with open(f"{path}.states", "a", encoding="utf-8") as f:
-                f.write(json.dumps(self.robot.state[0].tolist()) + "\n")
-        tmp = f"{path}.tmp"
-        Path(tmp).write_text(json.dumps(state), encoding="utf-8")
-        os.replace(tmp, path)
+        try:
+            tmp = f"{path}.tmp"
+            Path(tmp).write_text(json.dumps(state), encoding="utf-8")
+            os.replace(tmp, path)
+            if not self.arm and len(self.states) > self._states_saved:  # the track, one line per applied step
+                with open(f"{path}.states", "a", encoding="utf-8") as f:
+                    f.writelines(json.dumps(x.tolist()) + "\n" for x in self.states[self._states_saved:])
+                self._states_saved = len(self.states)
+        except OSError as err:  # never at the cost of this tick's outputs (the watchdog's report)
+            log.error("simulator: cannot save the robot's state to %s: %s", path, err)
 
     def _restore(self, state: dict) -> None:
+        from catavs.errors import CatavsError
         from catavs.sim.pioneer import SimulatedPioneer
 
-        self.step, self.last_error = int(state["step"]), float(state["last_error"])
-        self.finished = bool(state["finished"])
+        path = self.params.state_file
+        try:
+            self.step, self.last_error = int(state["step"]), float(state["last_error"])
+            self.finished, self.stale_commands = bool(state["finished"]), int(state.get("stale_commands", 0))
+            if self.arm:
+                self.plant.restore(state["arm"])
+            else:
+                p = state["pioneer"]
+                self.robot = SimulatedPioneer(np.array(p["state"], float), self.robot.limits)
+                self.x0, self.distance = np.array(p["x0"], float), float(p["distance"])
+                self.wheel_limited = int(p["wheel_limited"])
+                self.states = [self.x0] + _track(Path(f"{path}.states"))
+                self._states_saved = len(self.states)
+        except (KeyError, TypeError, ValueError) as err:
+            raise CatavsError(f"simulator: the state file {path} is damaged ({type(err).__name__}: {err}); "
+                              "remove it to start the run again from the initial pose") from None
         self._tick_phase = "run"
         self._restored = True
-        if self.arm:
-            self.plant.restore(state["arm"])
-        else:
-            p = state["pioneer"]
-            self.robot = SimulatedPioneer(np.array(p["state"], float), self.robot.limits)
-            self.x0, self.distance, self.wheel_limited = np.array(p["x0"], float), p["distance"], p["wheel_limited"]
-            lines = Path(f"{self.params.state_file}.states").read_text(encoding="utf-8").splitlines()
-            self.states = [self.x0] + [np.array(json.loads(x), float) for x in lines]
-        log.warning("simulator: restarted at step %d from %s", self.step, self.params.state_file)
+        self.wait_for = []  # the run is under way: do not wait for the base (the link may be down)
+        log.warning("simulator: restarted at step %d from %s", self.step, path)
+
+
+def _track(path: Path) -> list[np.ndarray]:
+    """The Pioneer states saved in ``path`` (one JSON line each); a last line cut by a crash is
+    dropped."""
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(np.array(json.loads(line), float).reshape(3))
+        except ValueError:
+            break
+    return out

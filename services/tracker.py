@@ -49,7 +49,7 @@ class TrackerService(Service):
         w, h = self.camera.width_px, self.camera.height_px
         if image.shape == (h, w):
             return image
-        if abs(image.shape[0] * w / image.shape[1] - h) > w / image.shape[1]:
+        if image.shape[1] > w or abs(image.shape[0] * w / image.shape[1] - h) > w / image.shape[1]:
             raise ValueError(f"image {image.shape[1]}x{image.shape[0]}: not the calibrated {w}x{h} nor a scaled copy")
         return cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
 

@@ -24,6 +24,7 @@ from catavs.deploy.faults import example_manifest, write_manifest
 from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import check_manifest, load_manifest
 from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason
+from catavs.errors import CatavsError
 from catavs.recording import read_run
 
 manifest_dict = example_manifest
@@ -137,6 +138,68 @@ def test_only_the_controller_may_put_commands_in_the_acl(tmp_path):
     assert [s for s, keys in may_put.items() if command in keys] == ["local-controller-arm"]
 
 
+def test_manifest_refuses_bad_link_topics_and_reserved_or_nested_service_names(tmp_path):
+    m = manifest_dict()
+    m["link"]["topics"].append("catavs//sim")
+    with pytest.raises(CatavsError, match="not a Zenoh key expression"):
+        load_manifest(write_manifest(tmp_path / "a", m, certs=False))
+    for name in ("link-base", "supervisor-robot", "a/b"):
+        m = manifest_dict()
+        m["hosts"]["base"]["services"][0]["name"] = name
+        with pytest.raises(CatavsError, match="service names must be one key chunk"):
+            load_manifest(write_manifest(tmp_path / "b", m, certs=False))
+
+
+def test_check_wants_the_run_end_to_cross_and_refuses_a_plain_link(tmp_path):
+    m = manifest_dict()
+    m["link"]["topics"] = ["catavs/arm/camera/*", "catavs/arm/controller/*", "catavs/arm/sim/pose"]
+    m["link"]["tls"] = False
+    mf, base = load_manifest(write_manifest(tmp_path, m))
+    problems = check_manifest(mf, base)
+    assert any("catavs/arm/sim/end must cross" in p for p in problems)
+    assert any("link.tls is false" in p for p in problems)
+    assert not any("link.tls is false" in p for p in check_manifest(mf, base, allow_plain=True))
+
+
+def test_secrets_are_private_and_looser_modes_are_reported(tmp_path):
+    path = write_manifest(tmp_path)
+    for f in (tmp_path / "certs").iterdir():
+        if f.suffix in (".key", ".txt", ".yaml"):
+            assert f.stat().st_mode & 0o777 == 0o600, f
+    os.chmod(tmp_path / "certs" / "robot.key", 0o644)
+    os.chmod(tmp_path / "certs" / "base-sessions.yaml", 0o640)
+    mf, base = load_manifest(path)
+    problems = check_manifest(mf, base)
+    assert any("robot.key: readable by others" in p for p in problems)
+    assert any("base-sessions.yaml: readable by others" in p for p in problems)
+    plan = plan_host(mf, base, "base", tmp_path / "run")
+    plan.write()
+    for f in (tmp_path / "run" / "zenoh").iterdir():
+        assert f.stat().st_mode & 0o777 == 0o600, f
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"scouting": {"multicast": {"enabled": True}, "gossip": {"enabled": False}}}, "must be false"),
+    ({"scouting": {"multicast": False}}, "expected an object"),
+    ({"mode": "peer"}, "mode must be client or router"),
+    ({"listen": None}, "listen/endpoints: expected an object"),
+    ({"listen": {"endpoints": "tcp/127.0.0.1:1"}}, "listen/endpoints must be a list"),
+    ({"listen": {"endpoints": ["tcp/0.0.0.0:7447"]}}, "a client does not listen"),
+    ({"connect": {"endpoints": ["tcp/192.168.0.3:7447"]}}, "refused"),
+    ({"connect": {"endpoints": [7]}}, "must be a list of endpoint strings"),
+    ({"plugins": {"rest": {"http_port": 8000}}}, "'plugins' is not allowed"),
+    ({"transport": {"nonsense": 1}}, "Zenoh refuses it"),
+])
+def test_a_bad_zenoh_config_file_is_a_one_line_error(tmp_path, change, message):
+    mf, base = load_manifest(write_manifest(tmp_path))
+    cfg = plan_host(mf, base, "base", tmp_path / "run").clients["tracker"]
+    cfg.update(change)
+    path = tmp_path / "bad.json5"
+    path.write_text(json.dumps(cfg))
+    r = catavs("service", "tracker", "--zenoh-config", str(path))
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
 # --- two hosts ------------------------------------------------------------------------------------------
 needs_netns = pytest.mark.skipif(skip_reason() is not None, reason=f"network namespaces: {skip_reason()}")
 
@@ -152,17 +215,15 @@ def _messages(path: Path, topic: str):
     return [m for m in read_run(path) if m.topic == topic]
 
 
-def _final(run_dir: Path, name: str) -> Path:
-    return run_dir / name
-
-
 @needs_netns
 def test_split_pipeline_converges(pair, tmp_path):
-    from sockets import descendants, sockets
+    from sockets import descendants, listening, sockets
 
     dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
     dep.wait_step(20, watchdog="running")
-    audit = {pid: sockets(pid) for proc in dep.procs.values() for pid in descendants(proc.pid)}
+    pids = [pid for proc in dep.procs.values() for pid in descendants(proc.pid)]
+    audit = {pid: sockets(pid) for pid in pids}
+    listeners = set().union(*(listening(pid) for pid in pids))
     codes = dep.wait()
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
     assert "run ended: converged" in dep.output("base")
@@ -178,13 +239,15 @@ def test_split_pipeline_converges(pair, tmp_path):
     addresses = set().union(*(a for a, _ in audit.values()))
     assert addresses <= {"127.0.0.1", "10.77.0.1", "10.77.0.2", "0.0.0.0"}, addresses
     assert "10.77.0.1" in addresses and sum(udp for _, udp in audit.values()) == 0
+    assert listeners == {"127.0.0.1", "10.77.0.1"}, listeners  # the routers' local ports and the link: no wildcard
 
 
 def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04):
     """(Watchdog events, executed commands by step) of the robot's black box, with the checks every
     stop must pass: before each stop the last command was held for at most the timeout's worth of
-    ticks (ticks are at least dt apart, so this bounds the time too, whatever the load); from the
-    stop to the next "running", every executed command is zero."""
+    ticks (this bounds ticks, not time: a stalled tick loop would hold a command longer unseen;
+    the driver's stop latency in wall time is what catavs bench faults measures); from the stop to
+    the next "running", every executed command is zero."""
     events = [m.data for m in _messages(robot_mcap, "catavs/arm/sim/watchdog")]
     cmds = {m.data["step"]: m.data for m in _messages(robot_mcap, "catavs/arm/sim/command")}
     vel = ("applied_v_x", "applied_v_y", "applied_v_z", "applied_w_x", "applied_w_y", "applied_w_z")
@@ -258,9 +321,9 @@ def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pa
     for host, name in order:
         assert f"{name:20s} restarted" in dep.output(host), name
     events, _ = _watchdog_story(tmp_path / "robot" / "robot.mcap")
-    for name in ("tracker", "camera", "features", "controller-arm", "simulator"):  # the robot stopped
-        t_kill = killed[name][1]
-        assert any(e["state"] == "stopped" and e["wall_time_ns"] > t_kill for e in events), (name, events)
+    times = [killed[name][1] for _, name in order] + [time.time_ns()]
+    for i, (_, name) in enumerate(order[:-1]):  # each pipeline service's death stopped the robot before the next kill
+        assert any(e["state"] == "stopped" and times[i] < e["wall_time_ns"] < times[i + 1] for e in events), name
     ends = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
     assert ends and ends[-1].data["converged"] is True
     # the recorder killed with SIGKILL left a file that recovers; its successor finished a new one
@@ -319,7 +382,7 @@ class Routers:
         proc = subprocess.Popen(self.pair.exec(host, [*PROBE, "pub", str(self.config(host, session)), key,
                                                       str(rate_hz), session]),
                                 stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
-        assert "matching" in json.loads(proc.stdout.readline())
+        assert json.loads(proc.stdout.readline()) == {"matching": True}
         return proc
 
     def close(self) -> None:

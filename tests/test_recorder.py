@@ -256,3 +256,13 @@ def test_bag_tools_reject_bad_input_in_one_line(tmp_path, kind):
             call()
         assert "\n" not in str(info.value) and str(path) in str(info.value)
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_restarted_recorder_never_writes_over_or_continues_an_earlier_file(router, tmp_path):
+    path = tmp_path / "base.mcap"
+    names = []
+    for split in (None, None, 4096, 4096):
+        with Recorder(path, router.port, namespace="t_keep", split_bytes=split, keep_existing=True) as rec:
+            pass
+        names.append(rec.files[0].name)
+    assert names == ["base.mcap", "base.1.mcap", "base.2-000.mcap", "base.3-000.mcap"]

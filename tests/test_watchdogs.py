@@ -32,7 +32,7 @@ def _of(out, cls):
     return [m for _, m in out if isinstance(m, cls)]
 
 
-def _running_sim(tmp_path=None, **kw) -> SimulatorService:
+def _running_sim(**kw) -> SimulatorService:
     params = SimulatorParams(scenario="arm-eye-in-hand", mode="realtime", teach_frames=2, command_timeout_s=0.2,
                              watch=["controller-arm"], **kw)
     sim = SimulatorService(params)
@@ -125,9 +125,15 @@ def test_pioneer_driver_restarts_with_its_track(clock, tmp_path):
         sim.handle("", PioneerCommandMessage(timestamp=Timestamp.from_ns(0), step=sim.step, v=0.1, omega=0.01,
                                              y_hat=0.0, theta_hat=0.0, lateral_error=0.0, stage=2, status="follow"))
         sim.tick()
+    sim.tick()  # a tick with no command: no state added to the track
+    sim.tick()
     again = SimulatorService(sim.params)
     np.testing.assert_allclose(again.robot.state, sim.robot.state)
     assert len(again.states) == len(sim.states) and again.distance == pytest.approx(sim.distance)
+    np.testing.assert_allclose(np.array(again.states), np.array(sim.states))
+    with open(f"{state}.states", "a") as f:  # a line cut by kill -9 in the middle of a write
+        f.write("[0.1, 0.2")
+    assert len(SimulatorService(sim.params).states) == len(sim.states)
 
 
 def _estimate(step: int, s, valid, phase="run") -> FeatureEstimate:
@@ -136,14 +142,14 @@ def _estimate(step: int, s, valid, phase="run") -> FeatureEstimate:
                            covariance=(), valid=list(valid))
 
 
-def _controller(tmp_path, **kw):
+def _controller(**kw):
     c = ArmControllerService(ControllerParams(scenario="arm-eye-in-hand", s_star="scenario", on_loss="hold",
                                               feature_timeout_s=0.2, **kw))
     return c, c.predicted_s_star().reshape(-1, 2)
 
 
 def test_controller_holds_while_a_line_is_lost_then_resumes(clock, tmp_path):
-    c, s_star = _controller(tmp_path)
+    c, s_star = _controller()
     s = s_star + 0.05
     (st,) = _of(c.handle("", _estimate(0, s, [True] * 4)), ControllerStatus)
     assert st.mode == "servo"
@@ -157,7 +163,7 @@ def test_controller_holds_while_a_line_is_lost_then_resumes(clock, tmp_path):
 
 
 def test_controller_stops_commanding_when_features_go_stale(clock, tmp_path):
-    c, s_star = _controller(tmp_path)
+    c, s_star = _controller()
     c.handle("", _estimate(0, s_star + 0.05, [True] * 4))
     clock[0] += 0.1
     assert c.tick() == []
@@ -205,3 +211,53 @@ def test_a_restarted_controller_reads_its_taught_s_star_back(clock, tmp_path):
     np.testing.assert_allclose(again.s_star, c.s_star)
     fresh = ArmControllerService(ControllerParams(scenario="arm-eye-in-hand", on_loss="hold"))
     assert _of(fresh.handle("", _estimate(0, s_star, [True] * 4)), ControllerStatus)[0].mode == "stopped"
+
+
+def test_hold_commands_stop_the_driver_at_once_and_are_not_a_sign_of_life(clock):
+    sim = _running_sim()
+    sim.handle("", _cmd(0))
+    sim.tick()
+    hold = _cmd(0, v=0.0).model_copy(update={"hold": True, "step": 0})  # older than the lag: still honoured
+    for _ in range(8):
+        sim.tick()
+        clock[0] += 0.01
+    out = sim.handle("", hold)
+    assert _of(out, Watchdog)[0].state == "stopped" and "holds" in _of(out, Watchdog)[0].reason
+    assert _of(sim.tick(), ArmCommandMessage)[0].applied_v_x == 0.0
+    assert sim.stale_commands == 0
+    sim.handle("", _cmd(sim.step - 1, v=0.03))
+    out = sim.tick()
+    assert _of(out, Watchdog)[0].state == "running" and _of(out, ArmCommandMessage)[0].applied_v_x > 0
+
+
+def test_after_the_controller_comes_back_only_a_new_command_moves_the_robot(clock):
+    sim = _running_sim()
+    sim.handle("", _cmd(0))
+    sim.tick()
+    sim.on_liveliness("controller-arm", False)
+    sim.on_liveliness("controller-arm", True)  # back within the timeout: the old command is not replayed
+    out = sim.tick()
+    assert not _of(out, Watchdog) and _of(out, ArmCommandMessage)[0].applied_v_x == 0.0
+
+
+def test_a_real_time_pioneer_run_ends_when_it_covered_its_distance(clock):
+    from catavs.schemas import PioneerCommandMessage, RunEnd
+
+    sim = SimulatorService(SimulatorParams(scenario="pioneer-para", mode="realtime", teach_frames=0))
+    sim.tick()
+    end = []
+    while not end and sim.step < sim.max_steps:
+        sim.handle("", PioneerCommandMessage(timestamp=Timestamp.from_ns(0), step=sim.step, v=0.1, omega=0.0,
+                                             y_hat=0.0, theta_hat=0.0, lateral_error=0.0, stage=2, status="follow"))
+        end = _of(sim.tick(), RunEnd)
+        clock[0] += 0.04
+    assert end and end[0].status.startswith("covered") and end[0].steps < sim.max_steps
+
+
+def test_a_damaged_state_file_is_a_one_line_error(tmp_path):
+    from catavs.errors import CatavsError
+
+    state = tmp_path / "robot.json"
+    state.write_text('{"step": 3}')
+    with pytest.raises(CatavsError, match="state file .* is damaged"):
+        SimulatorService(SimulatorParams(scenario="arm-eye-in-hand", mode="realtime", state_file=str(state)))

@@ -28,7 +28,7 @@ from cryptography.x509.oid import NameOID
 
 from catavs.errors import CatavsError
 
-__all__ = ["check_certs", "make_certs"]
+__all__ = ["check_certs", "make_certs", "write_private"]
 
 
 def _name(cn: str) -> x509.Name:
@@ -36,10 +36,18 @@ def _name(cn: str) -> x509.Name:
                       x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
+def write_private(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` readable by its owner only (mode 600 from the start)."""
+    data = data.encode("utf-8") if isinstance(data, str) else data
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(path, 0o600)  # an existing file keeps its mode through O_CREAT
+
+
 def _write_key(path: Path, key) -> None:
-    path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                       serialization.NoEncryption()))
-    os.chmod(path, 0o600)
+    write_private(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                          serialization.NoEncryption()))
 
 
 def make_certs(out_dir: str | Path, hosts: dict[str, str], days: int = 365,
@@ -134,6 +142,8 @@ def check_certs(cert_dir: str | Path, hosts: dict[str, str], now: dt.datetime | 
             ips = []
         if ipaddress.IPv4Address(address) not in ips:
             problems.append(f"{cert_path}: does not name the host's address {address} (remake the certificates)")
+        if key_path.stat().st_mode & 0o077:
+            problems.append(f"{key_path}: readable by others (chmod 600 {key_path})")
         try:
             key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
         except (ValueError, TypeError):

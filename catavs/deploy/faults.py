@@ -89,6 +89,13 @@ def _stats(xs: list[float]) -> dict:
             "max_ms": float(a.max())}
 
 
+def _pid(dep: Deployment, host: str, name: str) -> int:
+    pid = dep.pid(host, name)
+    if pid is None:
+        raise CatavsError(f"bench faults: no process for {name} on the {host} (logs: {dep.run_dir[host] / 'logs'})")
+    return pid
+
+
 def _ticks(dep: Deployment, seconds: float, dt: float = 0.04) -> None:
     """Let ``seconds`` of driver ticks pass (the driver ticks every dt, faster never)."""
     step = dep.robot_state()["step"]
@@ -135,11 +142,11 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
         for _ in range(long_trials):
             fault(f"link cut {long_cut_s:g} s", pair.cut, pair.restore, long_cut_s)
         for _ in range(trials):
-            pid = dep.pid("base", "controller-arm")
+            pid = _pid(dep, "base", "controller-arm")
             fault(f"command loss {loss_s:g} s", lambda p=pid: os.kill(p, signal.SIGSTOP),
                   lambda p=pid: os.kill(p, signal.SIGCONT), loss_s)
         for host, name in KILL_ORDER:
-            pid = dep.pid(host, name)
+            pid = _pid(dep, host, name)
             fault(f"kill -9 {name}", lambda p=pid: os.kill(p, signal.SIGKILL), None, 0.0)
         codes = dep.wait(timeout_s=600)
     finally:
@@ -173,6 +180,7 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
             say(f"latency run {i + 1}/{latency_runs} over {kind}")
             latency[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_steps))
     p50 = {k: float(np.median([r["frame_to_command_p50_ms"] for r in v])) for k, v in latency.items()}
+    ratio = p50["tls"] / p50["tcp"] if p50["tcp"] > 0 else None
     return {
         "deployment_exit_codes": codes, "run_converged": bool(ends and ends[-1]["converged"]),
         "run_steps": ends[-1]["steps"] if ends else None,
@@ -181,7 +189,7 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
                     "stop_latency": _stats(v["stop"]), "recovery": _stats(v["recovery"]),
                     "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
         "messages_lost_across_link": lost,
-        "frame_to_command": {"runs": latency, "p50_ms": p50, "tls_over_tcp_p50": p50["tls"] / p50["tcp"]},
+        "frame_to_command": {"runs": latency, "p50_ms": p50, "tls_over_tcp_p50": ratio},
         "work_dir": str(work),
     }
 
@@ -191,7 +199,7 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
     m["link"]["tls"] = tls
     sim = next(s for s in m["hosts"]["robot"]["services"] if s["service"] == "simulator")
     sim["params"] = {"max_steps": steps}
-    dep = Deployment(pair, write_manifest(d, m), d).start()
+    dep = Deployment(pair, write_manifest(d, m), d, [] if tls else ["--allow-plain"]).start()
     try:
         dep.wait(timeout_s=300)
     finally:
@@ -201,4 +209,6 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
         tail = " | ".join(dep.output("robot").strip().splitlines()[-3:])
         raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} did not end ({tail})")
     end = ends[0]
+    if end.get("frame_to_command_p50_ms") is None:
+        raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} commanded no frame")
     return {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}

@@ -11,7 +11,6 @@ until Ctrl-C, or with ``until_end`` until the simulator's RunEnd.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,13 +37,20 @@ class HostPlan:
     def client_files(self) -> dict[str, Path]:
         return {name: self.run_dir / "zenoh" / f"{name}.json5" for name in self.clients}
 
+    @property
+    def router_file(self) -> Path:
+        return self.run_dir / "zenoh" / "router.json5"
+
     def write(self) -> None:
-        """Write the client configs (mode 600) and clear the state of an earlier run."""
+        """Write the router and client configs (mode 600: they hold passwords) and clear the state
+        of an earlier run (recordings are kept: a new recorder file never replaces one)."""
+        from .certs import write_private
+
         d = self.run_dir / "zenoh"
         d.mkdir(parents=True, exist_ok=True)
+        write_private(self.router_file, json.dumps(self.router, indent=1))
         for name, path in self.client_files().items():
-            path.write_text(json.dumps(self.clients[name], indent=1), encoding="utf-8")
-            os.chmod(path, 0o600)
+            write_private(path, json.dumps(self.clients[name], indent=1))
         for f in STATE_FILES:
             (self.run_dir / f).unlink(missing_ok=True)
 
@@ -86,7 +92,7 @@ def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> Ho
 
 def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, until_end: bool = False,
                 on_event: Callable[[str, str, str], None] | None = None, log_dir: Path | None = None,
-                timeout_s: float = 900.0, stop_event=None):
+                timeout_s: float = 900.0, stop_event=None, allow_plain: bool = False):
     """Run ``host``'s part; with ``until_end`` returns the :class:`~catavs.runtime.run.DistributedRun`
     once the simulator's RunEnd arrives (CatavsError on a problem in the manifest)."""
     import time
@@ -95,7 +101,7 @@ def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, 
     from catavs.runtime.launch import Launch
     from catavs.runtime.run import run_launch
 
-    problems = check_manifest(m, base_dir)
+    problems = check_manifest(m, base_dir, allow_plain=allow_plain)
     if problems:
         raise CatavsError(f"the manifest has {len(problems)} problem(s); first: {problems[0]} "
                           "(catavs deploy check MANIFEST lists them)")

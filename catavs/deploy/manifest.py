@@ -97,6 +97,14 @@ class DeployManifest(_Strict):
 
     @model_validator(mode="after")
     def _shape(self) -> DeployManifest:
+        import zenoh
+
+        for t in self.link.topics:
+            try:
+                zenoh.KeyExpr(t)
+            except zenoh.ZError:
+                raise ValueError(f"link.topics: {t!r} is not a Zenoh key expression") from None
+        reserved = {"link-base", "supervisor-robot", "supervisor-base"}
         missing = [h for h in HOSTS if h not in self.hosts]
         if missing:
             raise ValueError(f"hosts: {', '.join(missing)} missing (a deployment has a robot and a base)")
@@ -106,6 +114,10 @@ class DeployManifest(_Strict):
             except CatavsError as err:
                 raise ValueError(f"hosts.{h}.address: {err}") from None
         names = [s.name for spec in self.hosts.values() for s in spec.services]
+        bad = sorted(n for n in names if "/" in n or n in reserved)
+        if bad:
+            raise ValueError(f"service names must be one key chunk and not {', '.join(sorted(reserved))}: "
+                             f"{', '.join(bad)}")
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"service names must be unique across hosts; repeated: {', '.join(dup)}")
@@ -191,8 +203,9 @@ def placement(m: DeployManifest) -> Placement:
     return pl
 
 
-def check_manifest(m: DeployManifest, base_dir: Path) -> list[str]:
-    """Every problem with ``m`` (empty: deployable), one sentence each."""
+def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False) -> list[str]:
+    """Every problem with ``m`` (empty: deployable), one sentence each. ``allow_plain`` accepts
+    ``link.tls: false`` (the TLS-cost measurement of ``catavs bench faults``)."""
     import zenoh
 
     from catavs.services import parse_params
@@ -231,6 +244,12 @@ def check_manifest(m: DeployManifest, base_dir: Path) -> list[str]:
         if not any(t.includes(zenoh.KeyExpr(key)) for t in listed):
             problems.append(f"topic {key}: {pub} on the {src} publishes it for {sub} on the "
                             f"{'base' if src == 'robot' else 'robot'}, but link.topics does not let it cross")
+    end = f"catavs/{robot}/sim/end"
+    if not any(t.includes(zenoh.KeyExpr(end)) for t in listed):
+        problems.append(f"link.topics: {end} must cross (the base's deploy --until-end waits for the run's end)")
+    if not m.link.tls and not allow_plain:
+        problems.append("link.tls is false: the link would be plain TCP with the routers told apart by their "
+                        "Zenoh ids, which anyone can claim; only catavs bench faults uses it (with --allow-plain)")
     cert_dir = base_dir / m.link.certs
     problems += check_certs(cert_dir, {h: s.address for h, s in m.hosts.items()})
     from .users import check_users

@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from catavs.errors import CatavsError
+
 ADDRESSES = {"robot": "10.77.0.1", "base": "10.77.0.2"}
 
 
@@ -61,7 +63,7 @@ class NetnsPair:
     @staticmethod
     def _check(result: subprocess.CompletedProcess) -> None:
         if result.returncode != 0:
-            raise RuntimeError(f"ip {' '.join(result.args)}: {result.stderr.strip()}")
+            raise CatavsError(f"{' '.join(result.args)}: {result.stderr.strip()}")
 
     def exec(self, host: str, cmd: list[str]) -> list[str]:
         """``cmd`` run inside ``host``'s namespace."""
@@ -84,8 +86,9 @@ CATAVS = [sys.executable, "-m", "catavs.cli"]
 class Deployment:
     """``catavs deploy MANIFEST --host H --until-end`` for both hosts, each in its namespace."""
 
-    def __init__(self, pair: NetnsPair, manifest: Path, work: Path) -> None:
+    def __init__(self, pair: NetnsPair, manifest: Path, work: Path, extra_args: list[str] | None = None) -> None:
         self.pair, self.manifest, self.work = pair, manifest, work
+        self.extra_args = list(extra_args or [])
         self.run_dir = {h: work / h for h in ("robot", "base")}
         self.procs: dict[str, subprocess.Popen] = {}
 
@@ -93,7 +96,7 @@ class Deployment:
         for host in ("robot", "base"):
             out = open(self.work / f"{host}.out", "wb")  # noqa: SIM115 (the child keeps it)
             cmd = [*CATAVS, "deploy", str(self.manifest), "--host", host, "--run-dir", str(self.run_dir[host]),
-                   "--until-end"]
+                   "--until-end", *self.extra_args]
             self.procs[host] = subprocess.Popen(self.pair.exec(host, cmd), stdout=out, stderr=subprocess.STDOUT)
             out.close()
         return self
@@ -139,10 +142,11 @@ class Deployment:
             if st is not None and st["step"] >= step and watchdog in (None, st.get("watchdog")):
                 return st
             if any(p.poll() is not None for p in self.procs.values()):
-                raise AssertionError(f"a host stopped early:\n{self.output('robot')}\n{self.output('base')}")
+                raise CatavsError(f"a host stopped early: robot: {self.output('robot')[-800:]} "
+                                  f"base: {self.output('base')[-800:]}")
             time.sleep(0.05)  # poll interval of a deadline-bounded wait
-        raise AssertionError(f"the run did not reach step {step} (watchdog {watchdog}) in {timeout_s} s; "
-                             f"state: {self.robot_state()}")
+        raise CatavsError(f"the run did not reach step {step} (watchdog {watchdog}) in {timeout_s} s; "
+                          f"state: {self.robot_state()}")
 
     def pid(self, host: str, name: str) -> int | None:
         """The pid of service ``name`` of ``host`` (the process whose command line names its client config)."""

@@ -16,7 +16,6 @@ Passwords are 32 random URL-safe characters (``secrets.token_urlsafe``).
 
 from __future__ import annotations
 
-import os
 import secrets
 from pathlib import Path
 
@@ -49,16 +48,15 @@ def make_users(cert_dir: str | Path, m) -> list[Path]:
     d = Path(cert_dir)
     d.mkdir(parents=True, exist_ok=True)
     users = {name: secrets.token_urlsafe(24) for host in m.hosts for name in host_users(m, host)}
+    from .certs import write_private
+
     written = []
     for host in m.hosts:
         sessions = d / f"{host}-sessions.yaml"
-        sessions.write_text(yaml.safe_dump({u: users[u] for u in host_sessions(m, host)}, sort_keys=True),
-                            encoding="utf-8")
+        write_private(sessions, yaml.safe_dump({u: users[u] for u in host_sessions(m, host)}, sort_keys=True))
         path = d / f"{host}-users.txt"
-        path.write_text("".join(f"{u}:{users[u]}\n" for u in host_users(m, host)), encoding="utf-8")
+        write_private(path, "".join(f"{u}:{users[u]}\n" for u in host_users(m, host)))
         written += [sessions, path]
-    for p in written:
-        os.chmod(p, 0o600)
     return written
 
 
@@ -88,6 +86,9 @@ def check_users(cert_dir: str | Path, m) -> list[str]:
             problems.append(f"{Path(cert_dir) / f'{host}-sessions.yaml'}: no password for {', '.join(missing)} "
                             "(the manifest changed: catavs certs make MANIFEST)")
         path = Path(cert_dir) / f"{host}-users.txt"
+        for f in (path, Path(cert_dir) / f"{host}-sessions.yaml"):
+            if f.is_file() and f.stat().st_mode & 0o077:
+                problems.append(f"{f}: readable by others (chmod 600 {f})")
         if not path.is_file():
             problems.append(f"{path}: missing (make it with: catavs certs make MANIFEST)")
         else:

@@ -127,18 +127,47 @@ def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
 
 
 def read_client_config(path: str | Path) -> str:
-    """The JSON text of a (client or router) config file; CatavsError when missing or unsafe
-    (multicast on, an endpoint other than loopback or the deployment's)."""
+    """The JSON text of a (client or router) config file, checked safe: ``mode`` given, multicast
+    scouting and gossip off, explicit ``listen`` endpoints (none for a client) and ``connect`` ones,
+    each tcp/ or tls/ on 127.0.0.1 or 10.77.0.x, no plugins, no admin space. CatavsError (one line)
+    otherwise, or when Zenoh refuses it."""
+    import zenoh
+
     p = Path(path)
+    what = f"--zenoh-config {p}"
     if not p.is_file():
-        raise CatavsError(f"--zenoh-config {p}: not found")
+        raise CatavsError(f"{what}: not found")
     try:
         cfg = json.loads(p.read_text(encoding="utf-8"))
     except (ValueError, UnicodeDecodeError):
-        raise CatavsError(f"--zenoh-config {p}: not JSON") from None
-    scouting = cfg.get("scouting", {}) if isinstance(cfg, dict) else {}
-    if scouting.get("multicast", {}).get("enabled", True) or scouting.get("gossip", {}).get("enabled", True):
-        raise CatavsError(f"--zenoh-config {p}: multicast scouting and gossip must be off")
-    for e in cfg.get("connect", {}).get("endpoints", []) + cfg.get("listen", {}).get("endpoints", []):
-        _base("client", [], [e])
-    return json.dumps(cfg)
+        raise CatavsError(f"{what}: not JSON") from None
+
+    def get(obj, *keys):
+        for k in keys:
+            if not isinstance(obj, dict):
+                raise CatavsError(f"{what}: {'/'.join(keys)}: expected an object")
+            obj = obj.get(k)
+        return obj
+
+    if get(cfg, "mode") not in ("client", "router"):
+        raise CatavsError(f"{what}: mode must be client or router")
+    scouting = (get(cfg, "scouting", "multicast", "enabled"), get(cfg, "scouting", "gossip", "enabled"))
+    if scouting != (False, False):
+        raise CatavsError(f"{what}: scouting/multicast/enabled and scouting/gossip/enabled must be false")
+    for forbidden in ("plugins", "plugins_loading", "adminspace"):
+        if forbidden in cfg:
+            raise CatavsError(f"{what}: {forbidden!r} is not allowed (plugins can listen on any interface)")
+    for side in ("listen", "connect"):
+        endpoints = get(cfg, side, "endpoints")
+        if not isinstance(endpoints, list) or not all(isinstance(e, str) for e in endpoints):
+            raise CatavsError(f"{what}: {side}/endpoints must be a list of endpoint strings (explicit, even empty)")
+        if side == "listen" and cfg["mode"] == "client" and endpoints:
+            raise CatavsError(f"{what}: a client does not listen")
+        for e in endpoints:
+            _base("client", [], [e])
+    text = json.dumps(cfg)
+    try:
+        zenoh.Config.from_json5(text)
+    except zenoh.ZError as exc:
+        raise CatavsError(f"{what}: Zenoh refuses it: {str(exc).splitlines()[0][:200]}") from None
+    return text

@@ -213,7 +213,9 @@ class Launch:
     def start(self) -> None:
         self.router = RouterProcess(self.port, config_json5=self.router_json5, probe_json5=self.probe_json5)
         self.router.__enter__()
-        self.on_event("router", "running", f"tcp/127.0.0.1:{self.port}")
+        where = f"tcp/127.0.0.1:{self.port}" if self.router_json5 is None else \
+            ", ".join(json.loads(self.router_json5)["listen"]["endpoints"])
+        self.on_event("router", "running", where)
         for proc in self.procs:
             self._spawn(proc)
 

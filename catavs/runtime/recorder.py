@@ -145,15 +145,21 @@ class Recorder:
             self._session.close()
             self._session = None
 
+    def _free_stem(self) -> None:
+        """keep_existing: move ``self.path`` to ``<stem>.<n><suffix>`` until neither it nor its first
+        split file exists (a restarted recorder never writes over, or continues, an earlier run)."""
+        base, n = self.path, 0
+        while self.path.exists() or self.path.with_name(f"{self.path.stem}-000{self.path.suffix}").exists():
+            n += 1
+            self.path = base.with_name(f"{base.stem}.{n}{base.suffix}")
+
     def _open_file(self) -> None:
+        if self._keep_existing and not self.files:
+            self._free_stem()
         if self._split_bytes is None:
             path = self.path
         else:
             path = self.path.with_name(f"{self.path.stem}-{len(self.files):03d}{self.path.suffix}")
-        n = 0
-        while self._keep_existing and path.exists():  # a restarted recorder: never over an earlier file
-            n += 1
-            path = self.path.with_name(f"{self.path.stem}.{n}{self.path.suffix}")
         self._sink = McapSink(path, created_by=f"catavs {self.name}", **self._sink_args)
         self._channels = {}
         self.files.append(path)
