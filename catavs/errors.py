@@ -30,3 +30,10 @@ class ScenarioError(CatavsError):
 
 class RecordingError(CatavsError):
     """An MCAP file is missing, unreadable or not a catavs recording."""
+
+
+def first_error(exc, whole: str = "(file)") -> str:
+    """``"<field.path>: <message>"`` of the first error of a pydantic ``ValidationError`` (``whole``
+    names the place when the error is about the whole input): the one-line form every loader uses."""
+    first = exc.errors()[0]
+    return f"{'.'.join(str(p) for p in first['loc']) or whole}: {first['msg']}"

@@ -45,7 +45,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from pydantic import ValidationError
 
 from catavs import __version__
-from catavs.errors import RecordingError
+from catavs.errors import RecordingError, first_error
 from catavs.schemas.base import Message
 from catavs.schemas.generate import schema_json
 
@@ -426,11 +426,9 @@ def read_messages(path: str | Path, topic: str, cls: type[M]) -> Iterator[M]:
             try:
                 yield cls.model_validate(record.data)
             except ValidationError as exc:
-                first = exc.errors()[0]
-                where = ".".join(str(part) for part in first["loc"]) or "(message)"
                 raise RecordingError(
                     f"{path}: message {i} on {topic} is not a valid {cls.__name__} "
-                    f"({exc.error_count()} errors; first at {where}: {first['msg']})"
+                    f"({exc.error_count()} errors; first at {first_error(exc, '(message)')})"
                 ) from None
 
     return validated()

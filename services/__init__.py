@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from catavs.errors import CatavsError
+from catavs.errors import CatavsError, first_error
 
 __all__ = ["SERVICES", "make_service", "parse_params", "run_named_service"]
 
@@ -62,9 +62,7 @@ def parse_params(kind: str, params: dict) -> BaseModel:
     try:
         return model.model_validate(params)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        where = ".".join(str(p) for p in e["loc"]) or "(params)"
-        raise CatavsError(f"service {kind}: parameter {where}: {e['msg']}") from None
+        raise CatavsError(f"service {kind}: parameter {first_error(exc, '(params)')}") from None
 
 
 def make_service(kind: str, params: dict, name: str | None = None):

@@ -6,16 +6,28 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def sockets(pid: int) -> tuple[set[str], int]:
-    """(remote/local IPv4 addresses of the TCP sockets of ``pid``, count of its UDP sockets)."""
-    inodes = set()
+def _address(hexaddr: str) -> str:
+    """A /proc/net address ``HEXIP:HEXPORT`` as dotted IPv4 (``ipv6:<hex>`` otherwise)."""
+    ip = hexaddr.split(":")[0]
+    return ".".join(str(int(ip[i:i + 2], 16)) for i in (6, 4, 2, 0)) if len(ip) == 8 else "ipv6:" + ip
+
+
+def _inodes(pid: int) -> set[str]:
+    """The socket inodes among ``pid``'s open files."""
+    out = set()
     for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
             target = fd.readlink().as_posix()
         except OSError:
             continue
         if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+            out.add(target[8:-1])
+    return out
+
+
+def sockets(pid: int) -> tuple[set[str], int]:
+    """(remote/local IPv4 addresses of the TCP sockets of ``pid``, count of its UDP sockets)."""
+    inodes = _inodes(pid)
     addrs, udp = set(), 0
     for table in ("tcp", "tcp6", "udp", "udp6"):
         for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
@@ -25,12 +37,7 @@ def sockets(pid: int) -> tuple[set[str], int]:
             if table.startswith("udp"):
                 udp += 1
                 continue
-            for hexaddr in (f[1], f[2]):
-                ip = hexaddr.split(":")[0]
-                if len(ip) == 8:
-                    addrs.add(".".join(str(int(ip[i:i + 2], 16)) for i in (6, 4, 2, 0)))
-                else:
-                    addrs.add("ipv6:" + ip)
+            addrs |= {_address(f[1]), _address(f[2])}
     return addrs, udp
 
 
@@ -54,19 +61,11 @@ def descendants(pid: int) -> list[int]:
 
 def listening(pid: int) -> set[str]:
     """Local IPv4 addresses (``ipv6:...`` otherwise) of the TCP sockets of ``pid`` in LISTEN state."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = fd.readlink().as_posix()
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = _inodes(pid)
     out = set()
     for table in ("tcp", "tcp6"):
         for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
             f = line.split()
             if f[9] in inodes and f[3] == "0A":
-                ip = f[1].split(":")[0]
-                out.add(".".join(str(int(ip[i:i + 2], 16)) for i in (6, 4, 2, 0)) if len(ip) == 8 else "ipv6:" + ip)
+                out.add(_address(f[1]))
     return out

@@ -36,7 +36,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from catavs.errors import CatavsError
+from catavs.errors import CatavsError, first_error
 
 from .config import _check_key, free_port
 from .router import RouterProcess
@@ -121,9 +121,7 @@ def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> Base
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        where = ".".join(str(x) for x in e["loc"]) or "(file)"
-        raise CatavsError(f"{what} {p}: {where}: {e['msg']}") from None
+        raise CatavsError(f"{what} {p}: {first_error(exc)}") from None
 
 
 def load_launch(path: str | Path) -> LaunchFile:

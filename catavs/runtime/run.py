@@ -33,23 +33,21 @@ class DistributedRun:
     port: int = 0
     undecodable: int = 0  # samples on the watched keys that did not decode (logged)
 
-    def published(self) -> dict[str, int]:
-        """Messages published per topic, summed over the services (their final counters)."""
+    def _per_topic(self, prefix: str) -> dict[str, int]:
         out: dict[str, int] = {}
         for st in self.statuses.values():
             for k, v in st.counters.items():
-                if k.startswith("published:"):
-                    out[k[10:]] = out.get(k[10:], 0) + v
+                if k.startswith(prefix):
+                    out[k[len(prefix):]] = out.get(k[len(prefix):], 0) + v
         return out
+
+    def published(self) -> dict[str, int]:
+        """Messages published per topic, summed over the services (their final counters)."""
+        return self._per_topic("published:")
 
     def recorded(self) -> dict[str, int]:
         """Messages the recorder(s) wrote per topic."""
-        out: dict[str, int] = {}
-        for st in self.statuses.values():
-            for k, v in st.counters.items():
-                if k.startswith("topic:"):
-                    out[k[6:]] = out.get(k[6:], 0) + v
-        return out
+        return self._per_topic("topic:")
 
 
 def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,

@@ -21,6 +21,7 @@ from collections.abc import Iterable
 import zenoh
 from pydantic import ValidationError
 
+from catavs.errors import first_error
 from catavs.schemas.base import Message
 
 __all__ = ["DecodeError", "decode", "decode_any", "encode", "parse_encoding", "schema_tag"]
@@ -68,9 +69,7 @@ class DecodeError(ValueError):
 
 def _validation_error(exc: ValidationError) -> DecodeError:
     types = {e["type"] for e in exc.errors()}
-    first = exc.errors()[0]
-    where = ".".join(str(p) for p in first["loc"]) or "(message)"
-    detail = f"{exc.error_count()} errors; first at {where}: {first['msg']}"
+    detail = f"{exc.error_count()} errors; first at {first_error(exc, '(message)')}"
     for reason, kind in (("bad_json", "json_invalid"), ("not_finite", "finite_number"),
                          ("extra_field", "extra_forbidden")):
         if kind in types:
