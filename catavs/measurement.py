@@ -30,7 +30,7 @@ from catavs.conics import (
     fit_double_line,
     sample_line_image,
 )
-from catavs.estimation import features_from_points_sphere
+from catavs.estimation import features_from_points_sphere, fit_great_circle
 from catavs.lines import PluckerLine, conic_pixels
 
 
@@ -97,6 +97,44 @@ class FeatureMeasurer:
                 Omega = fit_double_line(pts) if self.camera_est.xi == 0 else fit_conic(pts)
             s[i], valid[i] = features_from_pixel_conic(Omega, self.camera_est.K)
         return s, valid, n_points
+
+    def measure_normals(self, lines_c: PluckerLine, T_camera_scene: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Measured unit normals n (k, 3) of the interpretation planes, defined for every line
+        (n_z = 0 included), for the ``sphere`` feature set (:mod:`catavs.feature_sets`).
+
+        ``exact``: the true n when the estimated camera is the true one; otherwise the line's exact
+        image points (every ``step_px``, no noise) lifted with the estimated camera and the plane
+        fitted (total least squares, :func:`catavs.estimation.fit_great_circle`). ``sampled``:
+        the noisy points of :meth:`measure`, lifted and fitted the same way. The sign of n is
+        arbitrary (n_z >= 0); the controller orients it. Returns (n, valid, n_points) as
+        :meth:`measure`, n NaN where not valid.
+        """
+        k = lines_c.n.shape[0]
+        n = np.full((k, 3), np.nan)
+        valid = np.zeros(k, dtype=bool)
+        n_points = np.zeros(k, dtype=int)
+        same = (self.camera_est.xi == self.camera_true.xi
+                and np.array_equal(self.camera_est.K, self.camera_true.K))
+        for i in range(k):
+            line = lines_c[i]
+            if self.mode is FeatureMode.EXACT and same:
+                if line_is_seen(line, self.camera_true):
+                    n[i], valid[i] = line.n, True
+                continue
+            pts, normals = sample_line_image(line, self.camera_true, self.step_px)
+            n_points[i] = pts.shape[0]
+            if pts.shape[0] < MIN_FIT_POINTS:
+                continue
+            if self.mode is not FeatureMode.EXACT and self.noise_amplitude_px > 0:
+                eps = self.rng.uniform(-self.noise_amplitude_px, self.noise_amplitude_px, pts.shape[0])
+                pts = pts + eps[:, None] * normals
+            X_s, ok = self.camera_est.lift(pts)
+            if np.count_nonzero(ok) < 3:
+                continue
+            n[i], _ = fit_great_circle(X_s[ok])
+            valid[i] = True
+        return n, valid, n_points
 
 
 def line_is_seen(line_c: PluckerLine, camera: CentralCamera, samples: int = 64) -> bool:

@@ -153,8 +153,15 @@ class GainSpec(Strict):
 
 
 class ArmControlSpec(Strict):
+    """``features``: the feature set (``paper``: s = (B3, B4); ``sphere``: the unit normal n,
+    :mod:`catavs.feature_sets`). ``interaction``: where L_hat is taken (``estimated``: at the
+    current pose with each line's h estimated online, :mod:`catavs.depth`, started from
+    ``h_guess_factor`` times the true h at the initial pose)."""
+
     gain: GainSpec = GainSpec()
-    interaction: Literal["desired", "current", "mean"] = "desired"
+    interaction: Literal["desired", "current", "mean", "estimated"] = "desired"
+    features: Literal["paper", "sphere"] = "paper"
+    h_guess_factor: PositiveFloat = 1.5
     max_linear_mps: PositiveFloat = 0.5
     max_angular_radps: PositiveFloat = 1.0
     dt_s: PositiveFloat = 0.04
@@ -270,6 +277,9 @@ class PioneerControlSpec(Strict):
     theta_switch_rad: PositiveFloat = 1.2
     theta_resume_rad: PositiveFloat = 0.5
     dt_s: PositiveFloat = 0.04
+    h_estimation: Literal["off", "online"] = Field(
+        "off", description="online: h estimated from the line's features while driving (catavs.depth), "
+        "started from h_hat_m")
 
     @model_validator(mode="after")
     def _stages(self) -> PioneerControlSpec:

@@ -24,6 +24,7 @@ class InteractionModel(str, Enum):
     DESIRED = "desired"
     CURRENT = "current"
     MEAN = "mean"
+    ESTIMATED = "estimated"  # at the current pose, with each line's h estimated online (catavs.depth)
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,8 @@ def ibvs_step(
     """One step of eq. (20): ``tau = -lambda L_hat^+ (s - s*)`` with saturation.
 
     Parameters: s, s_star (2k,); for ``model=desired`` the prepared ``desired`` model; for
-    ``current`` the current stacked matrix ``L_current`` (2k, 6); for ``mean`` both ``L_current``
+    ``current`` (and ``estimated``, whose L_current uses estimated depths) the current stacked
+    matrix ``L_current`` (m, 6); for ``mean`` both ``L_current``
     and ``L_desired``.
     """
     s = np.asarray(s, dtype=float)
@@ -113,7 +115,7 @@ def ibvs_step(
         if desired is None:
             raise ValueError("model=desired needs the prepared desired model")
         info = desired
-    elif config.model is InteractionModel.CURRENT:
+    elif config.model in (InteractionModel.CURRENT, InteractionModel.ESTIMATED):
         info = prepare_model(L_current)
     else:
         info = prepare_model(0.5 * (np.asarray(L_current) + np.asarray(L_desired)))

@@ -71,7 +71,27 @@ class ImageMeasurer:
             ok = valid if ok is None else ok & valid
         return (acc[0] if len(acc) == 1 else np.mean(acc, axis=0)), ok, used
 
+    def measure_normals(self, lines_c: PluckerLine, T_camera_scene: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit normals n (k, 3) (sign arbitrary, n_z = 0 included), valid (k,), points used (k,)
+        from the image at ``T_camera_scene``: the ``sphere`` feature set's measurement. Averaged
+        frames are oriented like the first before averaging."""
+        acc, ok, used = [], None, None
+        for _ in range(self.average_frames):
+            est = self._estimate_frame(lines_c, T_camera_scene)
+            n = est.n if not acc else np.where(np.sum(est.n * acc[0], axis=1, keepdims=True) < 0, -est.n, est.n)
+            acc.append(n)
+            ok = est.n_valid if ok is None else ok & est.n_valid
+            used = est.n_sites
+        n = acc[0] if len(acc) == 1 else np.mean(acc, axis=0)
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        return n, ok, used
+
     def _measure_frame(self, lines_c: PluckerLine, T_camera_scene: np.ndarray):
+        est = self._estimate_frame(lines_c, T_camera_scene)
+        return est.s, est.valid, est.n_sites
+
+    def _estimate_frame(self, lines_c: PluckerLine, T_camera_scene: np.ndarray):
         frame = self.camera.render(T_camera_scene)
         self.last_frame = frame
         init_s = init_marks = None
@@ -85,5 +105,4 @@ class ImageMeasurer:
                 if not np.isfinite(init_s).all():
                     raise ScenarioError("image features: a line is not visible in the first frame")
             self._started = True
-        est = self.features.estimate(self.tracker.process(frame.image, init_s, init_marks))
-        return est.s, est.valid, est.n_sites
+        return self.features.estimate(self.tracker.process(frame.image, init_s, init_marks))

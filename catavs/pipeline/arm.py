@@ -23,14 +23,16 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
+from catavs.depth import DepthEstimator
 from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
+from catavs.feature_sets import feature_set, model_lines_sphere, orient_normals, oriented_directions
 from catavs.features import (
     eye_to_hand_interaction_matrix,
     interaction_matrix,
     normal_from_features,
     stack_rows,
 )
-from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp
+from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp, twist_transform
 from catavs.lines import PluckerLine, stack_lines
 from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
@@ -262,6 +264,8 @@ class ArmStep:
     command: IBVSCommand | None
     converged: bool
     status: str
+    h_hat: np.ndarray | None = None  # (k,) m: the online depth estimates (interaction: estimated)
+    h_sigma: np.ndarray | None = None  # (k,) m: their standard deviations
 
 
 class ArmController:
@@ -273,13 +277,21 @@ class ArmController:
                  mode: str = "image") -> None:
         sc = task.scenario
         self.task, self.T_c_b = task, T_c_b
+        self.fset = feature_set(sc.control.features)
+        self.sphere = self.fset.name == "sphere"
         self.s_star = np.asarray(s_star, dtype=float).reshape(-1)
-        s_star_k = self.s_star.reshape(-1, 2)
+        s_star_k = self.s_star.reshape(-1, self.fset.dim)
         lines_c_star = task.lines_o.transformed(task.T_c_o_star)
         canon_star = lines_c_star.canonical()
         self.u_est_o = perturb_directions(task.lines_o.u, sc.line_direction_error, rng)
         u_est_star = (task.T_c_o_star[:3, :3] @ self.u_est_o.T).T
-        L_star = stack_rows(model_lines(s_star_k, u_est_star, canon_star.h, canon_star.u))
+        if self.sphere:  # n* oriented like the model's lines (u fixed in the target frame)
+            s_star_k = orient_normals(s_star_k, lines_c_star.n)
+            self.s_star = s_star_k.reshape(-1)
+            L_star = stack_rows(model_lines_sphere(s_star_k, u_est_star, lines_c_star.h, lines_c_star.n,
+                                                   lines_c_star.u))
+        else:
+            L_star = stack_rows(model_lines(s_star_k, u_est_star, canon_star.h, canon_star.u))
         if not task.eye_in_hand:
             L_star = eye_to_hand_interaction_matrix(L_star, T_c_b)
         try:
@@ -295,6 +307,17 @@ class ArmController:
                           "image": conv.image_feature_error}[mode]
         self.window = conv.window_steps
         self._below = 0
+        self._n_prev: np.ndarray | None = None  # last oriented normals (k, 3)
+        self._twist_prev: np.ndarray | None = None  # last commanded camera twist (6,)
+        self.depth: DepthEstimator | None = None
+        self._depth_noise = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}[mode]
+
+    def camera_twist(self, twist_vw: np.ndarray) -> np.ndarray:
+        """The camera's body twist (6,) equivalent to a command (the camera's own twist
+        eye-in-hand; ``-cVb tau`` for the target's twist in the base frame eye-to-hand, eq. (21))."""
+        if self.task.eye_in_hand:
+            return np.asarray(twist_vw, dtype=float)
+        return -twist_transform(self.T_c_b) @ np.asarray(twist_vw, dtype=float)
 
     @property
     def needs_current_lines(self) -> bool:
@@ -304,31 +327,67 @@ class ArmController:
     def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None) -> ArmStep:
         """The command for measured ``s_k`` (k, 2) at control step ``step``; ``T_c_o`` (the
         current target pose in the camera) only for the current/mean interaction models."""
-        s_k = np.asarray(s_k, dtype=float).reshape(-1, 2)
+        s_k = np.asarray(s_k, dtype=float).reshape(-1, self.fset.dim)
         valid = np.asarray(valid, dtype=bool)
         if not valid.all():
             bad = ", ".join(str(i) for i in np.flatnonzero(~valid))
             return ArmStep(None, False, f"line {bad} lost at step {step} (out of view or degenerate)")
-        near = near_degenerate(s_k)
-        if near.any():
-            bad = ", ".join(str(i) for i in np.flatnonzero(near))
-            return ArmStep(None, False, f"line {bad} degenerate at step {step}: its interpretation plane "
-                           f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, |s| > {1 / DEGENERATE_NZ_RUN:g})")
+        estimated = self.config.model is InteractionModel.ESTIMATED
+        if self.needs_current_lines and T_c_o is None:
+            raise ScenarioError(f"control.interaction {self.config.model.value!r} needs the current "
+                                "pose of the lines; only 'desired' runs without it")
+        first_sphere = self.sphere and self._n_prev is None
+        lines_c = (self.task.lines_o.transformed(T_c_o)
+                   if T_c_o is not None and (self.needs_current_lines or first_sphere) else None)
+        if self.sphere:
+            # the sign of n: continuous along the run; at the first step, the model's (or s*'s)
+            ref = self._n_prev if self._n_prev is not None else (
+                lines_c.n if lines_c is not None else self.s_star.reshape(-1, 3))
+            s_k = orient_normals(s_k / np.linalg.norm(s_k, axis=1, keepdims=True), ref)
+            n_k = s_k
+        else:
+            near = near_degenerate(s_k)
+            if near.any():
+                bad = ", ".join(str(i) for i in np.flatnonzero(near))
+                return ArmStep(None, False, f"line {bad} degenerate at step {step}: its interpretation plane "
+                               f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, |s| > {1 / DEGENERATE_NZ_RUN:g})")
+            n_k = normal_from_features(s_k)
         L_cur = None
         if self.needs_current_lines:
-            if T_c_o is None:
-                raise ScenarioError(f"control.interaction {self.config.model.value!r} needs the current "
-                                    "pose of the lines; only 'desired' runs without it")
-            canon = self.task.lines_o.transformed(T_c_o).canonical()
             u_est_c = (T_c_o[:3, :3] @ self.u_est_o.T).T
-            L_cur = stack_rows(model_lines(s_k, u_est_c, canon.h, canon.u))
+            if estimated:
+                h_model = self._estimate_depths(n_k, u_est_c, lines_c)
+            else:
+                h_model = lines_c.h
+            if self.sphere:
+                L_cur = stack_rows(model_lines_sphere(n_k, u_est_c, h_model, lines_c.n, lines_c.u))
+            else:
+                L_cur = stack_rows(model_lines(s_k, u_est_c, h_model, lines_c.canonical().u))
             if not self.task.eye_in_hand:
                 L_cur = eye_to_hand_interaction_matrix(L_cur, self.T_c_b)
+        self._n_prev = n_k
+        self.last_features = s_k.reshape(-1)
+        h_hat = None if self.depth is None else self.depth.h_hat
+        h_sig = None if self.depth is None else self.depth.h_sigma
         try:
             cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star)
         except DegenerateConfigurationError as err:
-            return ArmStep(None, False, f"step {step}: {err}")
+            return ArmStep(None, False, f"step {step}: {err}", h_hat, h_sig)
+        self._twist_prev = self.camera_twist(cmd.twist_vw)
         self._below = self._below + 1 if float(np.linalg.norm(cmd.error)) < self.tolerance else 0
         if self._below >= self.window:
-            return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps")
-        return ArmStep(cmd, False, "running")
+            return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps",
+                           h_hat, h_sig)
+        return ArmStep(cmd, False, "running", h_hat, h_sig)
+
+    def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine) -> np.ndarray:
+        """The online depth estimates (k,) m for this step: the filter started at the first step
+        from ``control.h_guess_factor`` times the true h, then updated with the motion of the
+        oriented normals under the previous command (:class:`catavs.depth.DepthEstimator`)."""
+        if self.depth is None:
+            self.depth = DepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
+                                        sigma_n=self._depth_noise, q=1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
+        elif self._n_prev is not None and self._twist_prev is not None:
+            u = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
+            self.depth.step(self._n_prev, n_k, u, self._twist_prev, self.task.scenario.control.dt_s)
+        return self.depth.h_hat

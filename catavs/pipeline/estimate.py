@@ -16,7 +16,7 @@ import numpy as np
 
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
-from catavs.image.dots import features_from_dot_pairs
+from catavs.image.dots import features_from_dot_pairs, normal_from_dots
 from catavs.image.fit import MIN_INLIERS
 from catavs.image.me import MEConfig
 from catavs.image.me_conic import fit_spheres
@@ -29,12 +29,16 @@ __all__ = ["FeatureEstimate", "FeatureStage"]
 @dataclass(frozen=True, eq=False)
 class FeatureEstimate:
     """s (k, 2) (NaN where not valid), cov_s (k, 2, 2) (NaN where unknown), valid (k,),
-    n_sites (k,) the sites or dots each estimate used."""
+    n_sites (k,) the sites or dots each estimate used; n (k, 3) the fitted unit normals and
+    n_valid (k,) where they are defined (n_z = 0 included: the ``sphere`` feature set's input,
+    :mod:`catavs.feature_sets`), None when not computed."""
 
     s: np.ndarray
     cov_s: np.ndarray
     valid: np.ndarray
     n_sites: np.ndarray
+    n: np.ndarray | None = None
+    n_valid: np.ndarray | None = None
 
 
 class FeatureStage:
@@ -68,10 +72,11 @@ class FeatureStage:
                                                     np.zeros(fit.size, bool), cfg.feature_iter,
                                                     cfg.feature_fit == "robust")
         n = np.where(ok[:, None], np.where(n[:, 2:] < 0, -n, n), [0.0, 0.0, 1.0])
+        n_ok = ok.copy()
         s, nondeg = features_from_normal(n)
         ok &= nondeg
         return FeatureEstimate(np.where(ok[:, None], s, np.nan), np.where(ok[:, None, None], cov, np.nan),
-                               ok, np.where(ok, counts, 0))
+                               ok, np.where(ok, counts, 0), np.where(n_ok[:, None], n, np.nan), n_ok)
 
     def from_dots(self, tracks: DotTracks) -> FeatureEstimate:
         if self.pairs is None:
@@ -79,4 +84,6 @@ class FeatureStage:
         centres = np.where(np.asarray(tracks.found, bool)[:, None], tracks.centres, np.nan)
         s, valid = features_from_dot_pairs(centres, self.pairs, self.camera)
         used = np.array([2 * int(tracks.found[i] and tracks.found[j]) for i, j in self.pairs])
-        return FeatureEstimate(s, np.full((len(self.pairs), 2, 2), np.nan), valid, used)
+        n = np.array([normal_from_dots(centres[i], centres[j], self.camera) for i, j in self.pairs]).reshape(-1, 3)
+        n_ok = np.isfinite(n).all(axis=1)
+        return FeatureEstimate(s, np.full((len(self.pairs), 2, 2), np.nan), valid, used, n, n_ok)

@@ -70,6 +70,11 @@ class ArmRunResult:
     status: str
     tracking_losses: int | None = None  # image features: frames where a line (or mark) was lost
     limits_hit: dict = field(default_factory=dict)
+    feature_set: str = "paper"
+    h_hat: np.ndarray | None = None  # (N, k) online depth estimates (m), interaction: estimated
+    h_sigma: np.ndarray | None = None  # (N, k) their standard deviations (m)
+    h_true: np.ndarray | None = None  # (N, k) the true distances at those steps (m)
+    h_information: np.ndarray | None = None  # (k,) accumulated information of each estimate
 
     @property
     def error_norm(self) -> np.ndarray:
@@ -97,6 +102,21 @@ class ArmRunResult:
             "max_condition_number_used": float(self.condition_steps.max()) if self.t_s.size else None,
             "saturated_steps": int(np.count_nonzero(self.saturated)),
             "limits_hit": self.limits_hit,
+            **({"feature_set": self.feature_set} if self.feature_set != "paper" else {}),
+            **(self._depth_summary() if self.h_hat is not None and self.t_s.size else {}),
+        }
+
+    def _depth_summary(self) -> dict:
+        """The online depth estimates at the end of the run, per line."""
+        hh, ht, hs = self.h_hat[-1], self.h_true[-1], self.h_sigma[-1]
+        return {
+            "h_hat_initial_m": [float(v) for v in self.h_hat[0]],
+            "h_true_initial_m": [float(v) for v in self.h_true[0]],
+            "final_h_hat_m": [float(v) for v in hh],
+            "final_h_sigma_m": [float(v) for v in hs],
+            "final_h_true_m": [float(v) for v in ht],
+            "final_h_relative_error": [float(v) for v in (hh - ht) / ht],
+            "h_information": [float(v) for v in self.h_information],
         }
 
 
@@ -124,7 +144,9 @@ def simulate_arm(
     else:
         teach = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px, 0.0,
                                 fit=scenario.features.fit)
-    s_star_k, valid_star, _ = teach.measure(lines_o.transformed(task.T_c_o_star), task.T_c_o_star)
+    sphere = scenario.control.features == "sphere"
+    teach_fn = teach.measure_normals if sphere else teach.measure
+    s_star_k, valid_star, _ = teach_fn(lines_o.transformed(task.T_c_o_star), task.T_c_o_star)
     if not valid_star.all():
         bad = ", ".join(str(i) for i in np.flatnonzero(~valid_star))
         raise ScenarioError(f"lines {bad}: not visible (or degenerate) at the desired pose")
@@ -138,9 +160,11 @@ def simulate_arm(
         measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
                                    scenario.features.amplitude_px(), rng, scenario.features.fit)
 
+    measure = measurer.measure_normals if sphere else measurer.measure
     N = ctrl.max_steps
     k = len(lines_o)
-    S = np.zeros((N, 2 * k))
+    S = np.zeros((N, controller.fset.dim * k))
+    H_hat, H_sig, H_true = np.zeros((N, k)), np.zeros((N, k)), np.zeros((N, k))
     TW_cmd, TW_app = np.zeros((N, 6)), np.zeros((N, 6))
     gains, sat = np.zeros(N), np.zeros(N, dtype=bool)
     ranks, conds = np.zeros(N, dtype=int), np.zeros(N)
@@ -149,14 +173,17 @@ def simulate_arm(
     status, converged, n = "step limit reached", False, 0
     for step in range(N):
         T_c_o = plant.T_camera_target()
-        s_k, valid, _ = measurer.measure(lines_o.transformed(T_c_o), T_c_o)
+        s_k, valid, _ = measure(lines_o.transformed(T_c_o), T_c_o)
         out = controller.step(step, s_k, valid, T_c_o)
+        if out.h_hat is not None:
+            H_hat[step], H_sig[step] = out.h_hat, out.h_sigma
+            H_true[step] = lines_o.transformed(T_c_o).h
         if out.command is None:
             status = out.status
             break
         cmd = out.command
         applied = plant.apply(cmd.twist_vw, ctrl.dt_s)
-        S[step], TW_cmd[step], TW_app[step] = s_k.reshape(-1), cmd.twist_vw, applied.twist_vw
+        S[step], TW_cmd[step], TW_app[step] = controller.last_features, cmd.twist_vw, applied.twist_vw
         gains[step], sat[step] = cmd.gain, cmd.saturated
         ranks[step], conds[step] = cmd.rank, cmd.condition_number
         T_wc.append(plant.T_world_camera())
@@ -187,6 +214,11 @@ def simulate_arm(
         condition_steps=conds[:n], converged=converged,
         status=status, limits_hit=plant.limits,
         tracking_losses=measurer.lost_events if mode is FeatureMode.IMAGE else None,
+        feature_set=controller.fset.name,
+        h_hat=H_hat[:n] if controller.depth is not None else None,
+        h_sigma=H_sig[:n] if controller.depth is not None else None,
+        h_true=H_true[:n] if controller.depth is not None else None,
+        h_information=controller.depth.information() if controller.depth is not None else None,
     )
 
 

@@ -1,0 +1,147 @@
+"""Online estimation of each line's distance h from the motion of its interpretation-plane normal.
+
+Beyond the paper: the interaction matrices (eqs. (12), (15)) need each line's h, which a user
+rarely knows. For a line with unit normal n and direction u (a consistent Plücker pair,
+``h n = P x u``) seen by a camera with body twist ``(v, w)`` (the camera frame, ViSP order):
+
+* eq. (12): ``n_dot = rho (v . n) (u x n) - w x n`` with ``rho = 1 / h``: linear in rho;
+* the distance itself moves: ``m = h n`` obeys ``m_dot = -v x u - w x m``, so
+  ``h_dot = n . m_dot = -v . (u x n)`` and ``rho_dot = rho^2 v . (u x n)``.
+
+:class:`DepthEstimator` is an extended Kalman filter on rho, one scalar state per line (the lines
+are independent): between two measurements the state is propagated with ``rho_dot`` over the
+step (two half steps, Jacobian ``1 + 2 rho v . (u x n) dt/2``), and each new normal gives the
+3-vector measurement ``z = (n_1 - n_0) / dt + w x n_m = rho phi + noise`` with
+``phi = (v . n_m)(u x n_m)``, n_m the normalised midpoint of the two normals (second-order
+accurate). The measurement noise is ``2 sigma_n^2 / dt^2`` per component (two normals, each with
+per-component noise sigma_n); the update is the scalar information form
+``P+ = 1 / (1/P + |phi|^2 / r)``, ``rho+ = rho + P+ phi . (z - rho phi) / r``.
+
+Observability: rho is seen only while the camera translates along the plane's normal
+(``v . n != 0``, ``|phi|`` > 0): a pure rotation or a translation inside the interpretation plane
+leaves n's motion independent of h. Then the filter only propagates (its variance grows by the
+process noise ``q``); :meth:`DepthEstimator.information` reports the accumulated ``sum |phi|^2 / r``
+per line, to say where the motion excited the estimate. This is the filter form of the active
+structure-from-motion observers for lines (e.g. Mateus, Tahri & Miraldo, IROS 2018), reduced to the
+single unknown that the interaction matrix needs once u is modelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from catavs.errors import ShapeError
+
+#: rho is kept within these multiples of its initial value (a guard against a wild update before
+#: the filter has seen any motion; far outside any +-50 % initial error).
+RHO_CLAMP = (0.05, 20.0)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def depth_measurement(n0: np.ndarray, n1: np.ndarray, u: np.ndarray, twist_vw: np.ndarray,
+                      dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The linear measurement ``z = rho phi`` (eq. (12)) of k lines between two normals.
+
+    Parameters: n0, n1 (k, 3) unit normals at the start and end of a step (oriented alike); u
+    (k, 3) directions consistent with them; twist_vw (6,) the camera's body twist (m/s, rad/s)
+    held over the step; dt_s > 0. Returns (z (k, 3) in 1/s, phi (k, 3) in m/s).
+    """
+    n0, n1, u = (np.asarray(a, dtype=float) for a in (n0, n1, u))
+    tw = np.asarray(twist_vw, dtype=float)
+    if n0.shape != n1.shape or n0.shape != u.shape or n0.shape[-1:] != (3,) or tw.shape != (6,):
+        raise ShapeError(f"n0 {n0.shape}, n1 {n1.shape}, u {u.shape}: expected (k, 3); twist {tw.shape}: (6,)")
+    v, w = tw[:3], tw[3:]
+    nm = _unit(n0 + n1)
+    um = _unit(u - np.sum(u * nm, axis=-1, keepdims=True) * nm)
+    z = (n1 - n0) / dt_s + np.cross(w, nm)
+    phi = (nm @ v)[:, None] * np.cross(um, nm)
+    return z, phi
+
+
+@dataclass
+class DepthEstimator:
+    """EKF on rho = 1/h per line (see the module docstring).
+
+    h0 (k,) the initial guesses (m); rel_sigma0 the initial relative standard deviation of rho;
+    sigma_n the per-component noise of a measured normal; q the process noise of rho (1/m^2 per
+    second) for what the model leaves out (direction errors, a moving target).
+    """
+
+    h0: np.ndarray
+    rel_sigma0: float = 0.5
+    sigma_n: float = 1e-6
+    q: float = 1e-6
+    rho: np.ndarray = field(init=False)
+    P: np.ndarray = field(init=False)
+    info: np.ndarray = field(init=False)
+    updates: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        h0 = np.asarray(self.h0, dtype=float).reshape(-1)
+        if not (np.all(np.isfinite(h0)) and np.all(h0 > 0)):
+            raise ShapeError(f"h0: the initial distances must be finite and > 0 m, got {h0}")
+        self.h0 = h0
+        self.rho = 1.0 / h0
+        self.P = (self.rel_sigma0 * self.rho) ** 2
+        self.info = np.zeros_like(self.rho)
+
+    @property
+    def h_hat(self) -> np.ndarray:
+        """The estimated distances (k,) m."""
+        return 1.0 / self.rho
+
+    @property
+    def h_sigma(self) -> np.ndarray:
+        """Their standard deviations (k,) m (first order: ``sigma_rho / rho^2``)."""
+        return np.sqrt(self.P) / self.rho**2
+
+    def information(self) -> np.ndarray:
+        """Accumulated measurement information ``sum |phi|^2 / r`` (k,) (m^2 per rho^2 unit):
+        zero where the motion never excited the line's depth."""
+        return self.info.copy()
+
+    def _propagate(self, n: np.ndarray, u: np.ndarray, v: np.ndarray, dt: float) -> None:
+        g = np.cross(u, n) @ v  # v . (u x n)
+        F = 1.0 + 2.0 * self.rho * g * dt
+        self.rho = self.rho + self.rho**2 * g * dt
+        self.P = F * F * self.P + self.q * dt
+
+    def step(self, n0: np.ndarray, n1: np.ndarray, u: np.ndarray, twist_vw: np.ndarray, dt_s: float,
+             valid: np.ndarray | None = None) -> None:
+        """Propagate over one control step of camera body twist ``twist_vw`` (6,) held for
+        ``dt_s``, and update with the normals n0 -> n1 (k, 3) of lines with directions u (k, 3)
+        (oriented consistently with n); lines not ``valid`` (k,) are only propagated."""
+        n0, n1, u = (np.asarray(a, dtype=float) for a in (n0, n1, u))
+        ok = np.ones(self.rho.shape, bool) if valid is None else np.asarray(valid, bool).copy()
+        ok &= np.isfinite(n0).all(axis=1) & np.isfinite(n1).all(axis=1) & np.isfinite(u).all(axis=1)
+        v = np.asarray(twist_vw, dtype=float)[:3]
+        safe0 = np.where(ok[:, None], n0, [0.0, 0.0, 1.0])
+        safe1 = np.where(ok[:, None], n1, [0.0, 0.0, 1.0])
+        safe_u = np.where(ok[:, None], u, [1.0, 0.0, 0.0])
+        rho_before, P_before = self.rho.copy(), self.P.copy()
+        self._propagate(safe0, safe_u, v, 0.5 * dt_s)
+        z, phi = depth_measurement(safe0, safe1, safe_u, twist_vw, dt_s)
+        r = 2.0 * self.sigma_n**2 / dt_s**2
+        pp = np.sum(phi * phi, axis=1)
+        P_new = 1.0 / (1.0 / self.P + pp / r)
+        innov = np.sum(phi * (z - self.rho[:, None] * phi), axis=1)
+        rho_new = self.rho + P_new * innov / r
+        self.rho = np.where(ok, rho_new, self.rho)
+        self.P = np.where(ok, P_new, self.P)
+        self.info = self.info + np.where(ok, pp / r, 0.0)
+        self._propagate(np.where(ok[:, None], _unit(safe0 + safe1), safe0), safe_u, v, 0.5 * dt_s)
+        lo, hi = RHO_CLAMP
+        rho0 = 1.0 / self.h0
+        self.rho = np.clip(self.rho, lo * rho0, hi * rho0)
+        bad = ~np.isfinite(self.rho) | ~np.isfinite(self.P)
+        self.rho = np.where(bad, rho_before, self.rho)
+        self.P = np.where(bad, P_before, self.P)
+        self.updates += 1
+
+
+__all__ = ["DepthEstimator", "depth_measurement", "RHO_CLAMP"]

@@ -1,0 +1,144 @@
+"""Feature sets for the 6-DOF task: the paper's s = (B3, B4), and the unit normal on the sphere.
+
+Every feature set is a function of the interpretation-plane normals n (k, 3) that the measurement
+stages already estimate (the exact image, the great-circle fit of sampled or tracked points, the
+lifted dots), plus its interaction matrix:
+
+* ``paper``: ``s = (n_x / n_z, n_y / n_z)`` (eq. (6)), 2 per line, ``L`` of eqs. (15)-(17)
+  (:mod:`catavs.features`). Undefined where ``n_z = 0``: the interpretation plane contains the
+  mirror axis (the image is a straight line through the principal point, or the conic of a
+  parabolic mirror vanishes). This is the default, the paper's.
+* ``sphere``: the unit normal itself, ``s = n`` (3 per line), with ``n_dot = L_n (v, w)``,
+  ``L_n = ((1/h) (u x n) n^T, [n]x)`` (eq. (12)). Defined for every line not through the mirror
+  centre, ``n_z = 0`` and images through the principal point included.
+
+Rank of the sphere set. ``n^T L_n = 0`` (``n . (u x n) = 0`` and ``n^T [n]x = 0``): each 3 x 6
+block has rank 2, its rows spanning the tangent plane of the sphere at n; the stacked 3k x 6
+matrix has rank 6 for k >= 3 lines in general position (the same condition as the paper's 2k x 6).
+The control's pseudo-inverse is the SVD one of :func:`catavs.control.ibvs.prepare_model`, on the
+full 3k x 6 matrix: with full column rank it is ``(L^T L)^-1 L^T``, whose range ignores, line by
+line, the component of the error ``e_i = n_i - n_i*`` along the normal the block was built at
+(``L_i^T n_i = 0``). That radial component is second order: ``n_i* . e_i = -(1/2) |e_i|^2`` for
+unit vectors, so the error ``n - n*`` (a chord, not the geodesic) drives the same first-order motion
+as the tangent-plane error. A model at the desired pose discards the radial part along n*, one at
+the current pose along n; both vanish together with e.
+
+Sign of n. A plane has two unit normals; the sphere set needs one chosen consistently, in s and in
+s* and along a run (the paper's set does not: s is invariant to it). The sign convention is that
+of the 3-D line the controller models: n oriented with its direction u (``h n = P x u``, h > 0),
+u fixed in the target frame. :func:`orient_normals` flips a measured n to agree with a reference
+(the model's predicted normal at the first step, the previous measurement afterwards); the
+interaction matrix then takes u oriented like the model's (:func:`model_lines_sphere`), so that
+``h n = P x u`` holds with h > 0 and eq. (12) applies as written.
+
+Eye-to-hand: eq. (21)'s form ``L_e = -L cVb`` holds for any m x 6 matrix of a camera-frame
+feature (:func:`catavs.features.eye_to_hand_interaction_matrix`), L_n included.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from catavs.errors import ScenarioError, ShapeError
+from catavs.features import features_from_normal, interaction_matrix, interaction_matrix_normal
+
+#: The feature sets a scenario's ``control.features`` may name.
+FEATURE_SETS = ("paper", "sphere")
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def orient_normals(n: np.ndarray, n_ref: np.ndarray) -> np.ndarray:
+    """Unit normals (..., 3) ``n`` flipped where they point away from ``n_ref`` (..., 3).
+
+    ``n . n_ref < 0`` -> ``-n``. Exactly orthogonal (``n . n_ref = 0``) keeps n: that happens only
+    if the reference is 90 degrees off, which continuity from one control step to the next (or a
+    model of the lines to within tens of degrees) excludes.
+    """
+    n = np.asarray(n, dtype=float)
+    n_ref = np.asarray(n_ref, dtype=float)
+    if n.shape[-1:] != (3,) or n_ref.shape[-1:] != (3,):
+        raise ShapeError(f"n {n.shape} and n_ref {n_ref.shape}: expected (..., 3)")
+    return np.where(np.sum(n * n_ref, axis=-1, keepdims=True) < 0, -n, n)
+
+
+def oriented_directions(n: np.ndarray, u_est: np.ndarray, n_model: np.ndarray, u_model: np.ndarray) -> np.ndarray:
+    """Estimated directions (..., 3) made orthogonal to the measured normals n and oriented so
+    that (n, u) is a consistent Plücker pair (``h n = P x u`` with h > 0).
+
+    ``(n_model, u_model)`` is a consistent pair of the same line (the model's): u is oriented like
+    ``u_model`` where n agrees with ``n_model``, and against it where n was measured with the other
+    sign (flipping n and u together keeps the pair consistent, ERRATA 3).
+    """
+    u = u_est - np.sum(u_est * n, axis=-1, keepdims=True) * n
+    u = _unit(u)
+    u = np.where(np.sum(u * u_model, axis=-1, keepdims=True) < 0, -u, u)
+    return np.where(np.sum(n * n_model, axis=-1, keepdims=True) < 0, -u, u)
+
+
+def interaction_matrix_sphere(n: np.ndarray, u: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """``L_n`` (..., 3, 6) of eq. (12): ``n_dot = L_n (v, w)`` for the unit normal n (..., 3) of a
+    line with direction u (..., 3) and distance h (...,) (m), (n, u) consistent (``h n = P x u``).
+
+    ``L_n = ((1/h) (u x n) n^T, [n]x)``: the translation part is ``(v . n / h) (u x n)``, the
+    rotation part ``-w x n``. Rank 2 (``n^T L_n = 0``). Defined for every n, ``n_z = 0`` included;
+    h must be > 0 (a line through the centre has no interpretation plane).
+    """
+    n = np.asarray(n, dtype=float)
+    u = np.asarray(u, dtype=float)
+    h = np.asarray(h, dtype=float)
+    if n.shape[-1:] != (3,) or u.shape[-1:] != (3,):
+        raise ShapeError(f"n {n.shape} and u {u.shape}: expected (..., 3)")
+    return interaction_matrix_normal(n, u, h)
+
+
+def model_lines_sphere(n: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, n_model: np.ndarray,
+                       u_model: np.ndarray) -> np.ndarray:
+    """Per-line sphere interaction matrices (k, 3, 6) from measured, oriented normals n (k, 3)
+    and the estimated (u, h): u made orthogonal to n and oriented by the model's consistent pair
+    (:func:`oriented_directions`), then eq. (12)."""
+    u = oriented_directions(n, u_est, n_model, u_model)
+    return interaction_matrix_sphere(n, u, h_est)
+
+
+@dataclass(frozen=True)
+class FeatureSet:
+    """A feature set: ``name``, ``dim`` features per line."""
+
+    name: str
+    dim: int
+
+    def features(self, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Features (k, dim) of oriented unit normals n (k, 3), and validity (k,).
+
+        ``paper``: eq. (6), not valid (NaN) where ``n_z = 0``. ``sphere``: n itself, valid where
+        finite."""
+        n = np.asarray(n, dtype=float)
+        if self.name == "paper":
+            return features_from_normal(np.where(np.isfinite(n), n, [0.0, 0.0, 0.0]))
+        valid = np.isfinite(n).all(axis=-1)
+        return np.where(valid[..., None], n, np.nan), valid
+
+    def interaction(self, f: np.ndarray, u: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Per-line interaction matrices (k, dim, 6) at features f (k, dim) for (u, h) consistent
+        with the features' normal (``paper``: the n_z > 0 one; ``sphere``: f itself)."""
+        if self.name == "paper":
+            return interaction_matrix(f, u, h)
+        return interaction_matrix_sphere(f, u, h)
+
+
+def feature_set(name: str) -> FeatureSet:
+    """The :class:`FeatureSet` called ``name`` (one of :data:`FEATURE_SETS`)."""
+    if name == "paper":
+        return FeatureSet("paper", 2)
+    if name == "sphere":
+        return FeatureSet("sphere", 3)
+    raise ScenarioError(f"control.features: unknown feature set {name!r} (use one of {', '.join(FEATURE_SETS)})")
+
+
+__all__ = ["FEATURE_SETS", "FeatureSet", "feature_set", "interaction_matrix_sphere", "model_lines_sphere",
+           "orient_normals", "oriented_directions"]
