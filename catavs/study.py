@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from catavs.errors import CatavsError, ScenarioError
+from catavs.feature_sets import model_lines_sphere
 from catavs.features import stack_rows
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
@@ -92,7 +93,17 @@ LOST_REASONS = {
     2: "line behind the camera (out of the field of view)",
     3: "degenerate measured conic (|A5| < 1e-3 |(A3, A4, A5)| through K_hat)",
     4: "L_hat at the desired pose has rank < 6",
+    5: "a line's interpretation plane crossed the mirror axis between two steps (n_z changed sign)",
+    6: "diverged (|s - s*| above 100 x its initial value + 1, or the camera more than 10 m away)",
 }
+#: The issue's categories of LOST_REASONS (``lost_fraction`` by reason in the summary). The study's
+#: camera flies freely: no joint limits (always 0, reported for completeness).
+LOST_CATEGORIES = {"degenerate": (1, 3, 4, 5), "out_of_view": (2,), "joint_limit": (), "diverged": (6,)}
+#: Points per line sampled on its half great circle for the ``sphere`` set's measured normal.
+SPHERE_POINTS = 9
+#: Diverged: the feature error above this multiple of its initial value (+1), or the camera this far (m).
+DIVERGED_FACTOR = 100.0
+DIVERGED_DISTANCE_M = 10.0
 
 #: The factors the convergence fraction is binned against: attribute -> axis label.
 FACTORS = {
@@ -188,6 +199,8 @@ class StudyResult:
     lost: np.ndarray  # (R,) bool
     lost_step: np.ndarray  # (R,) int, -1 if not lost
     lost_reason: np.ndarray  # (R,) int, key of LOST_REASONS, 0 if not lost
+    starts_across: np.ndarray | None = None  # (R,) bool: some line's n_z starts with the sign opposite to n_z*
+    feature_set: str = "paper"
     n_bins: int = 5
     extra: dict = field(default_factory=dict)
 
@@ -263,9 +276,18 @@ class StudyResult:
         reasons = {LOST_REASONS[c]: int(np.count_nonzero(self.lost_reason == c)) for c in LOST_REASONS}
         ok = self.converged
         minima = self.local_minima()
+        lost_fraction = {cat: float(np.count_nonzero(np.isin(self.lost_reason, codes)) / R) if codes else 0.0
+                         for cat, codes in LOST_CATEGORIES.items()}
+        across = self.starts_across if self.starts_across is not None else np.zeros(R, bool)
         return {
             "scenario": self.scenario,
             **self.settings,
+            "feature_set": self.feature_set,
+            "lost_fraction": lost_fraction,
+            "local_minimum_fraction": float(np.count_nonzero(self.local_minimum) / R),
+            "unfinished_fraction": float(np.count_nonzero(self.unfinished) / R),
+            "starts_across_fraction": float(np.count_nonzero(across) / R),
+            "converged_starting_across_fraction": float(np.count_nonzero(across & ok) / max(np.count_nonzero(across), 1)),
             "converged": int(np.count_nonzero(ok)),
             "local_minima": int(np.count_nonzero(self.local_minimum)),
             "lost": int(np.count_nonzero(self.lost)),
@@ -309,7 +331,12 @@ def _gain_fn(spec) -> Callable[[np.ndarray], np.ndarray]:
 
 def _models(s_star_k: np.ndarray, u_hat: np.ndarray, h_hat: np.ndarray, u_ref: np.ndarray):
     """Per-run L_hat^+ (R, 6, 2k), rank ok (R,), condition number (R,)."""
-    L = stack_rows(model_lines(s_star_k, u_hat, h_hat, u_ref))  # (R, 2k, 6)
+    return _pinv(stack_rows(model_lines(s_star_k, u_hat, h_hat, u_ref)))  # (R, 2k, 6)
+
+
+def _pinv(L: np.ndarray):
+    """Per-run pseudo-inverses (R, 6, m) of stacked models L (R, m, 6) (SVD; rank 6 required),
+    rank ok (R,), condition number (R,)."""
     finite = np.isfinite(L).all(axis=(1, 2))
     L = np.where(finite[:, None, None], L, 0.0)
     U, sv, Vt = np.linalg.svd(L, full_matrices=False)
@@ -331,8 +358,13 @@ def simulate_runs(
     h_hat: np.ndarray,
     steps: int,
     progress: Callable[[int, float], None] | None = None,
+    feature_set: str = "paper",
 ) -> dict:
     """Simulate R runs together (eye-in-hand, exact features through K_hat, L_hat at the desired pose).
+
+    ``feature_set``: ``paper`` (s = (B3, B4) from the pixel conic read through K_hat) or ``sphere``
+    (the unit normal fitted to :data:`SPHERE_POINTS` points of each line's half great circle seen
+    by the true camera, lifted through K_hat, :func:`sphere_normals_batch`; L_n of eq. (12)).
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -364,12 +396,26 @@ def simulate_runs(
     s_star_k, valid_star = features_from_pixel_conics_batch(Omega_px_star, K_hat, tol=LOST_NZ)
     if not np.all(np.abs(canon.n[:, 2]) > LOST_NZ):
         raise ScenarioError(f"{scenario.name}: a line is degenerate (|n_z| < {LOST_NZ}) at the desired pose")
-    L_pinv, model_ok, cond = _models(np.where(valid_star[..., None], s_star_k, 0.0), u_hat, h_hat,
-                                     canon.u)
-    s_star = np.where(valid_star[..., None], s_star_k, 0.0).reshape(R, 2 * k)
+    M = np.linalg.inv(K) @ K_hat  # (R, 3, 3): normalised(true) <- normalised(estimated)
+    sphere = feature_set == "sphere"
+    if sphere:
+        M_inv = np.linalg.inv(M)
+        n_ref0 = np.broadcast_to(canon.n, (R, k, 3))
+        n_star_hat, valid_star = sphere_normals_batch(n_ref0, np.broadcast_to(canon.u, (R, k, 3)), M_inv, xi,
+                                                      cos_limit, n_ref0)
+        n_star_hat = np.where(valid_star[..., None], n_star_hat, n_ref0)
+        L_pinv, model_ok, cond = _pinv(stack_rows(model_lines_sphere(
+            n_star_hat, u_hat, h_hat, canon.n, canon.u)))
+        s_star = n_star_hat.reshape(R, 3 * k)
+    elif feature_set == "paper":
+        L_pinv, model_ok, cond = _models(np.where(valid_star[..., None], s_star_k, 0.0), u_hat, h_hat,
+                                         canon.u)
+        s_star = np.where(valid_star[..., None], s_star_k, 0.0).reshape(R, 2 * k)
+    else:
+        raise CatavsError(f"unknown feature set {feature_set!r} (use paper or sphere)")
+    dim = 3 if sphere else 2
 
     # --- precomputation
-    M = np.linalg.inv(K) @ K_hat  # (R, 3, 3): normalised(true) <- normalised(estimated)
     W = np.concatenate([canon.h[:, None] * canon.n, canon.u], axis=0)  # (2k, 3): moments, directions
     gain = _gain_fn(scenario.control.gain)
     max_lin = float(scenario.control.max_linear_mps)
@@ -382,7 +428,10 @@ def simulate_runs(
     lost_step[lost_reason > 0] = 0
     active = lost_reason == 0
     err_hist = np.full((R, steps + 1), np.nan)
-    e = np.zeros((R, 2 * k))
+    e = np.zeros((R, dim * k))
+    nz_prev = None
+    n_hat_prev = None
+    starts_across = np.zeros(R, bool)
     value = float("nan")
     i90 = max(steps - max(1, int(round(STALL_WINDOW_FRACTION * steps))), 0)
     T_window = T.copy()
@@ -410,20 +459,46 @@ def simulate_runs(
                 uz = np.abs(uc[..., 2])
                 top = np.where(pz > 0, np.sqrt(pz * pz + uz * uz), uz)
                 bad = np.where((bad == 0) & (top <= cos_limit + 1e-12), 2, bad)
-            A, normA = _features_through_mapping(n, xi, M)
-            a5 = A[..., 2]
-            bad = np.where((bad == 0) & ~(np.abs(a5) > LOST_NZ * normA), 3, bad)
+            if step == 0:
+                starts_across = np.any(n[..., 2] < 0, axis=1)  # n_z* > 0 (canonical at the goal)
+            if sphere:
+                n_hat, seen = sphere_normals_batch(n, uc, M_inv, xi, cos_limit,
+                                                   n if n_hat_prev is None else n_hat_prev)
+                bad = np.where((bad == 1) & (h >= MIN_LINE_DISTANCE_M), 0, bad)  # n_z = 0 is fine here
+                bad = np.where((bad == 0) & ~seen, 2, bad)
+                n_hat = np.where(seen[..., None], n_hat, 0.0)
+                n_hat_prev = np.where(seen[..., None], n_hat, n if n_hat_prev is None else n_hat_prev)
+            else:
+                A, normA = _features_through_mapping(n, xi, M)
+                a5 = A[..., 2]
+                bad = np.where((bad == 0) & ~(np.abs(a5) > LOST_NZ * normA), 3, bad)
+                if nz_prev is not None:  # a step that jumps over n_z = 0
+                    bad = np.where((bad == 0) & (n[..., 2] * nz_prev < 0), 5, bad)
+                nz_prev = n[..., 2]
             run_bad = np.max(bad, axis=1)
             newly = active & (run_bad > 0)
             if newly.any():
                 lost_step[newly] = step
                 lost_reason[newly] = run_bad[newly]
                 active &= ~newly
-            safe = np.where(np.abs(a5) > 0, a5, 1.0)
-            s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
+            if sphere:
+                s = n_hat.reshape(R, 3 * k)
+            else:
+                safe = np.where(np.abs(a5) > 0, a5, 1.0)
+                s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
         np.subtract(s, s_star, out=e)
         e[~active] = 0.0
         err = np.sqrt(np.einsum("ri,ri->r", e, e))
+        if step == 0:
+            err0 = err.copy()
+        far = np.sqrt(np.einsum("ri,ri->r", T[:, :3, 3], T[:, :3, 3])) > DIVERGED_DISTANCE_M
+        diverged = active & ((err > DIVERGED_FACTOR * (err0 + 1.0)) | far | ~np.isfinite(err))
+        if diverged.any():
+            lost_step[diverged] = step
+            lost_reason[diverged] = 6
+            active &= ~diverged
+            e[~active] = 0.0
+            err = np.where(active, err, 0.0)
         err_hist[:, step] = np.where(active, err, np.nan)
         if step == steps:
             break
@@ -465,7 +540,46 @@ def simulate_runs(
         "stall_relative_change": np.where(was_lost, np.nan, stall),
         "lost_step": lost_step,
         "lost_reason": lost_reason.astype(int),
+        "starts_across": starts_across,
     }
+
+
+def sphere_normals_batch(n: np.ndarray, u: np.ndarray, M_inv: np.ndarray, xi: float, cos_limit: float,
+                         n_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Measured unit normals of R x k lines for the ``sphere`` set, through the estimated intrinsics.
+
+    Parameters: n, u (R, k, 3) the true oriented normals and directions in the camera frame;
+    M_inv (R, 3, 3) = ``K_hat^-1 K`` (normalised(estimated) <- normalised(true)); xi; cos_limit the
+    field of view (points with ``Z > cos_limit`` on the sphere are seen); n_ref (R, k, 3) the
+    orientation reference (the previous step's normals). :data:`SPHERE_POINTS` directions
+    ``cos(phi) (u x n) + sin(phi) u`` (phi evenly in (-90, 90) deg) are projected with the true
+    camera, mapped through M_inv, lifted with xi (:meth:`catavs.camera.CentralCamera.lift`'s
+    formula) and the plane through the centre fitted (smallest eigenvector of ``sum X X^T`` over
+    the seen points). Exact (n itself) when ``K_hat = K``. Returns (n_hat (R, k, 3) oriented like
+    n_ref, seen (R, k): at least 3 points seen).
+    """
+    phi = np.linspace(-np.pi / 2, np.pi / 2, SPHERE_POINTS + 2)[1:-1]
+    p_hat = np.cross(u, n)
+    X = np.cos(phi)[:, None] * p_hat[..., None, :] + np.sin(phi)[:, None] * u[..., None, :]  # (R, k, M, 3)
+    vis = X[..., 2] > cos_limit + 1e-12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        den = np.where(vis, X[..., 2] + xi, 1.0)
+        mx, my = X[..., 0] / den, X[..., 1] / den
+        mh = (np.einsum("rij,rkmj->rkmi", M_inv[..., :2], np.stack([mx, my], axis=-1))
+              + M_inv[:, None, None, :, 2])
+        x, y = mh[..., 0] / mh[..., 2], mh[..., 1] / mh[..., 2]
+        r2 = x * x + y * y
+        disc = 1.0 + (1.0 - xi * xi) * r2
+        ok = vis & np.isfinite(r2) & (disc >= 0)
+        eta = (xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
+        Xh = np.stack([eta * x, eta * y, eta - xi], axis=-1)
+    Xh = np.where(ok[..., None], Xh, 0.0)
+    S = np.einsum("rkmi,rkmj->rkij", Xh, Xh)
+    seen = np.count_nonzero(ok, axis=-1) >= 3
+    S = np.where(seen[..., None, None], S, np.eye(3))
+    nh = np.linalg.eigh(S)[1][..., 0]
+    nh = np.where(np.sum(nh * n_ref, axis=-1, keepdims=True) < 0, -nh, nh)
+    return nh, seen
 
 
 def _sample(scenario: ArmScenario, samples: int, rng: np.random.Generator, max_scale: float,
@@ -521,12 +635,15 @@ def run_convergence_study(
     center_error_px: float = 20.0,
     direction_error: float = 0.2,
     h_error: float = 0.3,
-    steps: int = 500,
+    steps: int = 1500,
     progress: ProgressFn | None = None,
     chunk: int | None = None,
     workers: int = 1,
+    feature_set: str = "paper",
 ) -> StudyResult:
-    """Run ``samples`` random runs of an eye-in-hand scenario, ``chunk`` runs at a time.
+    """Run ``samples`` random runs of an eye-in-hand scenario, ``chunk`` runs at a time, with the
+    feature set ``feature_set`` (``paper`` or ``sphere``, :mod:`catavs.feature_sets`); the same
+    ``seed`` draws the same runs for every set.
 
     See the module docstring for what is sampled and how outcomes are classified. Every factor is
     drawn up front from ``np.random.default_rng(seed)``, so the results do not depend on ``chunk``
@@ -554,6 +671,8 @@ def run_convergence_study(
                     h_error)
     if workers < 1:
         raise CatavsError(f"workers must be >= 1 (got {workers})")
+    if feature_set not in ("paper", "sphere"):
+        raise CatavsError(f"unknown feature set {feature_set!r} (use paper or sphere)")
     starts = list(range(0, samples, chunk))
     total = len(starts) * steps
     lock = threading.Lock()
@@ -567,7 +686,7 @@ def run_convergence_study(
     def one(a: int) -> dict:
         b = min(a + chunk, samples)
         return simulate_runs(scenario, drawn["T_initial"][a:b], drawn["K_hat"][a:b], drawn["u_hat"][a:b],
-                             drawn["h_hat"][a:b], steps, cb if progress is not None else None)
+                             drawn["h_hat"][a:b], steps, cb if progress is not None else None, feature_set)
 
     if workers == 1 or len(starts) == 1:
         parts = [one(a) for a in starts]
@@ -606,7 +725,7 @@ def run_convergence_study(
         stall_relative_change=out["stall_relative_change"], window_translation_m=wt,
         window_rotation_deg=wr, converged=converged,
         local_minimum=local_minimum, lost=lost, lost_step=out["lost_step"],
-        lost_reason=out["lost_reason"],
+        lost_reason=out["lost_reason"], starts_across=out["starts_across"], feature_set=feature_set,
     )
 
 
@@ -670,7 +789,40 @@ def write_study_plot(result: StudyResult, path: str | Path) -> Path:
     return out
 
 
+def write_comparison_plot(results: dict, path: str | Path) -> Path:
+    """Feature sets side by side (``results``: set name -> :class:`StudyResult` of the same draws):
+    converged fraction against the initial rotation and the initial translation, one line per
+    set. Writes a PNG; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), squeeze=False)
+    for ax, name in zip(axes[0], ("initial_rotation_deg", "initial_translation_m"), strict=True):
+        for fs, result in results.items():
+            b = result.bins(name, n_bins=8)
+            centres = b["edges"][:-1] + 0.5 * np.diff(b["edges"])
+            ax.plot(centres, b["converged"], "o-", label=f"{fs}: converged")
+            ax.plot(centres, b["lost"], "x--", alpha=0.6, label=f"{fs}: lost")
+        ax.set_ylim(0.0, 1.05)
+        ax.set_xlabel(FACTORS[name])
+        ax.set_ylabel("fraction of runs")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    first = next(iter(results.values()))
+    fig.suptitle(f"convergence study: {first.scenario} ({first.samples} runs, {first.settings['steps']} steps, "
+                 f"seed {first.settings['seed']})")
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 __all__ = [
+    "LOST_CATEGORIES",
+    "write_comparison_plot",
     "FACTORS",
     "LOST_REASONS",
     "StudyResult",

@@ -16,42 +16,76 @@ def convergence(
     scenario: str = typer.Argument(..., help="An arm scenario (built-in name or file)."),
     samples: int = typer.Option(1000, "--samples", min=1, help="Number of random runs."),
     seed: int = typer.Option(0, "--seed", min=0),
-    steps: int = typer.Option(500, "--steps", min=1, help="Control steps per run."),
+    steps: int = typer.Option(1500, "--steps", min=1, help="Control steps per run."),
     max_scale: float = typer.Option(2.0, "--max-scale", help="Initial displacement up to this x the scenario's."),
     focal_error: float = typer.Option(0.2, "--focal-error", help="Relative focal-length error, uniform +-."),
     center_error_px: float = typer.Option(20.0, "--center-error-px", help="Principal-point error, uniform +- px."),
     direction_error: float = typer.Option(0.2, "--direction-error", help="Line-direction error amplitude."),
     h_error: float = typer.Option(0.3, "--h-error", help="Relative error on line distances h."),
-    plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here."),
+    feature_set: str = typer.Option("paper", "--feature-set",
+                                    help="Comma-separated feature sets run side by side on the same draws: paper,sphere."),
+    interaction: str = typer.Option("desired", "--interaction",
+                                    help="Where L_hat is taken; the batched study implements 'desired' only."),
+    plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here (one per feature set: NAME-SET.png when several)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
-    """Fraction of runs that converge against initial displacement and each error.
+    """Fraction of runs that converge against initial displacement and each error, per feature set.
 
-    Example: catavs study convergence arm-eye-in-hand --samples 2000 --plot reports/study.png
+    Example: catavs study convergence arm-eye-in-hand --samples 2000 --feature-set paper,sphere --plot reports/study.png
     """
+    from catavs.errors import CatavsError
     from catavs.scenario import load_scenario
     from catavs.study import run_convergence_study, study_table, write_study_plot
 
+    sets = [f.strip() for f in feature_set.split(",") if f.strip()]
+    bad = [f for f in sets if f not in ("paper", "sphere")]
+    if not sets or bad:
+        raise CatavsError(f"--feature-set: unknown feature set {', '.join(bad) or '(none)'} (use paper, sphere)")
+    models = [m.strip() for m in interaction.split(",") if m.strip()]
+    if models != ["desired"]:
+        raise CatavsError(f"--interaction {interaction}: the batched study implements 'desired' only "
+                          "(use catavs sim with control.interaction for current, mean, estimated)")
     sc = load_scenario(scenario)
-    with progress_bar(f"study {sc.name}", enabled=not as_json) as progress:
-        result = run_convergence_study(sc, samples, seed, max_scale, focal_error, center_error_px,
-                                       direction_error, h_error, steps, progress=progress)
+    results = {}
+    for fs in sets:
+        with progress_bar(f"study {sc.name} ({fs})", enabled=not as_json) as progress:
+            results[fs] = run_convergence_study(sc, samples, seed, max_scale, focal_error, center_error_px,
+                                                direction_error, h_error, steps, progress=progress, feature_set=fs)
     if plot is not None:
         plot.parent.mkdir(parents=True, exist_ok=True)
-        write_study_plot(result, plot)
-    rows = study_table(result)
+        if len(sets) == 1:
+            write_study_plot(results[sets[0]], plot)
+        else:
+            from catavs.study import write_comparison_plot
+
+            write_comparison_plot(results, plot)
     if as_json:
-        print_json({"scenario": sc.name, "samples": samples, "rows": rows, "summary": result.summary()})
+        print_json({"scenario": sc.name, "samples": samples, "seed": seed, "steps": steps,
+                    "feature_sets": {fs: {"summary": r.summary(), "rows": study_table(r)} for fs, r in results.items()},
+                    **({"rows": study_table(results[sets[0]]), "summary": results[sets[0]].summary()}
+                       if len(sets) == 1 else {})})
         return
     from rich.table import Table
 
-    table = Table(title=f"convergence study: {sc.name} ({samples} runs)")
-    for key in rows[0]:
-        table.add_column(str(key))
-    for row in rows:
-        table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()))
-    stdout.print(table)
-    stdout.print(result.summary())
+    for fs, result in results.items():
+        rows = study_table(result)
+        table = Table(title=f"convergence study: {sc.name} ({samples} runs, features {fs})")
+        for key in rows[0]:
+            table.add_column(str(key))
+        for row in rows:
+            table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()))
+        stdout.print(table)
+    side = Table(title=f"side by side: {sc.name}, {samples} runs, {steps} steps, seed {seed}")
+    for col in ("feature set", "converged", "lost: degenerate", "out of view", "joint limit", "diverged",
+                "local minimum", "unfinished", "start across n_z = 0"):
+        side.add_column(col)
+    for fs, result in results.items():
+        sm = result.summary()
+        lf = sm["lost_fraction"]
+        side.add_row(fs, f"{sm['converged_fraction']:.1%}", f"{lf['degenerate']:.1%}", f"{lf['out_of_view']:.1%}",
+                     f"{lf['joint_limit']:.1%}", f"{lf['diverged']:.1%}", f"{sm['local_minimum_fraction']:.1%}",
+                     f"{sm['unfinished_fraction']:.1%}", f"{sm['starts_across_fraction']:.1%}")
+    stdout.print(side)
 
 
 @app.command("features")
