@@ -115,7 +115,8 @@ class DepthEstimator:
              valid: np.ndarray | None = None) -> None:
         """Propagate over one control step of camera body twist ``twist_vw`` (6,) held for
         ``dt_s``, and update with the normals n0 -> n1 (k, 3) of lines with directions u (k, 3)
-        (oriented consistently with n); lines not ``valid`` (k,) are only propagated."""
+        (oriented consistently with n); lines not ``valid`` (k,) (or with NaN normals) are held:
+        their estimate is kept and its variance grows by the process noise."""
         n0, n1, u = (np.asarray(a, dtype=float) for a in (n0, n1, u))
         ok = np.ones(self.rho.shape, bool) if valid is None else np.asarray(valid, bool).copy()
         ok &= np.isfinite(n0).all(axis=1) & np.isfinite(n1).all(axis=1) & np.isfinite(u).all(axis=1)
@@ -135,6 +136,9 @@ class DepthEstimator:
         self.P = np.where(ok, P_new, self.P)
         self.info = self.info + np.where(ok, pp / r, 0.0)
         self._propagate(np.where(ok[:, None], _unit(safe0 + safe1), safe0), safe_u, v, 0.5 * dt_s)
+        # lines without a measurement are held (their n is unknown): only their variance grows
+        self.rho = np.where(ok, self.rho, rho_before)
+        self.P = np.where(ok, self.P, P_before + self.q * dt_s)
         lo, hi = RHO_CLAMP
         rho0 = 1.0 / self.h0
         self.rho = np.clip(self.rho, lo * rho0, hi * rho0)
