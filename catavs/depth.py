@@ -148,4 +148,15 @@ class DepthEstimator:
         self.updates += 1
 
 
-__all__ = ["DepthEstimator", "depth_measurement", "RHO_CLAMP"]
+def horizontal_line_direction(n: np.ndarray) -> np.ndarray:
+    """Direction u (..., 3) of a horizontal line above the camera (the Pioneer's ceiling line,
+    camera Z up) from its unit normal n (..., 3): ``u = (n_y, -n_x, 0) / |.|``, the sign making
+    (n, u) consistent with the closest point above the camera (``(u x n)_z > 0``, ``h n = P x u``).
+    Undefined (NaN) when the plane is horizontal (n = +-Z: the camera in the line's plane)."""
+    n = np.asarray(n, dtype=float)
+    u = np.stack([n[..., 1], -n[..., 0], np.zeros(n.shape[:-1])], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return u / np.linalg.norm(u, axis=-1, keepdims=True)
+
+
+__all__ = ["DepthEstimator", "depth_measurement", "horizontal_line_direction", "RHO_CLAMP"]

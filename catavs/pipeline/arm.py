@@ -305,6 +305,8 @@ class ArmController:
         conv = sc.convergence
         self.tolerance = {"exact": conv.feature_error, "sampled": conv.noisy_feature_error,
                           "image": conv.image_feature_error}[mode]
+        if self.sphere:  # thresholds are in s = n_xy / n_z units: |dn| ~ n_z^2 |ds| (floor 0.05)
+            self.tolerance *= max(float(np.mean(self.s_star.reshape(-1, 3)[:, 2] ** 2)), 0.05)
         self.window = conv.window_steps
         self._below = 0
         self._n_prev: np.ndarray | None = None  # last oriented normals (k, 3)

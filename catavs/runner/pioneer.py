@@ -10,7 +10,7 @@ robot frame (X forward, Z up). s is measured from the line's image through the s
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,7 +19,9 @@ from catavs.control.pioneer import (
     pioneer_control_step,
     predicted_steady_state_lateral_error,
 )
+from catavs.depth import DepthEstimator, horizontal_line_direction
 from catavs.errors import GeometryError, ScenarioError
+from catavs.features import normal_from_features
 from catavs.geometry import pose_inverse
 from catavs.measurement import FeatureMeasurer, FeatureMode
 from catavs.pipeline.pioneer import (
@@ -35,6 +37,10 @@ from catavs.pipeline.scene import image_measurer, pioneer_line
 from catavs.pipeline.streams import render_rng
 from catavs.scenario import PioneerScenario, cameras
 from catavs.sim.pioneer import settling_distance
+
+
+#: Per-component noise of a measured normal for the online h estimate, by feature mode.
+_PIONEER_DEPTH_NOISE = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}
 
 
 @dataclass
@@ -62,6 +68,8 @@ class PioneerRunResult:
     converged: bool
     status: str
     tracking_losses: int | None = None  # image features: frames where a line (or mark) was lost
+    h_hat: np.ndarray | None = None  # (N,) online estimate of the line height (control.h_estimation: online), m
+    h_sigma: np.ndarray | None = None  # (N,) its standard deviation, m
 
     @property
     def distance_x_m(self) -> np.ndarray:
@@ -104,6 +112,10 @@ class PioneerRunResult:
             "h_m": self.scenario.line_height_m,
             "h_hat_m": self.scenario.control.h_hat_m,
             "wheel_limited_steps": int(np.count_nonzero(self.wheel_limited)),
+            **({"h_estimation": "online", "final_h_hat_m": float(self.h_hat[-1]),
+                "final_h_sigma_m": float(self.h_sigma[-1]),
+                "final_h_relative_error": float(self.h_hat[-1] / self.scenario.line_height_m - 1.0)}
+               if self.h_hat is not None and self.h_hat.size else {}),
         }
 
 
@@ -158,6 +170,12 @@ def simulate_pioneer(
     states = [x0]
     rows: list[tuple] = []
     status, ctrl_state = "step limit reached", PioneerState()
+    depth = None
+    # online: the line's distance d estimated from its normal's motion while driving (catavs.depth);
+    # the height the law needs is h = d |(n_x, n_y)| (the line's closest point is straight above
+    # the line's foot: n_z = y / d). Started from h_hat_m, i.e. d_0 = h_hat / |(n_x, n_y)| at step 0.
+    n_prev = twist_prev = None
+    h_rows: list[tuple[float, float]] = []
     for step in range(n_max):
         st = states[-1]
         if st[0] - x0[0] >= scenario.distance_m:
@@ -173,7 +191,19 @@ def simulate_pioneer(
         if not ok.all():
             status = f"step {step}: the line is lost (out of view, or y <= 0)"
             break
+        if c.h_estimation == "online":
+            n_now = normal_from_features(s_k)
+            lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
+            if depth is None:
+                depth = DepthEstimator(np.array([c.h_hat_m / lateral]), sigma_n=_PIONEER_DEPTH_NOISE[mode.value],
+                                       q=1e-8)
+            elif n_prev is not None:
+                depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
+            n_prev = n_now
+            config = replace(config, h_hat=float(depth.h_hat[0]) * lateral)
+            h_rows.append((float(depth.h_hat[0]) * lateral, float(depth.h_sigma[0]) * lateral))
         cmd, ctrl_state = pioneer_control_step(s_k[0], config, target, ctrl_state)
+        twist_prev = np.array([cmd.v, 0.0, 0.0, 0.0, 0.0, cmd.omega])
         rep = robot.step(cmd.v, cmd.omega, dt)
         rows.append((s_k[0], cmd.y_hat, cmd.theta_hat, cmd.v, cmd.omega, float(rep.applied_v[0]),
                      float(rep.applied_omega[0]), cmd.stage, bool(rep.wheel_limited[0]), cmd.lateral_error))
@@ -188,7 +218,8 @@ def simulate_pioneer(
     N = len(rows)
     state = np.array(states)
     col = list(zip(*rows, strict=True)) if rows else [[]] * 10
-    pred = float(predicted_steady_state_lateral_error(y_star, h, c.h_hat_m, scenario.target.kind))
+    h_final = h_rows[-1][0] if h_rows else c.h_hat_m
+    pred = float(predicted_steady_state_lateral_error(y_star, h, h_final, scenario.target.kind))
     converged = pioneer_converged(scenario, state, status, pred)
     return PioneerRunResult(
         scenario=scenario, feature_mode=mode.value, seed=seed, t_s=np.arange(1, N + 1) * dt,
@@ -200,4 +231,6 @@ def simulate_pioneer(
         lateral_error_hat=np.array(col[9], dtype=float),
         y_star=y_star, predicted_steady_state_error_m=pred, converged=bool(converged), status=status,
         tracking_losses=measurer.lost_events if mode is FeatureMode.IMAGE else None,
+        h_hat=np.array([r[0] for r in h_rows]) if depth is not None else None,
+        h_sigma=np.array([r[1] for r in h_rows]) if depth is not None else None,
     )

@@ -1,0 +1,119 @@
+"""Closed-loop runs with the new feature set and the online depth estimate, the study's feature
+sets side by side and its crossing detection, and the CLI's one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from catavs.runner.arm import simulate_arm
+from catavs.runner.pioneer import simulate_pioneer
+from catavs.scenario import load_scenario
+from catavs.study import run_convergence_study, simulate_runs
+
+
+def _arm(name: str, **control):
+    sc = load_scenario(name)
+    return sc.model_copy(update={"control": sc.control.model_copy(update=control),
+                                 "robot": sc.robot.model_copy(update={"kind": "free-flyer"})})
+
+
+def test_default_feature_set_and_interaction_are_the_papers():
+    sc = load_scenario("arm-eye-in-hand")
+    assert sc.control.features == "paper" and sc.control.interaction == "desired"
+
+
+@pytest.mark.parametrize("name", ["arm-eye-in-hand", "arm-eye-to-hand"])
+def test_sphere_features_converge_exact(name):
+    res = simulate_arm(_arm(name, features="sphere"), "exact")
+    assert res.converged, res.status
+    assert res.s.shape[1] == 3 * len(res.lines_target)
+    assert res.translation_error_m[-1] < 1e-4 and res.rotation_error_deg[-1] < 1e-2
+    # s and s* carry the same, continuous sign: |n - n*| never jumps by more than a step's motion
+    jumps = np.abs(np.diff(res.s, axis=0)).max()
+    assert jumps < 0.05
+
+
+def test_sphere_features_converge_sampled():
+    res = simulate_arm(_arm("arm-eye-in-hand", features="sphere"), "sampled")
+    assert res.converged, res.status
+    assert res.translation_error_m[-1] < 0.05  # measured 33 mm: see docs/features.md
+
+
+@pytest.mark.parametrize("guess", [0.5, 1.5])
+def test_estimated_depths_converge_and_match_known_h(guess):
+    sc = load_scenario("arm-eye-in-hand")
+    # the same model at the current pose with the true h (the estimate is what differs)
+    known = simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(update={"interaction": "current"})}),
+                         "exact")
+    sc = sc.model_copy(update={"control": sc.control.model_copy(update={"interaction": "estimated",
+                                                                         "h_guess_factor": guess})})
+    res = simulate_arm(sc, "exact")
+    assert res.converged, res.status
+    assert res.translation_error_m[-1] <= 2 * known.translation_error_m[-1]
+    assert res.rotation_error_deg[-1] <= 2 * known.rotation_error_deg[-1]
+    sm = res.summary()
+    assert np.allclose(np.array(sm["h_hat_initial_m"]) / np.array(sm["h_true_initial_m"]), guess)
+    assert np.abs(sm["final_h_relative_error"]).max() < 0.05
+    assert res.h_hat.shape == res.h_sigma.shape == (res.t_s.size, 4)
+
+
+def test_pioneer_metric_target_with_online_h_has_no_bias():
+    sc = load_scenario("pioneer-experiment")  # h_hat = 1.5 m, true 1.2 m: -20 cm without estimation
+    sc = sc.model_copy(update={"control": sc.control.model_copy(update={"h_estimation": "online"})})
+    res = simulate_pioneer(sc, "sampled")
+    sm = res.summary()
+    assert res.converged, res.status
+    assert abs(sm["final_lateral_error_m"]) <= 0.01
+    assert abs(sm["final_h_relative_error"]) < 0.05
+
+
+def test_study_sphere_versus_paper_same_draws():
+    sc = load_scenario("arm-eye-in-hand")
+    a = run_convergence_study(sc, 24, 11, steps=400, feature_set="paper")
+    b = run_convergence_study(sc, 24, 11, steps=400, feature_set="sphere")
+    assert np.array_equal(a.T_initial, b.T_initial)
+    assert b.s_star.shape == (24, 12)
+    sa, sb = a.summary(), b.summary()
+    assert sb["lost_fraction"]["degenerate"] == 0.0
+    assert sa["starts_across_fraction"] == sb["starts_across_fraction"]
+    assert set(sa["lost_fraction"]) == {"degenerate", "out_of_view", "joint_limit", "diverged"}
+    assert sb["converged_fraction"] >= sa["converged_fraction"]
+
+
+def test_study_counts_jumps_over_nz_zero():
+    """Runs that step straight over n_z = 0 (no step lands within |n_z| < 1e-3) are lost with
+    their own reason (5), not left among the unfinished; the sphere set has none."""
+    sc = load_scenario("arm-eye-in-hand")
+    a = run_convergence_study(sc, 64, 2, steps=300, feature_set="paper")
+    assert np.count_nonzero(a.lost_reason == 5) > 0
+    assert a.summary()["lost_fraction"]["degenerate"] >= np.count_nonzero(a.lost_reason == 5) / 64
+    b = run_convergence_study(sc, 64, 2, steps=300, feature_set="sphere")
+    assert not np.isin(b.lost_reason, (1, 3, 5)).any()
+
+
+def test_cli_study_feature_sets_json_and_errors(tmp_path):
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "catavs.cli.main", *args], capture_output=True, text=True,
+                              timeout=600)
+
+    r = run("study", "convergence", "arm-eye-in-hand", "--samples", "6", "--steps", "20",
+            "--feature-set", "paper,sphere", "--json", "--plot", str(tmp_path / "s.png"))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert set(doc["feature_sets"]) == {"paper", "sphere"} and doc["seed"] == 0
+    for fs in ("paper", "sphere"):
+        sm = doc["feature_sets"][fs]["summary"]
+        for key in ("converged_fraction", "lost_fraction", "local_minimum_fraction", "unfinished_fraction",
+                    "starts_across_fraction", "seed"):
+            assert key in sm
+    assert (tmp_path / "s.png").stat().st_size > 0
+    for args, needle in ((["--feature-set", "plucker"], "plucker"), (["--interaction", "mean"], "desired")):
+        r = run("study", "convergence", "arm-eye-in-hand", *args)
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
