@@ -80,6 +80,29 @@ def oriented_directions(n: np.ndarray, u_est: np.ndarray, n_model: np.ndarray, u
     return np.where(np.sum(n * n_model, axis=-1, keepdims=True) < 0, -u, u)
 
 
+def sphere_error(n: np.ndarray, n_star: np.ndarray) -> np.ndarray:
+    """The sphere set's task error (..., 3): the logarithm of n at n* on the unit sphere,
+    ``log_{n*}(n) = theta / sin(theta) (n - cos(theta) n*)``, ``theta = angle(n, n*)``.
+
+    Tangent at n*, so entirely seen by a model taken at the desired pose (whose rows span that
+    tangent plane, ``L_n*^T n* = 0``), with length the geodesic distance; to first order it is the
+    chord n - n*. The chord itself would be blind to its radial part, ``-(1/2)|n - n*|^2 n*``,
+    which dominates past 90 degrees (n = -n* gives a chord the desired model does not see at all).
+    Degenerate branches: theta = 0 gives 0; theta = pi (n = -n*, the direction of the geodesic
+    undefined) gives the chord ``n - n* = -2 n*`` (no motion from a desired-pose model: the run
+    is then caught by the convergence test, never as a NaN).
+    """
+    n = np.asarray(n, dtype=float)
+    n_star = np.asarray(n_star, dtype=float)
+    c = np.clip(np.sum(n * n_star, axis=-1, keepdims=True), -1.0, 1.0)
+    t = n - c * n_star
+    sin = np.linalg.norm(t, axis=-1, keepdims=True)
+    theta = np.arctan2(sin, c)
+    small = sin < 1e-12
+    scale = np.where(small, 1.0, theta / np.where(small, 1.0, sin))
+    return np.where(small & (c < 0), n - n_star, scale * t)
+
+
 def interaction_matrix_sphere(n: np.ndarray, u: np.ndarray, h: np.ndarray) -> np.ndarray:
     """``L_n`` (..., 3, 6) of eq. (12): ``n_dot = L_n (v, w)`` for the unit normal n (..., 3) of a
     line with direction u (..., 3) and distance h (...,) (m), (n, u) consistent (``h n = P x u``).
@@ -141,4 +164,5 @@ def feature_set(name: str) -> FeatureSet:
 
 
 __all__ = ["FEATURE_SETS", "FeatureSet", "feature_set", "interaction_matrix_sphere", "model_lines_sphere",
+           "sphere_error",
            "orient_normals", "oriented_directions"]

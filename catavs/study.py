@@ -66,7 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from catavs.errors import CatavsError, ScenarioError
-from catavs.feature_sets import model_lines_sphere
+from catavs.feature_sets import model_lines_sphere, oriented_directions, sphere_error
 from catavs.features import stack_rows
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
@@ -92,7 +92,7 @@ LOST_REASONS = {
     1: "degenerate line (|n_z| < 1e-3 or through the mirror centre)",
     2: "line behind the camera (out of the field of view)",
     3: "degenerate measured conic (|A5| < 1e-3 |(A3, A4, A5)| through K_hat)",
-    4: "L_hat at the desired pose has rank < 6",
+    4: "L_hat has rank < 6 (at the desired pose, or the current/mean model at some step)",
     5: "a line's interpretation plane crossed the mirror axis between two steps (n_z changed sign)",
     6: "diverged (|s - s*| above 100 x its initial value + 1, or the camera more than 10 m away)",
 }
@@ -359,12 +359,20 @@ def simulate_runs(
     steps: int,
     progress: Callable[[int, float], None] | None = None,
     feature_set: str = "paper",
+    interaction: str = "desired",
 ) -> dict:
     """Simulate R runs together (eye-in-hand, exact features through K_hat, L_hat at the desired pose).
 
     ``feature_set``: ``paper`` (s = (B3, B4) from the pixel conic read through K_hat) or ``sphere``
     (the unit normal fitted to :data:`SPHERE_POINTS` points of each line's half great circle seen
     by the true camera, lifted through K_hat, :func:`sphere_normals_batch`; L_n of eq. (12)).
+    ``interaction``: ``desired`` (L_hat at the desired pose, pseudo-inverted once), ``current``
+    (at the current measured features, with the model lines (u_hat, h_hat, in the desired frame)
+    moved by the true current pose, as :class:`catavs.pipeline.arm.ArmController` does) or
+    ``mean`` (``0.5 (L + L*)``); the current and mean models are pseudo-inverted every step.
+    Sphere error: ``log_{n*}(n)`` with the desired model, ``-log_n(n*)`` with the current one
+    (each tangent where its model lives, :func:`catavs.feature_sets.sphere_error`), the chord
+    ``n - n*`` with the mean.
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -414,6 +422,19 @@ def simulate_runs(
     else:
         raise CatavsError(f"unknown feature set {feature_set!r} (use paper or sphere)")
     dim = 3 if sphere else 2
+    if interaction not in ("desired", "current", "mean"):
+        raise CatavsError(f"interaction {interaction!r}: the batched study implements desired, current, mean")
+    L_star_full = None
+    if interaction != "desired":
+        # the model lines in the desired frame: moment h_hat n*, direction u_hat made orthogonal
+        n0 = n_star_hat if sphere else np.broadcast_to(canon.n, (R, k, 3))
+        u_m = oriented_directions(n0, u_hat, np.broadcast_to(canon.n, (R, k, 3)), np.broadcast_to(canon.u, (R, k, 3)))
+        m_m = h_hat[..., None] * n0
+        if sphere:
+            L_star_full = stack_rows(model_lines_sphere(n_star_hat, u_hat, h_hat, canon.n, canon.u))
+        else:
+            L_star_full = stack_rows(model_lines(np.where(valid_star[..., None], s_star_k, 0.0), u_hat, h_hat,
+                                                 canon.u))
 
     # --- precomputation
     W = np.concatenate([canon.h[:, None] * canon.n, canon.u], axis=0)  # (2k, 3): moments, directions
@@ -486,7 +507,10 @@ def simulate_runs(
             else:
                 safe = np.where(np.abs(a5) > 0, a5, 1.0)
                 s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
-        np.subtract(s, s_star, out=e)
+        if sphere:
+            e[:] = sphere_error(n_hat, s_star.reshape(R, k, 3)).reshape(R, 3 * k)
+        else:
+            np.subtract(s, s_star, out=e)
         e[~active] = 0.0
         err = np.sqrt(np.einsum("ri,ri->r", e, e))
         if step == 0:
@@ -502,6 +526,32 @@ def simulate_runs(
         err_hist[:, step] = np.where(active, err, np.nan)
         if step == steps:
             break
+        if interaction != "desired":
+            Rm_ = T[:, :3, :3]
+            tt = T[:, None, :3, 3]
+            u_c = np.einsum("rji,rkj->rki", Rm_, u_m)
+            m_c_model = np.einsum("rji,rkj->rki", Rm_, m_m - np.cross(tt, u_m))
+            h_c = np.linalg.norm(m_c_model, axis=-1)
+            n_c = m_c_model / np.maximum(h_c, 1e-300)[..., None]
+            if sphere:
+                L_cur = stack_rows(model_lines_sphere(np.where(active[:, None, None], n_hat, n_c), u_c, h_c,
+                                                      n_c, u_c))
+            else:
+                s_cur = np.where(active[:, None], s, s_star).reshape(R, k, 2)
+                L_cur = stack_rows(model_lines(s_cur, u_c, h_c, np.where(n_c[..., 2:] < 0, -u_c, u_c)))
+            L_use = L_cur if interaction == "current" else 0.5 * (L_cur + L_star_full)
+            L_pinv, ok_now, _ = _pinv(L_use)
+            if sphere and interaction == "current":
+                e[:] = -sphere_error(s_star.reshape(R, k, 3), n_hat).reshape(R, 3 * k)
+            elif sphere:
+                e[:] = (n_hat.reshape(R, 3 * k) - s_star)
+            e[~active] = 0.0
+            newly = active & ~ok_now
+            if newly.any():
+                lost_step[newly] = step
+                lost_reason[newly] = 4
+                active &= ~newly
+                e[~active] = 0.0
         task = np.einsum("rij,rj->ri", L_pinv, e)
         lam = gain(np.max(np.abs(task), axis=1))
         twist = task * (-lam)[:, None]
@@ -640,6 +690,7 @@ def run_convergence_study(
     chunk: int | None = None,
     workers: int = 1,
     feature_set: str = "paper",
+    interaction: str = "desired",
 ) -> StudyResult:
     """Run ``samples`` random runs of an eye-in-hand scenario, ``chunk`` runs at a time, with the
     feature set ``feature_set`` (``paper`` or ``sphere``, :mod:`catavs.feature_sets`); the same
@@ -686,7 +737,8 @@ def run_convergence_study(
     def one(a: int) -> dict:
         b = min(a + chunk, samples)
         return simulate_runs(scenario, drawn["T_initial"][a:b], drawn["K_hat"][a:b], drawn["u_hat"][a:b],
-                             drawn["h_hat"][a:b], steps, cb if progress is not None else None, feature_set)
+                             drawn["h_hat"][a:b], steps, cb if progress is not None else None, feature_set,
+                             interaction)
 
     if workers == 1 or len(starts) == 1:
         parts = [one(a) for a in starts]
@@ -709,7 +761,7 @@ def run_convergence_study(
         "dt_s": float(scenario.control.dt_s), "max_scale": float(max_scale),
         "focal_error": float(focal_error), "center_error_px": float(center_error_px),
         "direction_error": float(direction_error), "h_error": float(h_error), "chunk": chunk, "workers": int(workers),
-        "gain": scenario.control.gain.kind, "model": "desired", "configuration": "eye-in-hand",
+        "gain": scenario.control.gain.kind, "model": interaction, "configuration": "eye-in-hand",
     }
     return StudyResult(
         scenario=scenario.name, settings=settings,

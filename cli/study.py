@@ -25,7 +25,7 @@ def convergence(
     feature_set: str = typer.Option("paper", "--feature-set",
                                     help="Comma-separated feature sets run side by side on the same draws: paper,sphere."),
     interaction: str = typer.Option("desired", "--interaction",
-                                    help="Where L_hat is taken; the batched study implements 'desired' only."),
+                                    help="Comma-separated: where L_hat is taken (desired, current, mean), side by side."),
     plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here (one per feature set: NAME-SET.png when several)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
@@ -42,19 +42,23 @@ def convergence(
     if not sets or bad:
         raise CatavsError(f"--feature-set: unknown feature set {', '.join(bad) or '(none)'} (use paper, sphere)")
     models = [m.strip() for m in interaction.split(",") if m.strip()]
-    if models != ["desired"]:
-        raise CatavsError(f"--interaction {interaction}: the batched study implements 'desired' only "
-                          "(use catavs sim with control.interaction for current, mean, estimated)")
+    bad = [m for m in models if m not in ("desired", "current", "mean")]
+    if not models or bad:
+        raise CatavsError(f"--interaction {interaction}: the batched study implements desired, current, mean "
+                          "(use catavs sim with control.interaction: estimated for the online depths)")
     sc = load_scenario(scenario)
     results = {}
     for fs in sets:
-        with progress_bar(f"study {sc.name} ({fs})", enabled=not as_json) as progress:
-            results[fs] = run_convergence_study(sc, samples, seed, max_scale, focal_error, center_error_px,
-                                                direction_error, h_error, steps, progress=progress, feature_set=fs)
+        for model in models:
+            key = fs if len(models) == 1 else f"{fs}/{model}"
+            with progress_bar(f"study {sc.name} ({key})", enabled=not as_json) as progress:
+                results[key] = run_convergence_study(sc, samples, seed, max_scale, focal_error, center_error_px,
+                                                     direction_error, h_error, steps, progress=progress,
+                                                     feature_set=fs, interaction=model)
     if plot is not None:
         plot.parent.mkdir(parents=True, exist_ok=True)
-        if len(sets) == 1:
-            write_study_plot(results[sets[0]], plot)
+        if len(results) == 1:
+            write_study_plot(next(iter(results.values())), plot)
         else:
             from catavs.study import write_comparison_plot
 
@@ -62,8 +66,8 @@ def convergence(
     if as_json:
         print_json({"scenario": sc.name, "samples": samples, "seed": seed, "steps": steps,
                     "feature_sets": {fs: {"summary": r.summary(), "rows": study_table(r)} for fs, r in results.items()},
-                    **({"rows": study_table(results[sets[0]]), "summary": results[sets[0]].summary()}
-                       if len(sets) == 1 else {})})
+                    **({"rows": study_table(next(iter(results.values()))),
+                        "summary": next(iter(results.values())).summary()} if len(results) == 1 else {})})
         return
     from rich.table import Table
 
@@ -76,7 +80,7 @@ def convergence(
             table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()))
         stdout.print(table)
     side = Table(title=f"side by side: {sc.name}, {samples} runs, {steps} steps, seed {seed}")
-    for col in ("feature set", "converged", "lost: degenerate", "out of view", "joint limit", "diverged",
+    for col in ("feature set (/ model)", "converged", "lost: degenerate", "out of view", "joint limit", "diverged",
                 "local minimum", "unfinished", "start across n_z = 0"):
         side.add_column(col)
     for fs, result in results.items():

@@ -113,7 +113,7 @@ def test_cli_study_feature_sets_json_and_errors(tmp_path):
                     "starts_across_fraction", "seed"):
             assert key in sm
     assert (tmp_path / "s.png").stat().st_size > 0
-    for args, needle in ((["--feature-set", "plucker"], "plucker"), (["--interaction", "mean"], "desired")):
+    for args, needle in ((["--feature-set", "plucker"], "plucker"), (["--interaction", "estimated"], "desired")):
         r = run("study", "convergence", "arm-eye-in-hand", *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1

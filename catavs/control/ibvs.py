@@ -101,16 +101,19 @@ def ibvs_step(
     desired: ModelInfo | None = None,
     L_current: np.ndarray | None = None,
     L_desired: np.ndarray | None = None,
+    error: np.ndarray | None = None,
 ) -> IBVSCommand:
     """One step of eq. (20): ``tau = -lambda L_hat^+ (s - s*)`` with saturation.
 
     Parameters: s, s_star (2k,); for ``model=desired`` the prepared ``desired`` model; for
     ``current`` (and ``estimated``, whose L_current uses estimated depths) the current stacked
     matrix ``L_current`` (m, 6); for ``mean`` both ``L_current``
-    and ``L_desired``.
+    and ``L_desired``. ``error`` (m,) replaces ``s - s*`` when given (the sphere feature set's
+    error on the sphere, :func:`catavs.feature_sets.sphere_error`).
     """
     s = np.asarray(s, dtype=float)
-    error = s - np.asarray(s_star, dtype=float)
+    # the task error: s - s*, unless the feature set defines its own (the sphere set's geodesic one)
+    error = s - np.asarray(s_star, dtype=float) if error is None else np.asarray(error, dtype=float)
     if config.model is InteractionModel.DESIRED:
         if desired is None:
             raise ValueError("model=desired needs the prepared desired model")

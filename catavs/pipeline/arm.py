@@ -25,7 +25,7 @@ from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
 from catavs.depth import DepthEstimator
 from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
-from catavs.feature_sets import feature_set, model_lines_sphere, orient_normals, oriented_directions
+from catavs.feature_sets import feature_set, model_lines_sphere, orient_normals, oriented_directions, sphere_error
 from catavs.features import (
     eye_to_hand_interaction_matrix,
     interaction_matrix,
@@ -372,7 +372,8 @@ class ArmController:
         h_hat = None if self.depth is None else self.depth.h_hat
         h_sig = None if self.depth is None else self.depth.h_sigma
         try:
-            cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star)
+            cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star,
+                            self._sphere_task_error(s_k) if self.sphere else None)
         except DegenerateConfigurationError as err:
             return ArmStep(None, False, f"step {step}: {err}", h_hat, h_sig)
         self._twist_prev = self.camera_twist(cmd.twist_vw)
@@ -381,6 +382,17 @@ class ArmController:
             return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps",
                            h_hat, h_sig)
         return ArmStep(cmd, False, "running", h_hat, h_sig)
+
+    def _sphere_task_error(self, n_k: np.ndarray) -> np.ndarray:
+        """The sphere set's error (3k,), tangent where the model lives: ``log_{n*}(n)`` for L_hat
+        at the desired pose, ``-log_n(n*)`` at the current one (current, estimated), the chord
+        ``n - n*`` for the mean (:func:`catavs.feature_sets.sphere_error`)."""
+        n_star = self.s_star.reshape(-1, 3)
+        if self.config.model is InteractionModel.DESIRED:
+            return sphere_error(n_k, n_star).reshape(-1)
+        if self.config.model is InteractionModel.MEAN:
+            return (n_k - n_star).reshape(-1)
+        return -sphere_error(n_star, n_k).reshape(-1)
 
     def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine) -> np.ndarray:
         """The online depth estimates (k,) m for this step: the filter started at the first step
