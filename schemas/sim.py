@@ -25,6 +25,7 @@ __all__ = [
     "ALL_MESSAGES",
     "ArmCommandMessage",
     "ArmStateMessage",
+    "DepthEstimateMessage",
     "FeaturesMessage",
     "PioneerCommandMessage",
     "PioneerStateMessage",
@@ -80,9 +81,19 @@ class FeaturesMessage(CatavsMessage):
                                            "image (s* being taught); 'run': a control step.")
     covariance: tuple[float, ...] = Field((), description="Per line, cov(s) row-major (4 values: "
                                           "xx, xy, yx, yy); empty when unknown.")
+    feature_set: Literal["paper", "sphere"] = Field(
+        "paper", description="'paper': s = (B3, B4), 2 per line; 'sphere': the unit normal n, 3 per line "
+        "(error: the geodesic log map, see catavs.feature_sets).")
 
     @model_validator(mode="after")
     def _lengths(self) -> FeaturesMessage:
+        if self.feature_set == "sphere":
+            n3 = 3 * len(self.valid)
+            lengths = {"s": len(self.s), "s_star": len(self.s_star), "error": len(self.error)}
+            if any(length != n3 for length in lengths.values()) or self.covariance:
+                raise ValueError(f"sphere features need 3 values per line ({n3}) and no covariance; "
+                                 f"got lengths {lengths}, covariance {len(self.covariance)}")
+            return self
         n = 2 * len(self.valid)
         lengths = {"s": len(self.s), "s_star": len(self.s_star), "error": len(self.error)}
         if self.covariance and len(self.covariance) != 2 * n:
@@ -92,6 +103,28 @@ class FeaturesMessage(CatavsMessage):
                 f"s, s_star and error need 2 values per line ({len(self.valid)} lines in valid, "
                 f"so {n}); got lengths {lengths}"
             )
+        return self
+
+
+class DepthEstimateMessage(CatavsMessage):
+    """The online estimates of the lines' distances h (``control.interaction: estimated`` for an
+    arm, ``control.h_estimation: online`` for the Pioneer, where h is the line's height), one step."""
+
+    SCHEMA_NAME = "catavs.DepthEstimate"
+
+    timestamp: Timestamp
+    step: StepIndex
+    h_hat_m: tuple[float, ...] = Field(description="Estimated distance (m) per line.")
+    h_sigma_m: tuple[float, ...] = Field(description="Its standard deviation (m), same layout.")
+    h_true_m: tuple[float, ...] = Field((), description="Simulation only: the true value, same layout; "
+                                        "empty when unknown.")
+
+    @model_validator(mode="after")
+    def _lengths(self) -> DepthEstimateMessage:
+        k = len(self.h_hat_m)
+        if len(self.h_sigma_m) != k or (self.h_true_m and len(self.h_true_m) != k):
+            raise ValueError(f"h_sigma_m (and h_true_m) need one value per line ({k}); got "
+                             f"{len(self.h_sigma_m)} and {len(self.h_true_m)}")
         return self
 
 
@@ -287,6 +320,7 @@ def matrix_from_pose(pose: Pose) -> np.ndarray:
 ALL_MESSAGES: list[type[Message]] = [
     ScenarioMessage,
     FeaturesMessage,
+    DepthEstimateMessage,
     ArmCommandMessage,
     ArmStateMessage,
     PioneerCommandMessage,

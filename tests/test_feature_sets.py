@@ -240,3 +240,44 @@ def test_invalid_lines_are_held():
     u = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     est.step(n0, n1 / np.linalg.norm(n1, axis=1, keepdims=True), u, np.array([0, 0.1, 0, 0, 0, 0.0]), 0.04)
     assert np.isfinite(est.h_hat).all() and est.h_hat[1] == pytest.approx(2.0, rel=1e-9)
+
+
+def test_sphere_error_is_the_log_map_with_its_degenerate_branches():
+    from catavs.feature_sets import sphere_error
+
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(400, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = rng.normal(size=(400, 3))
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    e = sphere_error(a, b)
+    # tangent at n*, length the geodesic distance, first order the chord
+    assert np.abs(np.sum(e * b, axis=1)).max() < 1e-12
+    assert np.allclose(np.linalg.norm(e, axis=1), np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1)))
+    near = b + 1e-5 * rng.normal(size=b.shape)
+    near /= np.linalg.norm(near, axis=1, keepdims=True)
+    assert np.abs(sphere_error(near, b) - (near - b)).max() < 1e-9
+    # theta = 0 and theta = pi branches: finite, the latter the chord
+    assert np.abs(sphere_error(b, b)).max() < 1e-15
+    assert np.allclose(sphere_error(-b, b), -2 * b)
+
+
+def test_sphere_run_and_depth_estimates_are_recorded(tmp_path):
+    from catavs.recording import read_run
+    from catavs.runner.arm import simulate_arm
+    from catavs.runner.record import depth_topic, write_run
+    from catavs.scenario import load_scenario
+
+    sc = load_scenario("arm-eye-in-hand")
+    sc = sc.model_copy(update={"control": sc.control.model_copy(update={
+        "features": "sphere", "interaction": "estimated", "max_steps": 30}),
+        "robot": sc.robot.model_copy(update={"kind": "free-flyer"})})
+    res = simulate_arm(sc, "exact")
+    counts = write_run(res, tmp_path / "run.mcap")
+    assert counts[depth_topic("arm")] == res.t_s.size == 30
+    depth = [m for m in read_run(tmp_path / "run.mcap", [depth_topic("arm")])]
+    assert len(depth) == 30 and depth[0].schema_name == "catavs.DepthEstimate"
+    assert np.allclose(depth[0].data["h_hat_m"], 1.5 * np.array(depth[0].data["h_true_m"]))
+    assert np.allclose(depth[-1].data["h_hat_m"], res.h_hat[-1])
+    feats = [m for m in read_run(tmp_path / "run.mcap", ["catavs/arm/controller/features"])]
+    assert feats[0].data["feature_set"] == "sphere" and len(feats[0].data["s"]) == 3 * len(feats[0].data["valid"])

@@ -19,6 +19,7 @@ from catavs.schemas import (
     ArmStateMessage,
     Base64Bytes,
     CatavsMessage,
+    DepthEstimateMessage,
     FeaturesMessage,
     FoxgloveMessage,
     Message,
@@ -69,6 +70,13 @@ SAMPLES: dict[type[Message], dict[str, Any]] = {
         "error": [0.1, -0.1, 0.1, -0.1],
         "error_norm": 0.2,
         "valid": [True, False],
+    },
+    DepthEstimateMessage: {
+        "timestamp": TS,
+        "step": 3,
+        "h_hat_m": [1.2, 0.8],
+        "h_sigma_m": [0.01, 0.02],
+        "h_true_m": [1.19, 0.81],
     },
     ArmCommandMessage: {
         "timestamp": TS,

@@ -19,6 +19,7 @@ from catavs.scenario import scenario_to_json
 from catavs.schemas import (
     ArmCommandMessage,
     ArmStateMessage,
+    DepthEstimateMessage,
     FeaturesMessage,
     PioneerCommandMessage,
     PioneerStateMessage,
@@ -47,11 +48,31 @@ def _ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
 
-def _features(step: int, t_ns: int, s: np.ndarray, s_star: np.ndarray) -> FeaturesMessage:
+def _features(step: int, t_ns: int, s: np.ndarray, s_star: np.ndarray, feature_set: str = "paper") -> FeaturesMessage:
+    if feature_set == "sphere":
+        from catavs.feature_sets import sphere_error
+
+        err = sphere_error(s.reshape(-1, 3), s_star.reshape(-1, 3)).reshape(-1)
+        return FeaturesMessage(
+            timestamp=Timestamp.from_ns(t_ns), step=step, s=s.tolist(), s_star=s_star.tolist(),
+            error=err.tolist(), error_norm=float(np.linalg.norm(err)), valid=[True] * (s.size // 3),
+            feature_set="sphere")
     err = s - s_star
     return FeaturesMessage(
         timestamp=Timestamp.from_ns(t_ns), step=step, s=s.tolist(), s_star=s_star.tolist(),
         error=err.tolist(), error_norm=float(np.linalg.norm(err)), valid=[True] * (s.size // 2))
+
+
+def depth_topic(robot: str) -> str:
+    """Where the online depth estimates go (``catavs.DepthEstimate``)."""
+    return f"catavs/{robot}/controller/depth"
+
+
+def _depth(step: int, t_ns: int, h_hat, h_sigma, h_true=()) -> DepthEstimateMessage:
+    return DepthEstimateMessage(timestamp=Timestamp.from_ns(t_ns), step=step,
+                                h_hat_m=[float(v) for v in np.atleast_1d(h_hat)],
+                                h_sigma_m=[float(v) for v in np.atleast_1d(h_sigma)],
+                                h_true_m=[float(v) for v in np.atleast_1d(h_true)])
 
 
 def _write_arm(rec: RunRecorder, topics, r: ArmRunResult) -> None:
@@ -60,7 +81,11 @@ def _write_arm(rec: RunRecorder, topics, r: ArmRunResult) -> None:
     dt = r.scenario.control.dt_s
     for i in range(r.t_s.size):
         t_ns = _ns(i * dt)
-        rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star), t_ns)
+        rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star, getattr(r, "feature_set", "paper")), t_ns)
+        if getattr(r, "h_hat", None) is not None:
+            h_true = r.h_true[i] if getattr(r, "h_true", None) is not None else r.scenario.line_height_m
+            rec.write(depth_topic("arm" if isinstance(r, ArmRunResult) else "pioneer"),
+                      _depth(i, t_ns, r.h_hat[i], r.h_sigma[i], h_true), t_ns)
         c, a = r.twist_commanded[i], r.twist_applied[i]
         rec.write(topics.command, ArmCommandMessage(
             timestamp=Timestamp.from_ns(t_ns), step=i, frame=frame,
@@ -84,7 +109,11 @@ def _write_pioneer(rec: RunRecorder, topics, r: PioneerRunResult) -> None:
     dist = np.concatenate([[0.0], np.cumsum(np.abs(r.v_applied) * dt)])
     for i in range(r.t_s.size):
         t_ns = _ns(i * dt)
-        rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star), t_ns)
+        rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star, getattr(r, "feature_set", "paper")), t_ns)
+        if getattr(r, "h_hat", None) is not None:
+            h_true = r.h_true[i] if getattr(r, "h_true", None) is not None else r.scenario.line_height_m
+            rec.write(depth_topic("arm" if isinstance(r, ArmRunResult) else "pioneer"),
+                      _depth(i, t_ns, r.h_hat[i], r.h_sigma[i], h_true), t_ns)
         rec.write(topics.command, PioneerCommandMessage(
             timestamp=Timestamp.from_ns(t_ns), step=i, v=float(r.v_cmd[i]), omega=float(r.omega_cmd[i]),
             applied_v=float(r.v_applied[i]), applied_omega=float(r.omega_applied[i]),
