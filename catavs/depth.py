@@ -148,6 +148,12 @@ class DepthEstimator:
         self.updates += 1
 
 
+def depth_topic(robot: str) -> str:
+    """The topic of the online depth estimates (``catavs.DepthEstimate``) of ``robot`` ("arm" or
+    "pioneer"): published by the Pioneer's controller service, written by ``catavs sim --out``."""
+    return f"catavs/{robot}/controller/depth"
+
+
 def horizontal_line_direction(n: np.ndarray) -> np.ndarray:
     """Direction u (..., 3) of a horizontal line above the camera (the Pioneer's ceiling line,
     camera Z up) from its unit normal n (..., 3): ``u = (n_y, -n_x, 0) / |.|``, the sign making
@@ -159,4 +165,4 @@ def horizontal_line_direction(n: np.ndarray) -> np.ndarray:
         return u / np.linalg.norm(u, axis=-1, keepdims=True)
 
 
-__all__ = ["DepthEstimator", "depth_measurement", "horizontal_line_direction", "RHO_CLAMP"]
+__all__ = ["DepthEstimator", "depth_measurement", "depth_topic", "horizontal_line_direction", "RHO_CLAMP"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Literal
 
@@ -25,7 +26,9 @@ import numpy as np
 from pydantic import Field
 
 from catavs.control.pioneer import PioneerState, pioneer_control_step
+from catavs.depth import DepthEstimator, depth_topic, horizontal_line_direction
 from catavs.errors import ScenarioError
+from catavs.features import normal_from_features
 from catavs.measurement import FeatureMeasurer, FeatureMode
 from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
 from catavs.pipeline.pioneer import desired_view, pioneer_config, pioneer_target
@@ -36,6 +39,7 @@ from catavs.scenario import cameras
 from catavs.schemas import (
     ArmCommandMessage,
     ControllerStatus,
+    DepthEstimateMessage,
     FeatureEstimate,
     FeaturesMessage,
     PioneerCommandMessage,
@@ -183,6 +187,9 @@ class ArmControllerService(_Controller):
         return s
 
     def build(self, s_star: np.ndarray) -> None:
+        if self.task.scenario.control.features != "paper":
+            raise ScenarioError(f"control.features {self.task.scenario.control.features!r}: the distributed "
+                                "pipeline carries s = (B3, B4) only; use 'paper' (or catavs sim)")
         if self.task.scenario.control.interaction != "desired":
             raise ScenarioError(f"control.interaction {self.task.scenario.control.interaction!r}: the distributed "
                                 "controller has no current pose of the lines; use 'desired' (or catavs sim)")
@@ -208,6 +215,18 @@ class ArmControllerService(_Controller):
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
 
 
+def _pioneer_depth_step(depth, n_prev, n_now, twist_prev, h_guess: float, sigma_n: float, dt: float):
+    """One step of the Pioneer's online height estimate (as :func:`catavs.runner.pioneer.simulate_pioneer`):
+    the line's distance d filtered from its normal's motion, the height d |(n_x, n_y)|.
+    Returns (estimator, height m, its sigma m)."""
+    lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
+    if depth is None:
+        depth = DepthEstimator(np.array([h_guess / lateral]), sigma_n=sigma_n, q=1e-8)
+    elif n_prev is not None and twist_prev is not None:
+        depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
+    return depth, float(depth.h_hat[0]) * lateral, float(depth.h_sigma[0]) * lateral
+
+
 class PioneerControllerService(_Controller):
     """Line following (eqs. 24-35): :func:`catavs.control.pioneer.pioneer_control_step`."""
 
@@ -217,6 +236,12 @@ class PioneerControllerService(_Controller):
         super().__init__(params)
         self.config = pioneer_config(self.scenario)
         self.state = PioneerState()
+        self.online_h = self.scenario.control.h_estimation == "online"
+        self.depth_key = depth_topic("pioneer")
+        if self.online_h:
+            self.outputs = [*self.outputs, self.depth_key]
+        self._depth = None
+        self._n_prev = self._twist_prev = None
 
     def predicted_s_star(self) -> np.ndarray:
         T = desired_view(self.scenario)
@@ -229,6 +254,15 @@ class PioneerControllerService(_Controller):
     def build(self, s_star: np.ndarray) -> None:
         self.target = pioneer_target(self.scenario, s_star.reshape(-1)[:2])
 
+    def _estimate_height(self, m: FeatureEstimate, s: np.ndarray):
+        """control.h_estimation online: update the height estimate, use it, publish it."""
+        n_now = normal_from_features(s[:1])
+        self._depth, h, sigma = _pioneer_depth_step(self._depth, self._n_prev, n_now, self._twist_prev,
+                                                    self.scenario.control.h_hat_m, 1e-3, self.scenario.control.dt_s)
+        self._n_prev = n_now
+        self.config = replace(self.config, h_hat=h)
+        return (self.depth_key, DepthEstimateMessage(timestamp=m.timestamp, step=m.step, h_hat_m=[h], h_sigma_m=[sigma]))
+
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, PioneerCommandMessage(
             timestamp=m.timestamp, step=m.step, v=0.0, omega=0.0, y_hat=0.0, theta_hat=0.0, lateral_error=0.0,
@@ -238,7 +272,10 @@ class PioneerControllerService(_Controller):
         out = [self.features_message(m, s, valid)]
         if not valid.all():
             return self.lost(m, out, f"step {m.step}: the line is lost (out of view, or y <= 0)")
+        if self.online_h:
+            out.append(self._estimate_height(m, s))
         cmd, self.state = pioneer_control_step(s[0], self.config, self.target, self.state)
+        self._twist_prev = np.array([cmd.v, 0.0, 0.0, 0.0, 0.0, cmd.omega])
         out.append((self.keys.controller_command, PioneerCommandMessage(
             timestamp=m.timestamp, step=m.step, v=float(cmd.v), omega=float(cmd.omega), y_hat=float(cmd.y_hat),
             theta_hat=float(cmd.theta_hat), lateral_error=float(cmd.lateral_error), stage=int(cmd.stage),

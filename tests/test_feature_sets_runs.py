@@ -117,3 +117,41 @@ def test_cli_study_feature_sets_json_and_errors(tmp_path):
         r = run("study", "convergence", "arm-eye-in-hand", *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_pioneer_controller_service_estimates_and_publishes_h(tmp_path):
+    """The controller-pioneer service with h_estimation online: it publishes catavs.DepthEstimate
+    each servo step, and its estimate follows the in-process run's, fed the same features."""
+    from catavs.depth import depth_topic
+    from catavs.scenario import scenario_to_json
+    from catavs.schemas import DepthEstimateMessage, FeatureEstimate, PioneerCommandMessage, Timestamp
+    from catavs.services.controller import ControllerParams, PioneerControllerService
+
+    sc = load_scenario("pioneer-experiment")
+    sc = sc.model_copy(update={"control": sc.control.model_copy(update={"h_estimation": "online"}),
+                               "distance_m": 2.0})
+    res = simulate_pioneer(sc, "sampled")
+    path = tmp_path / "p.json"
+    path.write_text(scenario_to_json(sc))
+    c = PioneerControllerService(ControllerParams(scenario=str(path), s_star="scenario"))
+    assert depth_topic("pioneer") in c.outputs
+    hs, omegas = [], []
+    for i, s in enumerate(res.s):
+        out = c.handle("", FeatureEstimate(timestamp=Timestamp.from_ns(i), step=i, phase="run", s=list(s),
+                                           valid=[True]))
+        (d,) = [m for _, m in out if isinstance(m, DepthEstimateMessage)]
+        hs.append(d.h_hat_m[0])
+        omegas.append([m for _, m in out if isinstance(m, PioneerCommandMessage)][0].omega)
+    assert np.allclose(hs, res.h_hat, rtol=1e-9, atol=0)
+    assert np.allclose(omegas, res.omega_cmd, rtol=1e-9, atol=1e-12)
+    assert abs(hs[-1] / sc.line_height_m - 1) < 0.05
+
+
+def test_distributed_arm_controller_refuses_the_sphere_set():
+    from catavs.errors import ScenarioError
+    from catavs.services.controller import ArmControllerService, ControllerParams
+
+    c = ArmControllerService(ControllerParams(scenario="arm-eye-in-hand", s_star="scenario"))
+    c.task = c.task.__class__(**{**c.task.__dict__, "scenario": _arm("arm-eye-in-hand", features="sphere")})
+    with pytest.raises(ScenarioError, match="features"):
+        c.build(c.predicted_s_star())

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from catavs import __version__
+from catavs.depth import depth_topic
 from catavs.pipeline.pioneer import camera_pose_world
 from catavs.recording import RunRecorder, sim_topics
 from catavs.runner.arm import ArmRunResult
@@ -61,11 +62,6 @@ def _features(step: int, t_ns: int, s: np.ndarray, s_star: np.ndarray, feature_s
     return FeaturesMessage(
         timestamp=Timestamp.from_ns(t_ns), step=step, s=s.tolist(), s_star=s_star.tolist(),
         error=err.tolist(), error_norm=float(np.linalg.norm(err)), valid=[True] * (s.size // 2))
-
-
-def depth_topic(robot: str) -> str:
-    """Where the online depth estimates go (``catavs.DepthEstimate``)."""
-    return f"catavs/{robot}/controller/depth"
 
 
 def _depth(step: int, t_ns: int, h_hat, h_sigma, h_true=()) -> DepthEstimateMessage:
