@@ -287,7 +287,8 @@ class StudyResult:
             "local_minimum_fraction": float(np.count_nonzero(self.local_minimum) / R),
             "unfinished_fraction": float(np.count_nonzero(self.unfinished) / R),
             "starts_across_fraction": float(np.count_nonzero(across) / R),
-            "converged_starting_across_fraction": float(np.count_nonzero(across & ok) / max(np.count_nonzero(across), 1)),
+            "converged_starting_across_fraction": float(np.count_nonzero(across & ok)
+                                                        / max(np.count_nonzero(across), 1)),
             "converged": int(np.count_nonzero(ok)),
             "local_minima": int(np.count_nonzero(self.local_minimum)),
             "lost": int(np.count_nonzero(self.lost)),

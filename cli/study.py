@@ -23,10 +23,11 @@ def convergence(
     direction_error: float = typer.Option(0.2, "--direction-error", help="Line-direction error amplitude."),
     h_error: float = typer.Option(0.3, "--h-error", help="Relative error on line distances h."),
     feature_set: str = typer.Option("paper", "--feature-set",
-                                    help="Comma-separated feature sets run side by side on the same draws: paper,sphere."),
+                                    help="Comma-separated feature sets, side by side on the same draws: paper,sphere."),
     interaction: str = typer.Option("desired", "--interaction",
-                                    help="Comma-separated: where L_hat is taken (desired, current, mean), side by side."),
-    plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here (one per feature set: NAME-SET.png when several)."),
+                                    help="Comma-separated: where L_hat is taken (desired, current, mean)."),
+    plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here; with several "
+                              "sets or models, their converged fractions side by side."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Fraction of runs that converge against initial displacement and each error, per feature set.

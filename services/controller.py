@@ -261,7 +261,8 @@ class PioneerControllerService(_Controller):
                                                     self.scenario.control.h_hat_m, 1e-3, self.scenario.control.dt_s)
         self._n_prev = n_now
         self.config = replace(self.config, h_hat=h)
-        return (self.depth_key, DepthEstimateMessage(timestamp=m.timestamp, step=m.step, h_hat_m=[h], h_sigma_m=[sigma]))
+        return (self.depth_key, DepthEstimateMessage(timestamp=m.timestamp, step=m.step, h_hat_m=[h],
+                                                     h_sigma_m=[sigma]))
 
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, PioneerCommandMessage(

@@ -11,7 +11,7 @@ import pytest
 from catavs.runner.arm import simulate_arm
 from catavs.runner.pioneer import simulate_pioneer
 from catavs.scenario import load_scenario
-from catavs.study import run_convergence_study, simulate_runs
+from catavs.study import run_convergence_study
 
 
 def _arm(name: str, **control):

@@ -352,7 +352,8 @@ class ArmController:
             if near.any():
                 bad = ", ".join(str(i) for i in np.flatnonzero(near))
                 return ArmStep(None, False, f"line {bad} degenerate at step {step}: its interpretation plane "
-                               f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, |s| > {1 / DEGENERATE_NZ_RUN:g})")
+                               f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, "
+                               f"|s| > {1 / DEGENERATE_NZ_RUN:g})")
             n_k = normal_from_features(s_k)
         L_cur = None
         if self.needs_current_lines:

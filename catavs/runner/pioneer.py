@@ -38,7 +38,6 @@ from catavs.pipeline.streams import render_rng
 from catavs.scenario import PioneerScenario, cameras
 from catavs.sim.pioneer import settling_distance
 
-
 #: Per-component noise of a measured normal for the online h estimate, by feature mode.
 _PIONEER_DEPTH_NOISE = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}
 
