@@ -32,7 +32,9 @@ Control: ``tau = -lambda L_hat^+ (s - s*)`` with the scenario's gain (constant, 
 evaluated per run) and its velocity saturation (the whole twist scaled, as
 :func:`catavs.control.ibvs.saturate_twist`); the camera is integrated exactly,
 ``T <- T se3_exp(dt tau)``. The scenario's robot (UR10 or free flyer) and ``control.interaction``
-are ignored: the camera flies freely and the model is always the desired-pose one.
+are ignored: the camera flies freely; the model is the one :func:`run_convergence_study`'s
+``interaction`` names (``desired`` by default, ``current`` or ``mean``), and the features those of
+its ``feature_set`` (``paper`` by default, or ``sphere``: :mod:`catavs.feature_sets`).
 
 Only **eye-in-hand** scenarios are supported; an eye-to-hand scenario raises :class:`CatavsError`.
 
@@ -44,7 +46,12 @@ Outcome of a run after ``steps`` steps:
   ``cos(angle to +Z) > cam.cos_view_limit``; image bounds are not checked), its measured conic is
   degenerate through ``K_hat``: ``|A5| < 1e-3 |(A3, A4, A5)|`` (the same test as ``|n_z| < 1e-3``
   when ``K_hat = K``; with a principal-point error A5 also vanishes when the estimated principal
-  point lies on the line's image), or the run's ``L_hat`` has rank < 6 (or its s* is degenerate).
+  point lies on the line's image), or the run's ``L_hat`` has rank < 6 (or its s* is degenerate),
+  or (``paper``) a line's n_z changed sign between two steps — a step that jumps straight over
+  n_z = 0 without landing within 1e-3 of it —, or the run diverged (|s - s*| above 100 x its
+  initial value + 1, or the camera more than 10 m from the goal). ``sphere`` runs are not lost at
+  n_z = 0 (the set is defined there). ``starts_across``: some line's n_z starts with the sign
+  opposite to the goal's (a ``paper`` run must then cross the singularity to converge).
   A lost run is frozen (no more motion) at the pose where that was detected; its final feature
   error is the last valid one (NaN if lost at step 0);
 * ``local_minimum``: not lost, ``|s - s*|`` stalled (its relative change over the last 10 % of the
