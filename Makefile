@@ -9,6 +9,7 @@ STAMP   = $(VENV)/.catavs-installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip uninstall --quiet -y opencv-python-headless 2>/dev/null || true  # replaced by opencv-contrib-python-headless: never both
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 

@@ -10,9 +10,22 @@ axis. (xi, phi) come from the mirror type and its parameters (Table I). The feat
 control do not depend on xi (ERRATA 9): the camera type only enters the mapping between pixels and
 the sphere, which this module holds.
 
+Lens distortion (OpenCV's ``cv::omnidir`` and Kalibr's ``omni-radtan`` models): the
+radial-tangential map acts on the normalised plane between the sphere projection and ``K``,
+
+    x_d = x (1 + k1 r^2 + k2 r^4) + 2 p1 x y + p2 (r^2 + 2 x^2)
+    y_d = y (1 + k1 r^2 + k2 r^4) + p1 (r^2 + 2 y^2) + 2 p2 x y,      r^2 = x^2 + y^2,
+
+then ``[u, v, 1]^T = K [x_d, y_d, 1]^T`` (``K`` may carry a skew ``K[0, 1]``). Lifting undoes it by
+Newton iterations on the normalised plane to 1e-10. The coefficients of :class:`CentralCamera`
+act on ITS normalised plane (the mirror frame's); calibration files (OpenCV, Kalibr) are written
+in a frame whose y axis is reversed (their ``f_y > 0``), see :meth:`CentralCamera.from_generalized_focal`.
+The distortion is used only where it is invertible: where the radial map ``r (1 + k1 r^2 + k2 r^4)``
+still grows (``r < r_max``); beyond, points are not visible.
+
 Points the model cannot see (behind the viewpoint ``Z + xi rho <= 0``, outside the mirror's field
-of view, the centre itself) are reported as not visible and their pixels are NaN: never silently
-projected.
+of view, the centre itself, beyond the distortion's ``r_max``) are reported as not visible and
+their pixels are NaN: never silently projected.
 """
 
 from __future__ import annotations
@@ -23,6 +36,15 @@ from enum import Enum
 import numpy as np
 
 from catavs.errors import GeometryError, ShapeError
+
+
+#: Accuracy of the iterative undistortion on the normalised plane.
+UNDISTORT_TOL = 1e-10
+UNDISTORT_MAX_ITER = 60
+
+
+class UndistortionError(GeometryError):
+    """Iterative undistortion did not converge (pixels with no undistorted preimage)."""
 
 
 class MirrorType(str, Enum):
@@ -76,6 +98,9 @@ class CentralCamera:
     ``max_view_angle_rad``: the largest angle between a viewing ray and the mirror axis (+Z) that
     the mirror reflects into the camera (its rim). The model itself cannot see rays with
     ``cos(angle) <= -xi``; the effective limit is the smaller of the two.
+
+    ``distortion``: ``(k1, k2, p1, p2)`` radial-tangential coefficients on this camera's normalised
+    plane (module docstring); all zero (the default) is the distortion-free model of eq. (1).
     """
 
     xi: float
@@ -83,6 +108,7 @@ class CentralCamera:
     width_px: int = 640
     height_px: int = 480
     max_view_angle_rad: float = np.pi
+    distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=float)
@@ -94,8 +120,13 @@ class CentralCamera:
             raise GeometryError("K must be upper triangular with last row (0, 0, 1) (K = Kc M, eq. (1))")
         if not 0.0 <= self.xi <= 1.0:
             raise GeometryError(f"xi must lie in [0, 1] for a central catadioptric camera (got {self.xi})")
+        dist = tuple(float(c) for c in np.asarray(self.distortion, dtype=float).reshape(-1))
+        if len(dist) != 4 or not np.isfinite(dist).all():
+            raise GeometryError(f"distortion: expected four finite coefficients (k1, k2, p1, p2), got {self.distortion}")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "K_inv", np.linalg.inv(K))
+        object.__setattr__(self, "distortion", dist)
+        object.__setattr__(self, "r2_max", _radial_r2_max(dist[0], dist[1]))
 
     @classmethod
     def from_generalized_focal(
@@ -108,11 +139,24 @@ class CentralCamera:
         width_px: int = 640,
         height_px: int = 480,
         max_view_angle_deg: float = 180.0,
+        skew_px: float = 0.0,
+        k1: float = 0.0,
+        k2: float = 0.0,
+        p1: float = 0.0,
+        p2: float = 0.0,
     ) -> CentralCamera:
         """Camera from generalised focal lengths ``gamma = alpha (phi - xi)`` (px), as calibration
-        results are quoted (the paper's experiments: 161 px, principal point (300, 270))."""
-        K = np.array([[gamma_u_px, 0.0, u0_px], [0.0, -gamma_v_px, v0_px], [0.0, 0.0, 1.0]])
-        return cls(xi, K, width_px, height_px, np.radians(max_view_angle_deg))
+        results are quoted (the paper's experiments: 161 px, principal point (300, 270)).
+
+        ``skew_px`` and ``(k1, k2, p1, p2)`` are given as OpenCV's omnidir and Kalibr's omni-radtan
+        calibrations give them, with ``gamma_u = f_x``, ``gamma_v = f_y``, ``skew = s``: in their
+        camera frame, which is this mirror frame with y reversed (``X_cv = (X, -Y, Z)``; a
+        catadioptric image is a mirror image, eq. (1)'s ``M``). Hence ``K = [[gamma_u, -s, u0],
+        [0, -gamma_v, v0], [0, 0, 1]]`` and the coefficients on the mirror frame's plane are
+        ``(k1, k2, -p1, p2)``: the pixels are exactly those OpenCV's ``omnidir.projectPoints`` gives.
+        """
+        K = np.array([[gamma_u_px, -skew_px if skew_px else 0.0, u0_px], [0.0, -gamma_v_px, v0_px], [0.0, 0.0, 1.0]])
+        return cls(xi, K, width_px, height_px, np.radians(max_view_angle_deg), (k1, k2, -p1 if p1 else 0.0, p2))
 
     @classmethod
     def from_mirror(
@@ -138,6 +182,84 @@ class CentralCamera:
         """cos of the effective field-of-view limit (rays with cos(angle) above it are seen)."""
         return max(float(np.cos(self.max_view_angle_rad)), -self.xi)
 
+    @property
+    def has_distortion(self) -> bool:
+        """Whether any distortion coefficient is non-zero."""
+        return any(c != 0.0 for c in self.distortion)
+
+    @property
+    def undistorted(self) -> CentralCamera:
+        """The same camera without lens distortion."""
+        return self.with_intrinsics(self.K, distortion=(0.0, 0.0, 0.0, 0.0))
+
+    # ---------------------------------------------------------------- distortion
+    def distort(self, xy: np.ndarray) -> np.ndarray:
+        """Radial-tangential distortion (module docstring) of normalised points xy (..., 2)."""
+        xy = _last(xy, 2, "xy")
+        k1, k2, p1, p2 = self.distortion
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        f = 1.0 + r2 * (k1 + k2 * r2)
+        xd = x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * f + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def distortion_jacobian(self, xy: np.ndarray) -> np.ndarray:
+        """``d(x_d, y_d) / d(x, y)`` (..., 2, 2) of :meth:`distort` at xy (..., 2), analytic."""
+        xy = _last(xy, 2, "xy")
+        k1, k2, p1, p2 = self.distortion
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        f = 1.0 + r2 * (k1 + k2 * r2)
+        g = k1 + 2.0 * k2 * r2  # d f / d r^2
+        off = 2.0 * x * y * g + 2.0 * p1 * x + 2.0 * p2 * y
+        J = np.empty(xy.shape[:-1] + (2, 2))
+        J[..., 0, 0] = f + 2.0 * x * x * g + 2.0 * p1 * y + 6.0 * p2 * x
+        J[..., 0, 1] = off
+        J[..., 1, 0] = off
+        J[..., 1, 1] = f + 2.0 * y * y * g + 6.0 * p1 * y + 2.0 * p2 * x
+        return J
+
+    def undistort(self, xy_d: np.ndarray, strict: bool = True,
+                  max_iter: int = UNDISTORT_MAX_ITER) -> tuple[np.ndarray, np.ndarray]:
+        """Invert :meth:`distort`: Newton iterations on the normalised plane, from ``xy_d``.
+
+        Parameters: xy_d (..., 2) distorted normalised points. Returns (xy (..., 2), ok (...,)):
+        ok where the iteration converged to ``UNDISTORT_TOL`` (1e-10; the Newton estimate of the
+        remaining error) inside the invertible region ``r < r_max``; elsewhere xy is NaN. With
+        ``strict`` (the default) a finite point that does not converge raises
+        :class:`UndistortionError` naming how many and the first one.
+        """
+        xy_d = _last(xy_d, 2, "xy_d")
+        if not self.has_distortion:
+            return xy_d.copy(), np.isfinite(xy_d).all(axis=-1)
+        finite = np.isfinite(xy_d).all(axis=-1)
+        target = np.where(finite[..., None], xy_d, 0.0)
+        xy = target.copy()
+        r_lim = np.sqrt(self.r2_max) * (1.0 - 1e-9) if np.isfinite(self.r2_max) else np.inf
+        with np.errstate(all="ignore"):
+            for _ in range(max_iter):
+                step = _solve2(self.distortion_jacobian(xy), self.distort(xy) - target)
+                step = np.where(np.isfinite(step), step, 0.0)
+                xy = xy - step
+                if np.isfinite(r_lim):  # keep the iterate inside the invertible region
+                    r = np.sqrt(np.sum(xy * xy, axis=-1))
+                    xy = xy * np.where(r > r_lim, r_lim / np.maximum(r, 1e-300), 1.0)[..., None]
+                if np.all(np.sum(step * step, axis=-1) < 1e-30):
+                    break
+            err = _solve2(self.distortion_jacobian(xy), self.distort(xy) - target)
+            err_n = np.sqrt(np.sum(err * err, axis=-1))
+            ok = finite & (err_n <= UNDISTORT_TOL) & (np.sum(xy * xy, axis=-1) < self.r2_max)
+        bad = finite & ~ok
+        if strict and bad.any():
+            first = xy_d[bad][0]
+            raise UndistortionError(
+                f"undistortion did not converge to {UNDISTORT_TOL:g} on the normalised plane for "
+                f"{int(bad.sum())} point(s), first (x_d, y_d) = ({first[0]:.6g}, {first[1]:.6g}): no "
+                f"preimage where the distortion {self.distortion} is invertible (r < {np.sqrt(self.r2_max):.4g})"
+            )
+        return np.where(ok[..., None], xy, np.nan), ok
+
     # ---------------------------------------------------------------- normalised <-> pixels
     def normalized_to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Normalised image points (..., 2) to pixels (..., 2): ``K [x, y, 1]^T``."""
@@ -157,7 +279,7 @@ class CentralCamera:
 
     # ---------------------------------------------------------------- sphere <-> image
     def project(self, X_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Project 3-D points of the mirror frame to pixels (eq. (1)).
+        """Project 3-D points of the mirror frame to pixels (eq. (1), then the distortion).
 
         Parameters: X_m, array (..., 3), metres, mirror frame.
         Returns: (uv_px (..., 2), visible (...,) bool). Points not visible get NaN pixels.
@@ -170,18 +292,26 @@ class CentralCamera:
         denom = X_m[..., 2] + self.xi * rho
         denom = np.where(visible, denom, 1.0)
         xy = X_m[..., :2] / denom[..., None]
+        if self.has_distortion:
+            visible = visible & (np.sum(xy * xy, axis=-1) < self.r2_max)
+            xy = self.distort(np.where(visible[..., None], xy, 0.0))
         uv = self.normalized_to_pixels(xy)
         uv = np.where(visible[..., None], uv, np.nan)
         return uv, visible
 
-    def lift(self, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def lift(self, uv_px: np.ndarray, strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Lift pixels to the unit sphere (the inverse of :meth:`project` up to scale).
 
+        ``K^-1``, then the undistortion (:meth:`undistort`, where there is distortion), then
         ``eta = (xi + sqrt(1 + (1 - xi^2) r^2)) / (r^2 + 1)``, ``X_s = (eta x, eta y, eta - xi)``.
         Parameters: uv_px (..., 2). Returns: (X_s (..., 3) unit vectors, valid (...,) bool);
-        pixels outside the camera's field of view are not valid and get NaN.
+        pixels outside the camera's field of view are not valid and get NaN. Pixels whose
+        undistortion does not converge are not valid either, or, with ``strict``, raise
+        :class:`UndistortionError` (a clear one-line message).
         """
         xy = self.pixels_to_normalized(uv_px)
+        if self.has_distortion:
+            xy = self.undistort(xy, strict=strict)[0]
         r2 = np.sum(xy * xy, axis=-1)
         disc = 1.0 + (1.0 - self.xi**2) * r2
         ok = np.isfinite(r2) & (disc >= 0)
@@ -201,11 +331,29 @@ class CentralCamera:
                 & (uv_px[..., 1] <= self.height_px - 1)
             )
 
-    def with_intrinsics(self, K: np.ndarray, xi: float | None = None) -> CentralCamera:
+    def with_intrinsics(self, K: np.ndarray, xi: float | None = None,
+                        distortion: tuple[float, float, float, float] | None = None) -> CentralCamera:
         """The same camera with other intrinsics (an estimated calibration, say)."""
         return CentralCamera(
-            self.xi if xi is None else xi, K, self.width_px, self.height_px, self.max_view_angle_rad
+            self.xi if xi is None else xi, K, self.width_px, self.height_px, self.max_view_angle_rad,
+            self.distortion if distortion is None else distortion,
         )
+
+
+def _radial_r2_max(k1: float, k2: float) -> float:
+    """Smallest r^2 > 0 where ``d/dr [r (1 + k1 r^2 + k2 r^4)] = 1 + 3 k1 r^2 + 5 k2 r^4`` vanishes
+    (inf if never): the radial distortion is invertible for r^2 below it."""
+    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0]) if (k1 or k2) else np.array([])
+    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+    return min(real) if real else float("inf")
+
+
+def _solve2(J: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve the 2x2 systems ``J x = b``, J (..., 2, 2), b (..., 2), by Cramer's rule."""
+    det = J[..., 0, 0] * J[..., 1, 1] - J[..., 0, 1] * J[..., 1, 0]
+    x = (J[..., 1, 1] * b[..., 0] - J[..., 0, 1] * b[..., 1]) / det
+    y = (J[..., 0, 0] * b[..., 1] - J[..., 1, 0] * b[..., 0]) / det
+    return np.stack([x, y], axis=-1)
 
 
 def _last(a: np.ndarray, n: int, name: str) -> np.ndarray:

@@ -1,7 +1,9 @@
 """Feature measurement models: how the simulator turns true geometry into measured s.
 
 * ``exact``: the line's exact image conic, drawn with the *true* camera, read back with the
-  *estimated* one (eq. (5) normalisation). No noise; calibration error still acts.
+  *estimated* one (eq. (5) normalisation). No noise; calibration error still acts. With lens
+  distortion (either camera) the image is no conic: its noise-free samples are lifted (undistorted)
+  with the estimated camera and the great circle fitted, as ``sampled``/``sphere`` without noise.
 * ``sampled``: the paper's simulation (Section III-B-1): the exact conic sampled every
   ``step_px`` pixels, uniform noise added along the conic normal, the conic refitted
   then read back with the estimated camera: ``fit="sphere"`` lifts the noisy points to the sphere
@@ -80,6 +82,11 @@ class FeatureMeasurer:
             line = lines_c[i]
             if self.mode is FeatureMode.EXACT:
                 if not line_is_seen(line, self.camera_true):
+                    continue
+                if self.camera_true.has_distortion or self.camera_est.has_distortion:
+                    # a distorted line image is no conic: its noise-free samples, lifted (undistorted)
+                    pts, _ = sample_line_image(line, self.camera_true, self.step_px)
+                    s[i], valid[i] = features_from_points_sphere(pts, self.camera_est)
                     continue
                 Omega = conic_pixels(line.n, self.camera_true.xi, self.camera_true.K)
             else:

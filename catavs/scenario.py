@@ -37,7 +37,12 @@ class Strict(BaseModel):
 # ------------------------------------------------------------------------------------ camera
 class CameraSpec(Strict):
     """A central camera. xi comes from the mirror (Table I): 1 for parabolic, 0 for planar and
-    perspective; hyperbolic and elliptical mirrors need ``xi`` or their ``d_m`` and ``p_m``."""
+    perspective; hyperbolic and elliptical mirrors need ``xi`` or their ``d_m`` and ``p_m``.
+
+    Optional lens distortion and skew, as OpenCV's omnidir / Kalibr's omni-radtan calibrations give
+    them (``catavs camera import`` writes this block from their files): ``skew_px``, ``k1``, ``k2``,
+    ``p1``, ``p2`` (all 0 by default: the model of eq. (1)). ``gamma_u_px``/``gamma_v_px`` are then
+    their f_x/f_y and ``u0_px``/``v0_px`` their c_x/c_y (:meth:`CentralCamera.from_generalized_focal`)."""
 
     mirror: MirrorType
     xi: float | None = Field(None, ge=0.0, le=1.0)
@@ -50,6 +55,11 @@ class CameraSpec(Strict):
     width_px: PositiveInt = 640
     height_px: PositiveInt = 480
     max_view_angle_deg: float = Field(180.0, gt=0.0, le=180.0)
+    skew_px: float = Field(0.0, description="skew s of OpenCV's K (u = f_x x + s y + c_x)")
+    k1: float = Field(0.0, description="radial distortion (OpenCV omnidir / Kalibr omni-radtan)")
+    k2: float = Field(0.0, description="radial distortion, r^4 term")
+    p1: float = Field(0.0, description="tangential distortion (OpenCV's p1, in its y-down frame)")
+    p2: float = Field(0.0, description="tangential distortion (OpenCV's p2)")
 
     @model_validator(mode="after")
     def _xi_defined(self) -> CameraSpec:
@@ -79,6 +89,7 @@ class CameraSpec(Strict):
         return CentralCamera.from_generalized_focal(
             self.resolved_xi(), self.gamma_u_px, self.gamma_v_px, self.u0_px, self.v0_px,
             self.width_px, self.height_px, self.max_view_angle_deg,
+            skew_px=self.skew_px, k1=self.k1, k2=self.k2, p1=self.p1, p2=self.p2,
         )
 
 
@@ -90,6 +101,11 @@ class CalibrationEstimate(Strict):
     gamma_v_px: PositiveFloat | None = None
     u0_px: float | None = None
     v0_px: float | None = None
+    skew_px: float | None = None
+    k1: float | None = None
+    k2: float | None = None
+    p1: float | None = None
+    p2: float | None = None
 
     def apply(self, true: CameraSpec) -> CameraSpec:
         upd = {k: v for k, v in self.model_dump().items() if v is not None}

@@ -82,10 +82,17 @@ def mad_scale(e: np.ndarray, floor: float = MIN_SCALE_PX) -> float:
 def lift_jacobian(uv_px: np.ndarray, camera: CentralCamera) -> np.ndarray:
     """``dX_s / d(u, v)`` (M, 3, 2) of :meth:`CentralCamera.lift` (1/px), analytic.
 
-    ``X = (eta x, eta y, eta - xi)``, ``eta = (xi + q) / (1 + r^2)``, ``q = sqrt(1 + (1 - xi^2) r^2)``.
+    ``X = (eta x, eta y, eta - xi)``, ``eta = (xi + q) / (1 + r^2)``, ``q = sqrt(1 + (1 - xi^2) r^2)``;
+    with lens distortion, (x, y) is the undistorted point and the chain rule adds the inverse of
+    the distortion's Jacobian: ``dX/duv = dX/dxy (dxy_d/dxy)^-1 K^-1``.
     """
     xi = camera.xi
     xy = camera.pixels_to_normalized(uv_px)
+    D_inv = None
+    if camera.has_distortion:
+        xy = camera.undistort(xy, strict=False)[0]
+        D_inv = np.linalg.inv(np.where(np.isfinite(xy)[..., None], camera.distortion_jacobian(np.nan_to_num(xy)),
+                                       np.eye(2)))
     x, y = xy[:, 0], xy[:, 1]
     r2 = x * x + y * y
     q = np.sqrt(1.0 + (1.0 - xi * xi) * r2)
@@ -94,6 +101,8 @@ def lift_jacobian(uv_px: np.ndarray, camera: CentralCamera) -> np.ndarray:
     # dX/dxy = eta I_32 + 2 eta' (x, y, 1)^T (x, y)
     col = np.stack([x, y, np.ones_like(x)], axis=1)
     J = eta[:, None, None] * np.eye(3, 2) + 2.0 * deta[:, None, None] * col[:, :, None] * xy[:, None, :]
+    if D_inv is not None:
+        J = J @ D_inv
     return J @ camera.K_inv[:2, :2]
 
 

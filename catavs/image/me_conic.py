@@ -56,6 +56,8 @@ def project(O: np.ndarray, l: np.ndarray, straight: np.ndarray, P: np.ndarray, s
 
 def usable(camera: CentralCamera, P: np.ndarray) -> np.ndarray:
     """Pixels P (..., 2) inside the image and the (estimated) camera's field of view."""
+    if camera.has_distortion:  # lift undistorts first
+        return camera.in_image(P) & camera.lift(P)[1]
     Ki, xi = camera.K_inv, camera.xi
     xy = P @ Ki[:2, :2].T + Ki[:2, 2]
     r2 = np.sum(xy * xy, axis=-1)

@@ -61,6 +61,9 @@ def project_in_image(camera: CentralCamera, X: np.ndarray) -> tuple[np.ndarray, 
     Z, K = X[..., 2], camera.K
     ok = Z > camera.cos_view_limit + 1e-12
     xy = X[..., :2] / np.where(ok, Z + camera.xi, 1.0)[..., None]
+    if camera.has_distortion:  # lens distortion (catavs.camera), where it is invertible
+        ok = ok & (np.sum(xy * xy, axis=-1) < camera.r2_max)
+        xy = camera.distort(np.where(ok[..., None], xy, 0.0))
     uv = xy * K[[0, 1], [0, 1]] + K[:2, 2] if K[0, 1] == 0 else xy @ K[:2, :2].T + K[:2, 2]
     half = 0.5 * np.array([camera.width_px - 1, camera.height_px - 1])
     inside = np.abs(uv - half) <= half
@@ -73,14 +76,22 @@ def lift_with_gradient(camera: CentralCamera, P: np.ndarray, n: np.ndarray):
     ``(n . X) / g`` px. Returns (X (k, m, 3), g (k, m) 1/px, ok (k, m) in the field of view)."""
     Ki, xi = camera.K_inv, camera.xi
     xy = P @ Ki[:2, :2].T + Ki[:2, 2]
+    undist = np.ones(xy.shape[:-1], bool)
+    if camera.has_distortion:  # sites undistorted before lifting (catavs.camera.CentralCamera.undistort)
+        xy, undist = camera.undistort(xy, strict=False)
+        xy = np.where(undist[..., None], xy, 0.0)
     r2 = np.sum(xy * xy, axis=-1)
     q = np.sqrt(1.0 + (1.0 - xi * xi) * r2)
     eta = (xi + q) / (1.0 + r2)
     X = np.concatenate([eta[..., None] * xy, (eta - xi)[..., None]], axis=-1)
     # d(n.X)/d(x, y) = eta n_xy + 2 (d eta / d r^2) (n . (x, y, 1)) (x, y)
     dot = ((1.0 - xi * xi) / q - 2.0 * eta) / (1.0 + r2) * ((xy @ n[:, :2, None])[..., 0] + n[:, None, 2])
-    grad = (eta[..., None] * n[:, None, :2] + dot[..., None] * xy) @ Ki[:2, :2]
-    return X, np.maximum(np.sqrt(np.sum(grad * grad, axis=-1)), 1e-300), X[..., 2] > camera.cos_view_limit + 1e-12
+    grad = eta[..., None] * n[:, None, :2] + dot[..., None] * xy
+    if camera.has_distortion:  # chain rule through the undistortion: (d xy_d / d xy)^-1
+        grad = (grad[..., None, :] @ np.linalg.inv(camera.distortion_jacobian(xy)))[..., 0, :]
+    grad = grad @ Ki[:2, :2]
+    ok = (X[..., 2] > camera.cos_view_limit + 1e-12) & undist
+    return X, np.maximum(np.sqrt(np.sum(grad * grad, axis=-1)), 1e-300), ok
 
 
 def sample_arcs(camera: CentralCamera, a: np.ndarray, b: np.ndarray, arcs: np.ndarray, step_px: float,

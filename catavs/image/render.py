@@ -7,7 +7,8 @@ disks (the eye-to-hand target's dots). :func:`render` draws them as seen by the 
 ``T_camera_scene``: strips as anti-aliased polygons between the projections of their two edges
 (OpenCV ``fillPoly`` with 1/16 px precision), marks analytically (exact coverage of a disk of the
 mark's projected radius, so the centroid of a clean mark is its projected centre), then optional
-Gaussian blur and sensor noise, and black outside the mirror's visible region.
+Gaussian blur and sensor noise, and black outside the mirror's visible region. Lens distortion
+(:class:`~catavs.camera.CentralCamera` ``distortion``) acts through ``camera.project`` and ``lift``.
 
 Ground truth comes with each frame: the true s of every strip's line and the true mark centres.
 """
@@ -78,8 +79,9 @@ class Frame:
 
 
 @lru_cache(maxsize=8)
-def _visible_region(xi: float, K_bytes: bytes, width: int, height: int, max_angle: float) -> np.ndarray:
-    cam = CentralCamera(xi, np.frombuffer(K_bytes).reshape(3, 3).copy(), width, height, max_angle)
+def _visible_region(xi: float, K_bytes: bytes, width: int, height: int, max_angle: float,
+                    distortion: tuple = (0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    cam = CentralCamera(xi, np.frombuffer(K_bytes).reshape(3, 3).copy(), width, height, max_angle, distortion)
     v, u = np.mgrid[0:height, 0:width]
     _, ok = cam.lift(np.stack([u, v], axis=-1).astype(float))
     return ok
@@ -88,18 +90,19 @@ def _visible_region(xi: float, K_bytes: bytes, width: int, height: int, max_angl
 def visible_region(camera: CentralCamera) -> np.ndarray:
     """Boolean (H, W) mask of the pixels inside the mirror's field of view (cached per camera)."""
     return _visible_region(float(camera.xi), camera.K.tobytes(), camera.width_px, camera.height_px,
-                           float(camera.max_view_angle_rad))
+                           float(camera.max_view_angle_rad), camera.distortion)
 
 
 @lru_cache(maxsize=8)
-def _mask_u8_cached(xi: float, K_bytes: bytes, width: int, height: int, max_angle: float) -> np.ndarray | None:
-    ok = _visible_region(xi, K_bytes, width, height, max_angle)
+def _mask_u8_cached(xi: float, K_bytes: bytes, width: int, height: int, max_angle: float,
+                    distortion: tuple = (0.0, 0.0, 0.0, 0.0)) -> np.ndarray | None:
+    ok = _visible_region(xi, K_bytes, width, height, max_angle, distortion)
     return None if ok.all() else np.where(ok, 255, 0).astype(np.uint8)
 
 
 def _mask_u8(camera: CentralCamera) -> np.ndarray | None:
     return _mask_u8_cached(float(camera.xi), camera.K.tobytes(), camera.width_px, camera.height_px,
-                           float(camera.max_view_angle_rad))
+                           float(camera.max_view_angle_rad), camera.distortion)
 
 
 def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray) -> list[list[np.ndarray]]:
