@@ -55,6 +55,9 @@ class MirrorType(str, Enum):
     ELLIPTICAL = "elliptical"
     PLANAR = "planar"
     PERSPECTIVE = "perspective"
+    #: a camera calibrated with the unified model (OpenCV omnidir, Kalibr omni): any xi >= 0 from
+    #: its calibration file (xi > 1: the fisheye-like cameras of Mei and Rives's model)
+    UNIFIED = "unified"
 
 
 def mirror_xi_phi(mirror: MirrorType | str, d: float = 0.0, p: float = 0.0) -> tuple[float, float]:
@@ -68,6 +71,8 @@ def mirror_xi_phi(mirror: MirrorType | str, d: float = 0.0, p: float = 0.0) -> t
     except ValueError:
         names = ", ".join(m.value for m in MirrorType)
         raise GeometryError(f"unknown mirror {mirror!r} (use one of {names})") from None
+    if mirror is MirrorType.UNIFIED:
+        raise GeometryError("a unified (calibrated) camera has no mirror geometry: give its xi")
     if mirror in (MirrorType.PLANAR, MirrorType.PERSPECTIVE):
         return 0.0, 1.0
     if not np.isfinite(p) or p <= 0:
@@ -118,8 +123,8 @@ class CentralCamera:
             raise GeometryError("K must be finite and invertible")
         if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
             raise GeometryError("K must be upper triangular with last row (0, 0, 1) (K = Kc M, eq. (1))")
-        if not 0.0 <= self.xi <= 1.0:
-            raise GeometryError(f"xi must lie in [0, 1] for a central catadioptric camera (got {self.xi})")
+        if not (np.isfinite(self.xi) and self.xi >= 0.0):
+            raise GeometryError(f"xi must be finite and >= 0 (got {self.xi})")
         dist = tuple(float(c) for c in np.asarray(self.distortion, dtype=float).reshape(-1))
         if len(dist) != 4 or not np.isfinite(dist).all():
             raise GeometryError(f"distortion: expected four finite coefficients (k1, k2, p1, p2), got {self.distortion}")
@@ -179,8 +184,9 @@ class CentralCamera:
 
     @property
     def cos_view_limit(self) -> float:
-        """cos of the effective field-of-view limit (rays with cos(angle) above it are seen)."""
-        return max(float(np.cos(self.max_view_angle_rad)), -self.xi)
+        """cos of the effective field-of-view limit (rays with cos(angle) above it are seen):
+        ``-xi`` for xi <= 1 (the viewpoint), ``-1/xi`` for xi > 1 (where the image folds back)."""
+        return max(float(np.cos(self.max_view_angle_rad)), -self.xi if self.xi <= 1.0 else -1.0 / self.xi)
 
     @property
     def has_distortion(self) -> bool:
@@ -234,20 +240,25 @@ class CentralCamera:
         if not self.has_distortion:
             return xy_d.copy(), np.isfinite(xy_d).all(axis=-1)
         finite = np.isfinite(xy_d).all(axis=-1)
-        target = np.where(finite[..., None], xy_d, 0.0)
+        target = np.where(finite[..., None], xy_d, 0.0).reshape(-1, 2)
         xy = target.copy()
         r_lim = np.sqrt(self.r2_max) * (1.0 - 1e-9) if np.isfinite(self.r2_max) else np.inf
+        active = np.arange(xy.shape[0])  # points still moving
         with np.errstate(all="ignore"):
             for _ in range(max_iter):
-                step = _solve2(self.distortion_jacobian(xy), self.distort(xy) - target)
-                step = np.where(np.isfinite(step), step, 0.0)
-                xy = xy - step
-                if np.isfinite(r_lim):  # keep the iterate inside the invertible region
-                    r = np.sqrt(np.sum(xy * xy, axis=-1))
-                    xy = xy * np.where(r > r_lim, r_lim / np.maximum(r, 1e-300), 1.0)[..., None]
-                if np.all(np.sum(step * step, axis=-1) < 1e-30):
+                if active.size == 0:
                     break
+                p = xy[active]
+                step = _solve2(self.distortion_jacobian(p), self.distort(p) - target[active])
+                step = np.where(np.isfinite(step), step, 0.0)
+                p = p - step
+                if np.isfinite(r_lim):  # keep the iterate inside the invertible region
+                    r = np.sqrt(np.sum(p * p, axis=-1))
+                    p = p * np.where(r > r_lim, r_lim / np.maximum(r, 1e-300), 1.0)[:, None]
+                xy[active] = p
+                active = active[np.sum(step * step, axis=-1) >= 1e-30]
             err = _solve2(self.distortion_jacobian(xy), self.distort(xy) - target)
+            xy, err = xy.reshape(xy_d.shape), err.reshape(xy_d.shape)
             err_n = np.sqrt(np.sum(err * err, axis=-1))
             ok = finite & (err_n <= UNDISTORT_TOL) & (np.sum(xy * xy, axis=-1) < self.r2_max)
         bad = finite & ~ok

@@ -37,7 +37,8 @@ class Strict(BaseModel):
 # ------------------------------------------------------------------------------------ camera
 class CameraSpec(Strict):
     """A central camera. xi comes from the mirror (Table I): 1 for parabolic, 0 for planar and
-    perspective; hyperbolic and elliptical mirrors need ``xi`` or their ``d_m`` and ``p_m``.
+    perspective; hyperbolic and elliptical mirrors need ``xi`` or their ``d_m`` and ``p_m``;
+    ``mirror: unified`` is a calibrated camera (any ``xi >= 0`` from its file).
 
     Optional lens distortion and skew, as OpenCV's omnidir / Kalibr's omni-radtan calibrations give
     them (``catavs camera import`` writes this block from their files): ``skew_px``, ``k1``, ``k2``,
@@ -45,7 +46,7 @@ class CameraSpec(Strict):
     their f_x/f_y and ``u0_px``/``v0_px`` their c_x/c_y (:meth:`CentralCamera.from_generalized_focal`)."""
 
     mirror: MirrorType
-    xi: float | None = Field(None, ge=0.0, le=1.0)
+    xi: float | None = Field(None, ge=0.0, description="<= 1 except for mirror: unified")
     d_m: PositiveFloat | None = None
     p_m: PositiveFloat | None = None
     gamma_u_px: PositiveFloat = Field(description="generalised focal length alpha_u (phi - xi)")
@@ -70,6 +71,9 @@ class CameraSpec(Strict):
                 raise ValueError("give xi, or d_m and p_m, not both")
             if self.xi is not None and not 0.0 < self.xi < 1.0:
                 raise ValueError(f"a {self.mirror.value} mirror has 0 < xi < 1 (Table I), got {self.xi}")
+        elif self.mirror is MirrorType.UNIFIED:
+            if self.xi is None or self.d_m is not None or self.p_m is not None:
+                raise ValueError("a unified (calibrated) camera needs xi, and no d_m or p_m")
         elif self.xi is not None:
             expected = 1.0 if self.mirror is MirrorType.PARABOLIC else 0.0
             if self.xi != expected:
@@ -94,9 +98,10 @@ class CameraSpec(Strict):
 
 
 class CalibrationEstimate(Strict):
-    """The calibration the controller believes in; unset fields equal the true camera's."""
+    """The calibration the controller believes in; unset fields equal the true camera's
+    (distortion errors too: ``k1``, ``k2``, ``p1``, ``p2``, ``skew_px``)."""
 
-    xi: float | None = Field(None, ge=0.0, le=1.0)
+    xi: float | None = Field(None, ge=0.0)
     gamma_u_px: PositiveFloat | None = None
     gamma_v_px: PositiveFloat | None = None
     u0_px: float | None = None

@@ -11,6 +11,7 @@ import sys
 import typer
 
 from catavs.cli import bag, bench, data, deploy, launch, runtime, sim, study
+from catavs.cli import camera as camera_cli
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -34,6 +35,7 @@ for _name in ("record", "replay", "reprocess", "topics", "echo", "hz", "status")
 app.add_typer(study.app, name="study")
 app.add_typer(bench.app, name="bench")
 app.add_typer(bag.app, name="bag")
+app.add_typer(camera_cli.app, name="camera")
 
 
 def main() -> None:

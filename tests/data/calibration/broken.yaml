@@ -1,0 +1,1 @@
+cam0: [this is: not, {valid
