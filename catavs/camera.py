@@ -37,7 +37,6 @@ import numpy as np
 
 from catavs.errors import GeometryError, ShapeError
 
-
 #: Accuracy of the iterative undistortion on the normalised plane.
 UNDISTORT_TOL = 1e-10
 UNDISTORT_MAX_ITER = 60
@@ -127,7 +126,8 @@ class CentralCamera:
             raise GeometryError(f"xi must be finite and >= 0 (got {self.xi})")
         dist = tuple(float(c) for c in np.asarray(self.distortion, dtype=float).reshape(-1))
         if len(dist) != 4 or not np.isfinite(dist).all():
-            raise GeometryError(f"distortion: expected four finite coefficients (k1, k2, p1, p2), got {self.distortion}")
+            raise GeometryError(
+                f"distortion: expected four finite coefficients (k1, k2, p1, p2), got {self.distortion}")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "K_inv", np.linalg.inv(K))
         object.__setattr__(self, "distortion", dist)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from catavs.calibration import OmniCalibration, read_calibration, read_kalibr, read_opencv, write_kalibr, write_opencv
+from catavs.calibration import OmniCalibration, read_calibration, read_kalibr, write_kalibr, write_opencv
 from catavs.calibration.calibrate import board_poses, render_checkerboard
 from catavs.camera import CentralCamera
 from catavs.scenario import CameraSpec, load_scenario, parse_scenario
@@ -99,14 +99,16 @@ def test_calibration_round_trip(tmp_path, name):
 def test_opencv_yaml_fixture_as_the_omnidir_sample_writes_it():
     """No image size in the sample's file: the caller gives it; xi a plain number; skew kept."""
     cal = read_calibration(DATA / "opencv_omnidir.yaml", 640, 480)
-    assert (cal.xi, cal.fx_px, cal.fy_px, cal.cx_px, cal.cy_px, cal.skew_px) == (0.8, 230.51, 231.97, 318.22, 244.05, 0.15)
+    assert (cal.xi, cal.fx_px, cal.fy_px, cal.cx_px, cal.cy_px) == (0.8, 230.51, 231.97, 318.22, 244.05)
+    assert cal.skew_px == 0.15
     assert (cal.k1, cal.k2, cal.p1, cal.p2) == (-0.12, 0.02, -6e-4, 5e-4)
     assert (cal.width_px, cal.height_px) == (640, 480) and cal.rms_px == pytest.approx(0.0935)
 
 
 def test_opencv_xml_fixture_with_matrix_xi_and_image_size():
     cal = read_calibration(DATA / "opencv_omnidir.xml")
-    assert (cal.xi, cal.fx_px, cal.fy_px, cal.cx_px, cal.cy_px, cal.skew_px) == (1.0036, 190.12, 189.75, 401.5, 298.3, 0)
+    assert (cal.xi, cal.fx_px, cal.fy_px, cal.cx_px, cal.cy_px) == (1.0036, 190.12, 189.75, 401.5, 298.3)
+    assert cal.skew_px == 0
     assert (cal.k1, cal.k2, cal.p1, cal.p2) == (-0.04, 0.004, 4e-4, -3e-4)
     assert (cal.width_px, cal.height_px) == (800, 600)
 

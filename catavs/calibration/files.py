@@ -81,7 +81,8 @@ class OmniCalibration:
         if self.xi < 0:
             raise CalibrationFileError(f"{where}: xi = {self.xi:g} < 0 is not a unified-model camera")
         if self.fx_px <= 0 or self.fy_px <= 0:
-            raise CalibrationFileError(f"{where}: focal lengths must be > 0 (f_x = {self.fx_px:g}, f_y = {self.fy_px:g})")
+            raise CalibrationFileError(
+                f"{where}: focal lengths must be > 0 (f_x = {self.fx_px:g}, f_y = {self.fy_px:g})")
         if self.width_px <= 0 or self.height_px <= 0:
             raise CalibrationFileError(f"{where}: no image size (image_width, image_height): give --width and --height")
 
@@ -291,4 +292,5 @@ def _load_yaml(path: str | Path):
         return yaml.safe_load(text)
     except yaml.YAMLError as err:
         line = getattr(getattr(err, "problem_mark", None), "line", None)
-        raise CalibrationFileError(f"{path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
+        where = f" (line {line + 1})" if line is not None else ""
+        raise CalibrationFileError(f"{path}: not valid YAML{where}") from None
