@@ -127,10 +127,22 @@ def test_from_generalized_focal_layout():
     assert vis and uv[1] < 270.0
 
 
-@pytest.mark.parametrize("xi", [-0.1, 1.1, np.nan])
+@pytest.mark.parametrize("xi", [-0.1, np.nan, np.inf])
 def test_camera_rejects_bad_xi(xi):
     with pytest.raises(GeometryError):
         CentralCamera(xi, np.eye(3))
+
+
+def test_camera_accepts_calibrated_xi_above_one():
+    """Unified-model calibrations (OpenCV omnidir, Kalibr omni) give xi > 1 for fisheye lenses and
+    slightly above 1 for parabolic mirrors: the image folds back at cos(angle) = -1/xi."""
+    cam = CentralCamera(1.5, np.array([[200.0, 0, 320], [0, -200.0, 240], [0, 0, 1]]))
+    assert cam.cos_view_limit == pytest.approx(-1 / 1.5)
+    X = np.array([[np.sin(a), 0.0, np.cos(a)] for a in np.radians([0, 60, 120, 130])])
+    uv, vis = cam.project(X)
+    assert vis.tolist() == [True, True, True, True]
+    Xs, ok = cam.lift(uv)
+    assert ok.all() and np.abs(Xs - X).max() < 1e-12
 
 
 def test_camera_rejects_bad_K():

@@ -134,3 +134,35 @@ def test_undistorted_cameras_are_unchanged():
 def test_bad_distortion_is_refused():
     with pytest.raises(Exception, match="four finite coefficients"):
         CentralCamera(1.0, np.eye(3), distortion=(0.1, np.nan, 0, 0))
+
+
+@pytest.mark.parametrize("me_model", ["pixel-conic", "sphere"])
+def test_features_from_images_of_a_distorted_camera(me_model):
+    """Render the arm-eye-in-hand lines through a distorted camera, track them, lift the sites
+    (undistorted first): s as exact as with no distortion; reading the same image while ignoring
+    the distortion (the undistorted twin) is visibly wrong."""
+    from catavs.pipeline.arm import build_lines
+    from catavs.pipeline.scene import image_measurer
+    from catavs.scenario import load_scenario
+
+    doc = load_scenario("arm-eye-in-hand").model_dump(mode="json", exclude_none=True)
+    doc["camera"].update(k1=-0.05, k2=0.004, p1=3e-4, p2=-2e-4)
+    doc["render"] = {"me_model": me_model, "noise_sigma": 0.0}
+    from catavs.scenario import parse_scenario
+
+    sc = parse_scenario(doc)
+    true = sc.camera.build()
+    assert true.has_distortion
+    lines = build_lines(sc)
+    T = np.eye(4)  # the desired pose: world = desired camera frame
+    errors = {}
+    for name, cam, est in (("none", true.undistorted, true.undistorted), ("distorted", true, true),
+                           ("ignored", true, true.undistorted)):
+        m = image_measurer(sc, lines, cam, est, np.random.default_rng(0))
+        s, valid, _ = m.measure(lines, T)
+        frame = m.last_frame
+        assert valid.all(), name
+        errors[name] = float(np.abs(s - frame.s_true).max())
+    print(me_model, errors)
+    assert errors["distorted"] < 2 * errors["none"] + 1e-3, errors
+    assert errors["ignored"] > 20 * errors["distorted"], errors
