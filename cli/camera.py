@@ -89,7 +89,8 @@ def calibrate(
     write_opencv(out, cal)
     if cal.skew_px == 0:
         write_kalibr(camchain, cal)
-    typer.echo(f"board found in {len(images) - len(res.no_board)}/{len(images)} images, {len(res.used)} used")
+    dropped = f" (dropped as outliers: {', '.join(images[i].name for i in res.rejected)})" if res.rejected else ""
+    typer.echo(f"board found in {len(images) - len(res.no_board)}/{len(images)} images, {len(res.used)} used{dropped}")
     typer.echo(f"reprojection error (rms): {cal.rms_px:.4f} px")
     typer.echo(f"xi {cal.xi:.6g}  f_x {cal.fx_px:.6g} px  f_y {cal.fy_px:.6g} px  centre ({cal.cx_px:.6g}, "
                f"{cal.cy_px:.6g}) px  skew {cal.skew_px:.4g}  k1 {cal.k1:.5g}  k2 {cal.k2:.5g}  "

@@ -189,7 +189,8 @@ def test_arm_eye_in_hand_converges_through_images_with_an_imported_distorted_cal
     controller and tracker using the calibration imported from `camera calibrate` of that camera."""
     from catavs.runner import simulate
 
-    est, _ = calibrate_through_cli(tmp_path, true_camera(ARM_TRUE), (16, 110.0, 0.18, (9, 7), 0.03))
+    est, stdout = calibrate_through_cli(tmp_path, true_camera(ARM_TRUE), (16, 90.0, 0.18, (9, 7), 0.03))
+    print(stdout)
     doc = load_scenario("arm-eye-in-hand").model_dump(mode="json", exclude_none=True)
     xi, gu, gv, u0, v0, k1, k2, p1, p2 = ARM_TRUE[:9]
     doc["camera"].update(k1=k1, k2=k2, p1=p1, p2=p2)

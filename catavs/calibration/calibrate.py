@@ -85,11 +85,13 @@ def find_corners(image: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | No
 
 @dataclass(frozen=True)
 class CalibrationResult:
-    """The calibration, the images used (indices into the input) and those without a board."""
+    """The calibration, the images used (indices into the input), those without a board, and those
+    whose board reprojected far worse than the others' (dropped, a wrong detection)."""
 
     calibration: OmniCalibration
     used: tuple[int, ...]
     no_board: tuple[int, ...]
+    rejected: tuple[int, ...] = ()
 
 
 def calibrate_omnidir(images: list[np.ndarray], pattern: tuple[int, int], square_m: float,
@@ -120,18 +122,49 @@ def calibrate_omnidir(images: list[np.ndarray], pattern: tuple[int, int], square
                                    f"image(s) of {len(images)}: at least 3 are needed")
     flags = cv2.omnidir.CALIB_FIX_SKEW if fix_skew else 0
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 300, 1e-10)
-    try:
-        rms, K, xi, D, _, _, idx = cv2.omnidir.calibrate(obj_pts, img_pts, (W, H), None, None, None, flags, criteria)
-    except cv2.error as err:
-        msg = str(err).strip().splitlines()[-1] if str(err).strip() else "failed"
-        raise CalibrationFileError(f"calibrate: cv2.omnidir.calibrate failed ({msg})") from None
-    used = tuple(kept[int(j)] for j in np.asarray(idx).reshape(-1)) if idx is not None else tuple(kept)
+    rejected: list[int] = []
+    while True:
+        try:
+            rms, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(obj_pts, img_pts, (W, H), None, None, None,
+                                                                     flags, criteria)
+        except cv2.error as err:
+            msg = str(err).strip().splitlines()[-1] if str(err).strip() else "failed"
+            raise CalibrationFileError(f"calibrate: cv2.omnidir.calibrate failed ({msg})") from None
+        if not math.isfinite(rms):
+            raise CalibrationFileError("calibrate: the calibration diverged (non-finite reprojection error)")
+        order = [int(j) for j in np.asarray(idx).reshape(-1)] if idx is not None else list(range(len(kept)))
+        per_view = _view_rms(obj_pts, img_pts, order, rvecs, tvecs, K, xi, D)
+        worst = int(np.argmax(per_view))
+        # a view far worse than the others (a wrong detection) pulls the fit into a false minimum:
+        # drop it and calibrate again, while enough views remain
+        limit = max(MAX_VIEW_RMS_RATIO * float(np.median(per_view)), MIN_OUTLIER_RMS_PX)
+        if len(order) > 6 and per_view[worst] > limit:
+            j = order[worst]
+            rejected.append(kept[j])
+            del obj_pts[j], img_pts[j], kept[j]
+            continue
+        break
+    used = tuple(kept[j] for j in order)
     xi_v, D = float(np.asarray(xi).reshape(-1)[0]), np.asarray(D, float).reshape(-1)
-    if not math.isfinite(rms):
-        raise CalibrationFileError("calibrate: the calibration diverged (non-finite reprojection error)")
     cal = OmniCalibration(xi_v, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], *map(float, D[:4]), W, H,
                           float(rms), "calibrate: " + ", ".join(names[i] for i in used))
-    return CalibrationResult(cal, used, tuple(missing))
+    return CalibrationResult(cal, used, tuple(missing), tuple(rejected))
+
+
+#: A view whose reprojection rms exceeds this many times the median view's, and MIN_OUTLIER_RMS_PX,
+#: is dropped (a wrong detection: 1.2 px against a median of 0.14 px was seen at 110 deg off-axis).
+MAX_VIEW_RMS_RATIO = 5.0
+MIN_OUTLIER_RMS_PX = 0.5
+
+
+def _view_rms(obj_pts, img_pts, order, rvecs, tvecs, K, xi, D) -> np.ndarray:
+    """Reprojection rms (px) of each view used (``order`` indexes obj_pts / img_pts)."""
+    out = []
+    for j, rv, tv in zip(order, rvecs, tvecs, strict=True):
+        rvec, tvec = np.asarray(rv, float).reshape(3), np.asarray(tv, float).reshape(3)
+        proj, _ = cv2.omnidir.projectPoints(obj_pts[j], rvec, tvec, K, float(np.asarray(xi).reshape(-1)[0]), D)
+        out.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts[j].reshape(-1, 2)) ** 2, axis=1)))))
+    return np.array(out)
 
 
 def board_poses(n: int, pattern: tuple[int, int], square_m: float, distance_m: float, max_angle_deg: float,
