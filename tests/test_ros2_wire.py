@@ -82,7 +82,8 @@ def test_liveliness_tokens_of_the_design_document():
 
 def test_namespaces_are_mangled():
     tok = entity_token(0, "abc", 0, 3, "MP", "/ur/arm", "catavs", "cmd_vel", M.TWIST, "H", qos_keyexpr(1))
-    assert tok == "@ros2_lv/0/abc/0/3/MP/%/%ur%arm/catavs/%ur%arm%cmd_vel/geometry_msgs::msg::dds_::Twist_/H/::,1:,:,:,,"
+    assert tok == ("@ros2_lv/0/abc/0/3/MP/%/%ur%arm/catavs/%ur%arm%cmd_vel/geometry_msgs::msg::dds_::Twist_/H/"
+                   "::,1:,:,:,,")
 
 
 def test_qos_string_fields_follow_the_documented_order():
@@ -153,7 +154,8 @@ def test_a_node_is_seen_and_heard_in_rmw_zenohs_format():
         time.sleep(0.2)  # let the subscription reach the router before the put
         sent = pub.publish(M.twist_stamped([0.1, 0, 0, 0, 0, 0.2], 5, "tool0"))
         sample = inbox.recv()
-        assert str(sample.key_expr) == f"3/ur/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{PUBLISHED_JAZZY[M.TWIST_STAMPED]}"
+        assert str(sample.key_expr) == \
+            f"3/ur/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{PUBLISHED_JAZZY[M.TWIST_STAMPED]}"
         att = decode_attachment(sample.attachment.to_bytes())
         assert att == sent and att.sequence_number == 1
         assert M.read_twist(sample.payload.to_bytes(), M.TWIST_STAMPED).twist_vw.tolist() == [0.1, 0, 0, 0, 0, 0.2]
