@@ -36,6 +36,7 @@ def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
     from .camera import CameraParams, CameraService
     from .controller import ArmControllerService, ControllerParams, PioneerControllerService
     from .features import FeaturesParams, FeaturesService
+    from .ros2_robot import Ros2RobotParams, Ros2RobotService
     from .simulator import SimulatorParams, SimulatorService
     from .tracker import TrackerParams, TrackerService
 
@@ -47,6 +48,7 @@ def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
         "controller-pioneer": (ControllerParams, PioneerControllerService),
         "simulator": (SimulatorParams, SimulatorService),
         "recorder": (RecorderParams, None),
+        "ros2-robot": (Ros2RobotParams, Ros2RobotService),
     }
 
 
@@ -92,4 +94,7 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
                             split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024,
                             config=config, keep_existing=p.keep_existing)
     service = make_service(kind, params, name)
+    for obj in (service, getattr(service, "driver", None)):  # ROS 2 sessions default to the catavs router
+        if hasattr(obj, "router_port"):
+            obj.router_port = port
     return run_service(service, port, stop_event, namespace, config=config)

@@ -18,6 +18,11 @@ moves again. A command for a frame older than the timeout (a backlog flushed aft
 back) is ignored and counted. ``state_file`` keeps the robot's state on disk at every tick: a
 driver restarted in the middle of a run puts the robot back where it was (hardware would not
 have moved) and carries on with the run.
+
+``driver`` picks the robot (:mod:`catavs.pipeline.driver`): ``simulator`` (default: the simulated
+arm or Pioneer) or ``ros2`` (real time only: a ROS 2 robot over rmw_zenoh, parameters ``ros2``,
+:mod:`catavs.services.ros2_driver`; the watchdog above applies unchanged and also stops the robot
+when its state stops coming).
 """
 
 from __future__ import annotations
@@ -31,12 +36,13 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from catavs import __version__
 from catavs.control.pioneer import predicted_steady_state_lateral_error
 from catavs.geometry import pose_inverse
 from catavs.pipeline.arm import ArmPlant, arm_task
+from catavs.pipeline.driver import SimulatedArmDriver, SimulatedPioneerDriver
 from catavs.pipeline.pioneer import (
     camera_pose_world,
     desired_view,
@@ -62,6 +68,7 @@ from catavs.schemas import (
 from catavs.schemas.sim import pose_from_matrix
 
 from .common import ServiceParams, sim_time
+from .ros2_driver import Ros2ArmDriver, Ros2Params, Ros2PioneerDriver
 
 __all__ = ["SimulatorParams", "SimulatorService"]
 
@@ -79,6 +86,15 @@ class SimulatorParams(ServiceParams):
     watch: list[str] = Field(default_factory=list, description="realtime: stop when these services' liveliness "
                              "goes (the controller: it died, or the link is down).")
     state_file: str | None = Field(None, description="realtime: keep the robot's state here (restart mid-run).")
+    driver: Literal["simulator", "ros2"] = Field("simulator", description="The robot: the simulated one, or a "
+                                                 "ROS 2 robot over rmw_zenoh (realtime only).")
+    ros2: Ros2Params = Field(default_factory=Ros2Params, description="driver ros2: where the robot is, its topics.")
+
+    @model_validator(mode="after")
+    def _ros2_realtime(self) -> SimulatorParams:
+        if self.driver == "ros2" and self.mode != "realtime":
+            raise ValueError("driver ros2 runs in real time: set mode realtime")
+        return self
 
 
 class SimulatorService(Service):
@@ -105,6 +121,9 @@ class SimulatorService(Service):
             self.states = [self.x0]
             self.distance = 0.0
             budget = pioneer_step_budget(sc, sc.control.v_mps, self.dt)
+        self.driver = self._make_driver()
+        if params.driver == "ros2" and params.ros2.image_topic:  # the robot's camera is the camera source
+            self.outputs += [self.keys.camera_info, self.keys.frame, self.keys.image]
         self._states_saved = 1  # Pioneer: states already in the state file's track (x0 is in the state)
         self.max_steps = params.max_steps or budget
         self.command = None
@@ -126,6 +145,12 @@ class SimulatorService(Service):
             self._latency_s: list[float] = []
             if params.state_file and Path(params.state_file).is_file():
                 self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
+
+    def _make_driver(self):
+        if self.params.driver == "ros2":
+            return Ros2ArmDriver(self.plant, self.params.ros2) if self.arm else \
+                Ros2PioneerDriver(self.robot, self.params.ros2, start=pioneer_plant(self.scenario).state[0])
+        return SimulatedArmDriver(self.plant) if self.arm else SimulatedPioneerDriver(self.robot)
 
     # --- what the camera sees and the truth -------------------------------------------------------
     def _T_camera_scene(self, phase: str) -> np.ndarray:
@@ -150,6 +175,7 @@ class SimulatorService(Service):
 
     def on_start(self) -> list:
         sc = self.scenario
+        self.driver.open()
         out = [(self.keys.scenario, ScenarioMessage(scenario_json=scenario_to_json(sc), name=sc.name,
                                                     catavs_version=__version__, seed=self.seed, feature_mode="image"))]
         if self.params.mode == "realtime":
@@ -234,7 +260,7 @@ class SimulatorService(Service):
             q0 = self.plant.joint_state()
             te, re = self.plant.pose_error()
             twist = np.array([cmd.v_x, cmd.v_y, cmd.v_z, cmd.w_x, cmd.w_y, cmd.w_z])
-            a = self.plant.apply(twist, self.dt).twist_vw
+            a = self.driver.apply_velocity(twist, self.dt).applied
             executed = cmd.model_copy(update=dict(zip(
                 ["applied_v_x", "applied_v_y", "applied_v_z", "applied_w_x", "applied_w_y", "applied_w_z"],
                 [float(x) for x in a], strict=True)))
@@ -246,9 +272,9 @@ class SimulatorService(Service):
                     translation_error_m=te, rotation_error_deg=re)))
             return out
         x, y, th = self.robot.state[0]
-        rep = self.robot.step(cmd.v, cmd.omega, self.dt)
-        av, aw = float(rep.applied_v[0]), float(rep.applied_omega[0])
-        self.wheel_limited += int(rep.wheel_limited[0])
+        rep = self.driver.apply_velocity(np.array([cmd.v, cmd.omega]), self.dt)
+        av, aw = float(rep.applied[0]), float(rep.applied[1])
+        self.wheel_limited += int(rep.wheel_limited)
         out = [(self.keys.command, cmd.model_copy(update={"applied_v": av, "applied_omega": aw})),
                (self.keys.state, PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y),
                                                      theta=float(th), distance_travelled=self.distance))]
@@ -309,23 +335,28 @@ class SimulatorService(Service):
     def tick(self) -> list:
         if self.finished:
             return []
+        self.driver.read_state()
         if self._tick_phase == "teach":
             if self._tick_i < self.params.teach_frames:
                 self._tick_i += 1
                 return self._view(self._tick_i - 1, "teach")
             self._tick_phase = "run"
             return self._view(0, "run")
+        camera = self._robot_camera() if self.params.driver == "ros2" else []
         now = time.monotonic()
         age = None if self._last_cmd_time is None else now - self._last_cmd_time
-        fresh = age is not None and age <= self.params.command_timeout_s and not self._lost
-        out = []
+        robot_alive = self.driver.keep_alive()
+        fresh = age is not None and age <= self.params.command_timeout_s and not self._lost and robot_alive
+        out = camera
         if fresh and (self.command is not None or self._watchdog == "running"):
             held = self.command if self.command is not None else self._held
             self._held = held.model_copy(update={"step": self.step})
             out += self._watch("running", "commands are back", age)
             out += self._apply(self._held)
         elif self._held is not None:  # the robot was moving (or holds): the watchdog stops it
-            if self._lost:
+            if not robot_alive:
+                why = f"the robot's state stopped coming (older than {self.params.ros2.state_timeout_ms:g} ms)"
+            elif self._lost:
                 why = f"{', '.join(sorted(self._lost))} lost (it stopped, or the link is down)"
             elif age is None:
                 why = "no command since the controller came back"
@@ -347,6 +378,27 @@ class SimulatorService(Service):
                 del self._view_sent[old]
         self._persist()
         return out
+
+    def _robot_camera(self) -> list:
+        """driver ros2 with an image topic: the robot's camera frames as the pipeline's frames."""
+        from catavs.scenario import cameras
+        from catavs.schemas import FrameInfo, Timestamp
+
+        from .camera import camera_info
+
+        out = []
+        for stamp_ns, image in self.driver.images():
+            if not getattr(self, "_camera_info_sent", False):
+                out.append((self.keys.camera_info, camera_info(cameras(self.scenario)[1])))
+                self._camera_info_sent = True
+            out += [(self.keys.frame, FrameInfo(timestamp=Timestamp.from_ns(stamp_ns), step=self.step, phase="run")),
+                    (self.keys.image, image)]
+        return out
+
+    def on_stop(self) -> list:
+        self.driver.stop()
+        self.driver.close()
+        return []
 
     # --- the driver's state on disk (realtime restarts) ---------------------------------------------
     def _persist(self) -> None:
@@ -384,6 +436,7 @@ class SimulatorService(Service):
             else:
                 p = state["pioneer"]
                 self.robot = SimulatedPioneer(np.array(p["state"], float), self.robot.limits)
+                self.driver = self._make_driver()
                 self.x0, self.distance = np.array(p["x0"], float), float(p["distance"])
                 self.wheel_limited = int(p["wheel_limited"])
                 self.states = [self.x0] + _track(Path(f"{path}.states"))

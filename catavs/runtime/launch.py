@@ -43,7 +43,8 @@ from .router import RouterProcess
 
 __all__ = ["Launch", "LaunchFile", "ServiceEntry", "default_launch", "load_launch"]
 
-SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
+SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder",
+                 "ros2-robot")
 _SCENARIO_PARAMS = {"scenario", "seed"}
 
 

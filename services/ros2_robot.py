@@ -1,0 +1,181 @@
+"""ros2-robot: the simulator presenting itself as a ROS 2 robot over rmw_zenoh's wire format, so
+the whole ROS 2 path (``driver: ros2``) runs end to end without a ROS installation.
+
+Every ``dt_s`` of wall-clock time it applies the latest command and publishes its state, as a
+ros2_control / Pioneer driver would:
+
+* arm (UR10 of the scenario): ``arm_command: joint_velocities`` (default) integrates the joint
+  velocities of ``std_msgs/msg/Float64MultiArray`` on ``joint_velocity_topic`` (ros2_control's
+  forward velocity controller: q += qd dt, clipped to the joint limits); ``arm_command: twist``
+  moves the tool by the ``geometry_msgs/msg/TwistStamped`` on ``command_topic`` (in the
+  controller's frame, through the arm's damped pseudo-inverse, with its velocity and position
+  limits). It publishes ``sensor_msgs/msg/JointState`` (UR joint names, positions, the velocities
+  applied) on ``joint_state_topic``;
+* Pioneer: ``geometry_msgs/msg/Twist`` (or TwistStamped) on ``cmd_vel`` (wheel limits),
+  ``nav_msgs/msg/Odometry`` on ``odom`` relative to where it started;
+* ``images: true``: ``sensor_msgs/msg/Image`` (mono8) on ``image_topic`` (default ``camera/image_raw``)
+  rendered through the scenario's true camera from the true pose.
+
+Its own firmware watchdog: no command for ``command_timeout_ms`` -> it stops (zero velocity). A
+sample without rmw_zenoh's attachment, or that does not decode, is dropped, counted and logged.
+Stamps are wall-clock ns (header stamps and attachments).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from catavs.geometry import pose_inverse
+from catavs.pipeline.arm import ArmPlant, arm_task
+from catavs.pipeline.pioneer import camera_pose_world, pioneer_plant
+from catavs.ros2 import messages as M
+from catavs.runtime.service import Service
+from catavs.scenario import ArmScenario
+
+from .common import ServiceParams
+from .ros2_driver import Ros2Params, odometry_from_world, ros2_session
+
+__all__ = ["Ros2RobotParams", "Ros2RobotService"]
+
+log = logging.getLogger(__name__)
+
+
+class Ros2RobotParams(ServiceParams):
+    ros2: Ros2Params = Field(default_factory=lambda: Ros2Params(node_name="catavs_sim_robot"))
+    arm_command: Literal["joint_velocities", "twist"] = Field("joint_velocities",
+                                                              description="Arm: what moves the robot.")
+    command_timeout_ms: float = Field(500.0, gt=0, description="The robot's own watchdog.")
+    images: bool = Field(False, description="Publish rendered sensor_msgs/Image frames.")
+
+
+class Ros2RobotService(Service):
+    name = "ros2-robot"
+
+    def __init__(self, params: Ros2RobotParams) -> None:
+        self.params = params
+        self.scenario, self.seed, self.keys = params.load()
+        sc = self.scenario
+        self.arm = isinstance(sc, ArmScenario)
+        self.dt = sc.control.dt_s
+        self.tick_period_s = self.dt
+        self.router_port: int | None = None  # set by the service runner
+        if self.arm:
+            self.task = arm_task(sc)
+            self.plant = ArmPlant(self.task)
+        else:
+            self.robot = pioneer_plant(sc)
+            self.start = self.robot.state[0].copy()
+        self.velocity = np.zeros(6 if self.arm else 2)  # joint velocities / twist (arm), (v, omega) (Pioneer)
+        self._last_command: float | None = None
+        self.dropped: Counter[str] = Counter()
+        self.commands_received = 0
+        self.session = self.node = None
+        self._stage = None
+
+    # --- wiring -------------------------------------------------------------------------------------
+    def on_start(self) -> list:
+        from catavs.ros2.node import RosNode
+
+        p = self.params.ros2
+        self.session = ros2_session(p, self.router_port)
+        self.node = RosNode(self.session, p.node_name, p.namespace, p.domain_id, p.distro)
+        if self.arm:
+            if self.params.arm_command == "joint_velocities":
+                self._cmd_type = M.FLOAT64_MULTI_ARRAY
+                self._cmd = self.node.subscription(p.joint_velocity_topic or "forward_velocity_controller/commands",
+                                                   M.FLOAT64_MULTI_ARRAY, depth=1)
+            else:
+                self._cmd_type = M.TWIST_STAMPED if (p.command_type or "TwistStamped") == "TwistStamped" else M.TWIST
+                self._cmd = self.node.subscription(p.command_topic or "servo_node/delta_twist_cmds", self._cmd_type,
+                                                   depth=1)
+            self._state = self.node.publisher(p.joint_state_topic, M.JOINT_STATE, depth=1)
+        else:
+            self._cmd_type = M.TWIST_STAMPED if p.command_type == "TwistStamped" else M.TWIST
+            self._cmd = self.node.subscription(p.command_topic or "cmd_vel", self._cmd_type, depth=1)
+            self._state = self.node.publisher(p.odometry_topic, M.ODOMETRY, depth=1)
+        if self.params.images:
+            from catavs.pipeline.camera import CameraStage
+            from catavs.pipeline.scene import scenario_image_setup
+            from catavs.pipeline.streams import render_rng
+            from catavs.scenario import cameras
+
+            setup = scenario_image_setup(self.scenario)
+            true, est = cameras(self.scenario)
+            self._stage = CameraStage(setup.scene, true, est, setup.spec, render_rng(self.seed), setup.lines_scene)
+            self._image = self.node.publisher(p.image_topic or "camera/image_raw", M.IMAGE, depth=1)
+        self._publish_state(np.zeros(6 if self.arm else 2))
+        return []
+
+    def on_stop(self) -> list:
+        if self.node is not None:
+            self.node.close()
+        if self.session is not None:
+            self.session.close()
+        return []
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self.dropped[reason] += 1
+        if self.dropped[reason] <= 10 or self.dropped[reason] % 1000 == 0:
+            log.warning("ros2-robot: dropped a command (%s, %d so far): %s", reason, self.dropped[reason], detail)
+
+    # --- the robot ----------------------------------------------------------------------------------
+    def _take_command(self) -> None:
+        for s in self._cmd.take():
+            if s.attachment is None:
+                self._drop("no_attachment", s.key)
+                continue
+            try:
+                if self._cmd_type == M.FLOAT64_MULTI_ARRAY:
+                    v = M.read_float64_multi_array(s.payload)
+                    if v.shape != (6,):
+                        raise M.Ros2DecodeError(f"{len(v)} joint velocities, the UR10 has 6")
+                else:
+                    tw = M.read_twist(s.payload, self._cmd_type).twist_vw
+                    v = tw if self.arm else np.array([tw[0], tw[5]])
+            except M.Ros2DecodeError as exc:
+                self._drop("bad_command", str(exc))
+                continue
+            if not np.isfinite(v).all():
+                self._drop("not_finite", s.key)
+                continue
+            self.velocity, self._last_command = v, time.monotonic()
+            self.commands_received += 1
+
+    def tick(self) -> list:
+        self._take_command()
+        stale = self._last_command is None or \
+            time.monotonic() - self._last_command > self.params.command_timeout_ms / 1000.0
+        command = np.zeros_like(self.velocity) if stale else self.velocity
+        if self.arm:
+            q0 = self.plant.joint_state()
+            if self.params.arm_command == "joint_velocities":
+                lim = self.plant.robot.arm.q_limits
+                q1 = np.clip(q0 + command * self.dt, lim[:, 0], lim[:, 1])
+                self.plant.restore({"q": q1.tolist(), "limits": self.plant.limits})
+            else:
+                self.plant.apply(command, self.dt)
+            applied = (self.plant.joint_state() - q0) / self.dt
+        else:
+            rep = self.robot.step(command[0], command[1], self.dt)
+            applied = np.array([rep.applied_v[0], rep.applied_omega[0]])
+        self._publish_state(applied)
+        return []
+
+    def _publish_state(self, applied: np.ndarray) -> None:
+        now = time.time_ns()
+        p = self.params.ros2
+        if self.arm:
+            self._state.publish(M.joint_state(p.joint_names, self.plant.joint_state(), applied, now), now)
+            T_camera_scene = self.plant.T_camera_target()
+        else:
+            x, y, th = odometry_from_world(self.start, self.robot.state[0])
+            self._state.publish(M.odometry(x, y, th, applied[0], applied[1], now), now)
+            T_camera_scene = pose_inverse(camera_pose_world(self.robot.state[0]))
+        if self._stage is not None:
+            self._image.publish(M.image(self._stage.render(T_camera_scene).image, now), now)
