@@ -58,12 +58,14 @@ def demo(
     camera_format: str = typer.Option("jpeg", "--camera-format", help="jpeg (quality 90), png or raw images "
                                       "on the wire and in the recording (raw: ~250 MB for the eye-in-hand run)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    driver: str = typer.Option("simulator", "--driver", help="simulator (lock-step) or ros2: in real time, "
+                               "through a ROS 2 robot over rmw_zenoh (the simulator playing the robot)."),
 ) -> None:
     """The main job: a scenario (default arm-eye-in-hand) through the full distributed pipeline
     (camera, tracker, features, controller, simulator, recorder: one process each, over Zenoh on
     127.0.0.1), rendered images, recorded; prints the result and writes the report plots.
 
-    Example: catavs demo --scenario pioneer-para --report reports/pioneer
+    Example: catavs demo --scenario pioneer-para --report reports/pioneer  |  catavs demo --driver ros2
     """
     from catavs.report import write_report
     from catavs.runtime.launch import default_launch
@@ -80,20 +82,25 @@ def demo(
 
     parse_params("camera", {"format": camera_format})  # a bad format: one line, before anything starts
     rec = report / "run.mcap"
-    launch = default_launch(scenario, record=str(rec), camera_format=camera_format)
+    launch = default_launch(scenario, record=str(rec), camera_format=camera_format, driver=driver)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
     budget = sc.control.max_steps if robot == "arm" else None
     with progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
         run = run_launch(launch, robot, on_event=_event_printer(quiet=True), log_dir=report / "logs",
                          progress=(lambda step, err: bar(step + 1, budget or step + 1, err)))
-    result = result_from_recording(rec)
-    summary = result.summary()
+    if driver == "ros2":  # real time: the run's end and the robot's final pose (no per-step plots)
+        from catavs.runtime.realtime import realtime_summary
+
+        summary, result = realtime_summary(rec), None
+    else:
+        result = result_from_recording(rec)
+        summary = result.summary()
     published, recorded = run.published(), run.recorded()
     lost = {t: published[t] - recorded.get(t, 0) for t in published if published[t] != recorded.get(t, 0)
             and t.startswith("catavs/") and "/@" not in t}
     summary.update({"distributed": True, "services": sorted(run.statuses), "recording": str(rec),
                     "recorded_messages": sum(recorded.values()), "messages_lost_by_recorder": sum(lost.values()),
-                    "report": [str(p) for p in write_report(result, report)]})
+                    "report": [str(p) for p in write_report(result, report)] if result is not None else []})
     if as_json:
         print_json(summary)
     else:

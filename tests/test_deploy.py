@@ -76,8 +76,10 @@ def test_check_refuses_a_driver_on_the_base(tmp_path):
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"hosts": {"robot": {"address": "192.168.1.2", "services": []}, "base": {"address": "10.77.0.2"}}},
-     "hosts.robot.address: endpoint 'tcp/192.168.1.2:7447' refused"),
+    ({"hosts": {"robot": {"address": "192.168.1", "services": []}, "base": {"address": "10.77.0.2"}}},
+     "hosts.robot.address: endpoint 'tcp/192.168.1:7447' refused"),
+    ({"hosts": {"robot": {"address": "0.0.0.0", "services": []}, "base": {"address": "10.77.0.2"}}},
+     "wildcard"),
     ({"hosts": {"robot": {"address": "10.77.0.1"}}}, "base missing"),
     ({"link": {"topics": []}}, "link.topics"),
     ({"colour": "red"}, "colour"),
@@ -185,7 +187,8 @@ def test_secrets_are_private_and_looser_modes_are_reported(tmp_path):
     ({"listen": None}, "listen/endpoints: expected an object"),
     ({"listen": {"endpoints": "tcp/127.0.0.1:1"}}, "listen/endpoints must be a list"),
     ({"listen": {"endpoints": ["tcp/0.0.0.0:7447"]}}, "a client does not listen"),
-    ({"connect": {"endpoints": ["tcp/192.168.0.3:7447"]}}, "refused"),
+    ({"connect": {"endpoints": ["tcp/192.168.0.3"]}}, "refused"),
+    ({"connect": {"endpoints": ["udp/192.168.0.3:7447"]}}, "refused"),
     ({"connect": {"endpoints": [7]}}, "must be a list of endpoint strings"),
     ({"plugins": {"rest": {"http_port": 8000}}}, "'plugins' is not allowed"),
     ({"transport": {"nonsense": 1}}, "Zenoh refuses it"),

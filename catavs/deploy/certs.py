@@ -52,7 +52,8 @@ def _write_key(path: Path, key) -> None:
 
 def make_certs(out_dir: str | Path, hosts: dict[str, str], days: int = 365,
                now: dt.datetime | None = None) -> list[Path]:
-    """Write a CA and one certificate per host (``hosts``: name -> IPv4 address) into
+    """Write a CA and one certificate per host (``hosts``: name -> IPv4 or IPv6 address, or host
+    name: the certificate names it as an IP address or a DNS name) into
     ``out_dir``; returns the files written. ``now`` (UTC) backdates or postdates validity (tests)."""
     if days < 1:
         raise CatavsError(f"certificates: days must be >= 1, got {days}")
@@ -77,14 +78,14 @@ def make_certs(out_dir: str | Path, hosts: dict[str, str], days: int = 365,
     _write_key(written[1], ca_key)
     for host, address in hosts.items():
         try:
-            ip = ipaddress.IPv4Address(address)
+            names = [x509.DNSName(host), _address_name(address)]
         except ValueError:
-            raise CatavsError(f"certificates: host {host}: {address!r} is not an IPv4 address") from None
+            raise CatavsError(f"certificates: host {host}: {address!r} is not an IP address or host name") from None
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (x509.CertificateBuilder().subject_name(_name(host)).issuer_name(ca.subject)
                 .public_key(key.public_key()).serial_number(x509.random_serial_number())
                 .not_valid_before(start).not_valid_after(end)
-                .add_extension(x509.SubjectAlternativeName([x509.DNSName(host), x509.IPAddress(ip)]), critical=False)
+                .add_extension(x509.SubjectAlternativeName(list(dict.fromkeys(names))), critical=False)
                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
                 .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH,
                                                       x509.oid.ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
@@ -93,6 +94,20 @@ def make_certs(out_dir: str | Path, hosts: dict[str, str], days: int = 365,
         _write_key(out / f"{host}.key", key)
         written += [out / f"{host}.pem", out / f"{host}.key"]
     return written
+
+
+def _address_name(address: str) -> x509.GeneralName:
+    """The subject alternative name of a host's address: an IP address (v4 or v6) or a DNS name."""
+    try:
+        return x509.IPAddress(ipaddress.ip_address(address))
+    except ValueError:
+        from catavs.runtime.config import endpoint_of
+
+        try:
+            endpoint_of("tcp", address, 1)
+        except CatavsError:
+            raise ValueError(address) from None
+        return x509.DNSName(address.lower())
 
 
 def _load_cert(path: Path) -> x509.Certificate:
@@ -136,11 +151,14 @@ def check_certs(cert_dir: str | Path, hosts: dict[str, str], now: dt.datetime | 
         if not cn or cn[0].value != host:
             problems.append(f"{cert_path}: issued to {cn[0].value if cn else '(no name)'!r}, not to host {host!r}")
         try:
-            ips = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(
-                x509.IPAddress)
+            san = list(cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value)
         except x509.ExtensionNotFound:
-            ips = []
-        if ipaddress.IPv4Address(address) not in ips:
+            san = []
+        try:
+            wanted = _address_name(address)
+        except ValueError:
+            wanted = None
+        if wanted not in san:
             problems.append(f"{cert_path}: does not name the host's address {address} (remake the certificates)")
         if key_path.stat().st_mode & 0o077:
             problems.append(f"{key_path}: readable by others (chmod 600 {key_path})")

@@ -46,7 +46,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from catavs.errors import CatavsError
-from catavs.runtime.config import validate_endpoint
+from catavs.runtime.config import endpoint_of
 from catavs.runtime.launch import RestartPolicy, ServiceEntry
 
 __all__ = ["HOSTS", "DeployManifest", "HostSpec", "Placement", "check_manifest", "load_manifest", "placement"]
@@ -60,7 +60,8 @@ class _Strict(BaseModel):
 
 
 class HostSpec(_Strict):
-    address: str = Field(description="IPv4 address of the host on the link.")
+    address: str = Field(description="Address of the host on the link: IPv4, IPv6 or a host name "
+                         "(the user's own network; checked for form).")
     local_port: int = Field(7450, ge=1, le=65535, description="Router port on 127.0.0.1 for this host's services.")
     services: list[ServiceEntry] = Field(default_factory=list)
 
@@ -110,7 +111,7 @@ class DeployManifest(_Strict):
             raise ValueError(f"hosts: {', '.join(missing)} missing (a deployment has a robot and a base)")
         for h, spec in self.hosts.items():
             try:
-                validate_endpoint(f"tcp/{spec.address}:{self.link.port}", allow_netns=True)
+                endpoint_of("tcp", spec.address, self.link.port)
             except CatavsError as err:
                 raise ValueError(f"hosts.{h}.address: {err}") from None
         names = [s.name for spec in self.hosts.values() for s in spec.services]

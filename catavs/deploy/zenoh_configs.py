@@ -27,7 +27,7 @@ import json
 from pathlib import Path
 
 from catavs.errors import CatavsError
-from catavs.runtime.config import ROOT, validate_endpoint
+from catavs.runtime.config import ROOT, endpoint_of, validate_endpoint
 
 from .manifest import DeployManifest, Placement
 from .users import LINK_USER, host_users
@@ -42,10 +42,7 @@ _LIVELINESS = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_
 
 def _base(mode: str, listen: list[str], connect: list[str]) -> dict:
     for e in (*listen, *connect):
-        scheme, _, rest = e.partition("/")
-        if scheme not in ("tcp", "tls"):
-            raise CatavsError(f"endpoint {e!r} refused: catavs uses tcp/ and tls/ endpoints only")
-        validate_endpoint(f"tcp/{rest}", allow_netns=True)
+        validate_endpoint(e, allow_remote=True)  # tcp/, tls/ or quic/; IPv4, [IPv6] or a host name
     return {"mode": mode, "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "listen": {"endpoints": listen}, "connect": {"endpoints": connect}}
 
@@ -66,7 +63,7 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
     cert_dir = (base_dir / m.link.certs).resolve()
-    link = f"{'tls' if m.link.tls else 'tcp'}/{robot.address}:{m.link.port}"
+    link = endpoint_of("tls" if m.link.tls else "tcp", robot.address, m.link.port)
     listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
     connect = [link] if host == "base" else []
     cfg = _base("router", listen, connect)
@@ -129,7 +126,9 @@ def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
 def read_client_config(path: str | Path) -> str:
     """The JSON text of a (client or router) config file, checked safe: ``mode`` given, multicast
     scouting and gossip off, explicit ``listen`` endpoints (none for a client) and ``connect`` ones,
-    each tcp/ or tls/ on 127.0.0.1 or 10.77.0.x, no plugins, no admin space. CatavsError (one line)
+    each well formed (tcp/, tls/ or quic/; an IPv4 address, a bracketed IPv6 address or a host
+    name: the user's own network, :func:`catavs.runtime.config.parse_endpoint`), no plugins, no
+    admin space. CatavsError (one line)
     otherwise, or when Zenoh refuses it."""
     import zenoh
 

@@ -48,6 +48,7 @@ __all__ = [
     "control_key",
     "free_port",
     "live_key",
+    "endpoint_of",
     "loopback",
     "parse_endpoint",
     "status_key",
@@ -127,6 +128,17 @@ def parse_endpoint(endpoint: str) -> Endpoint:
     if len(host) > 253 or not all(_HOST_LABEL.fullmatch(lb) for lb in labels) or labels[-1].isdigit():
         raise refuse(f"{host!r} is neither an IP address nor a host name")
     return Endpoint(protocol, host.lower(), int(port_text), "name")
+
+
+def endpoint_of(protocol: str, host: str, port: int) -> str:
+    """``<protocol>/<host>:<port>``, an IPv6 host in brackets; checked by :func:`parse_endpoint`."""
+    h = str(host)
+    try:
+        if ipaddress.ip_address(h).version == 6:
+            h = f"[{h}]"
+    except ValueError:
+        pass
+    return str(parse_endpoint(f"{protocol}/{h}:{port}"))
 
 
 def validate_endpoint(endpoint: str, allow_netns: bool = False, *, allow_remote: bool = False) -> str:

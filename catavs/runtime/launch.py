@@ -140,10 +140,12 @@ def load_launch(path: str | Path) -> LaunchFile:
 
 
 def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
-                   jpeg_quality: int | None = None, max_steps: int | None = None) -> LaunchFile:
+                   jpeg_quality: int | None = None, max_steps: int | None = None,
+                   driver: str = "simulator") -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
     simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
-    recorder)."""
+    recorder). ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
+    wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot)."""
     from catavs.scenario import ArmScenario, load_scenario
 
     robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
@@ -156,6 +158,11 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
         {"name": "simulator", "service": "simulator",
          "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {})}},
     ]
+    if driver == "ros2":
+        services[-1]["params"].update(mode="realtime", driver="ros2")
+        services.append({"name": "ros2-robot", "service": "ros2-robot"})
+    elif driver != "simulator":
+        raise CatavsError(f"driver {driver!r}: use simulator or ros2")
     if record is not None:
         services.append({"name": "recorder", "service": "recorder", "params": {"out": record.format(name=scenario)}})
     return LaunchFile.model_validate({"name": scenario, "params": {"scenario": scenario}, "services": services})

@@ -1,0 +1,67 @@
+"""The summary of a real-time run read back from its recording (``driver: ros2``, deployments):
+in real time the steps before the first command, and those the watchdog held, carry no command,
+so the lock-step reader (:func:`catavs.runtime.results.result_from_recording`) does not apply.
+
+What it reports: the run's end (converged, steps, status, final |s - s*|, the driver's timing),
+the watchdog's stops, and the final error of the robot's true pose (arm: translation m and
+rotation deg of the moving frame from its desired pose; Pioneer: y - y* and theta from its last
+state), from ``sim/pose`` and ``sim/state``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import TypeAdapter
+
+from catavs.errors import RecordingError
+from catavs.geometry import pose_error
+from catavs.pipeline.arm import arm_task
+from catavs.recording import read_run
+from catavs.scenario import ArmScenario, Scenario
+from catavs.schemas import PoseInFrame
+
+from .keys import pipeline_keys
+
+__all__ = ["realtime_summary"]
+
+
+def realtime_summary(path: str | Path) -> dict:
+    """One dict (module docstring); RecordingError when ``path`` holds no finished run."""
+    by_topic: dict[str, list] = {}
+    for m in read_run(path):
+        by_topic.setdefault(m.topic, []).append(m.data)
+    scen = [d for ms in by_topic.values() for d in ms if "scenario_json" in d]
+    if not scen:
+        raise RecordingError(f"{path}: no scenario message: not a run recording")
+    sc = TypeAdapter(Scenario).validate_json(scen[0]["scenario_json"])
+    arm = isinstance(sc, ArmScenario)
+    keys = pipeline_keys("arm" if arm else "pioneer")
+    ends = by_topic.get(keys.end, [])
+    if not ends:
+        raise RecordingError(f"{path}: the run did not end (no {keys.end} message)")
+    end = ends[-1]
+    watchdog = by_topic.get(keys.watchdog, [])
+    out = {"scenario": sc.name, "kind": "arm" if arm else "pioneer", "realtime": True,
+           "converged": bool(end["converged"]), "status": end["status"], "iterations": int(end["steps"]),
+           "final_feature_error": end["final_feature_error"],
+           "stale_commands": end.get("stale_commands"), "frame_to_command_p50_ms": end.get("frame_to_command_p50_ms"),
+           "frame_to_command_p99_ms": end.get("frame_to_command_p99_ms"),
+           "watchdog_stops": sum(1 for w in watchdog if w["state"] == "stopped")}
+    if arm:
+        poses = by_topic.get(keys.pose, [])
+        if not poses:
+            raise RecordingError(f"{path}: no {keys.pose} message")
+        T = PoseInFrame.model_validate(poses[-1]).to_matrix()
+        task = arm_task(sc)
+        desired = task.T_w_c_star if task.eye_in_hand else task.T_w_o_star
+        te, re = pose_error(T[None], desired[None])
+        out.update(final_translation_error_m=float(te[0]), final_rotation_error_deg=float(re[0]))
+    else:
+        states = by_topic.get(keys.state, [])
+        if not states:
+            raise RecordingError(f"{path}: no {keys.state} message")
+        last = states[-1]
+        out.update(final_lateral_error_m=float(last["y"] - sc.target.y_star_m),
+                   final_angular_error_rad=float(last["theta"]), distance_travelled_m=float(last["distance_travelled"]))
+    return out
