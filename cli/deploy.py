@@ -64,6 +64,11 @@ def deploy(
             raise CatavsError(f"{target}: {problems[0]} (catavs deploy check lists every problem)")
         for h in hosts:
             rd = run_dir or Path("runs") / f"{m.name}-{h}"
+            if m.ros2_robot and h == "robot":  # catavs runs nothing there: the config of its rmw_zenohd
+                from catavs.deploy.zenoh_configs import rmw_zenohd_config
+
+                stdout.print_json(json.dumps({"host": h, "kind": "ros2", "rmw_zenohd_config": rmw_zenohd_config(m)}))
+                continue
             stdout.print_json(json.dumps(plan_host(m, base, h, rd).redacted()))
         return
     rd = run_dir or Path("runs") / f"{m.name}-{host}"

@@ -73,6 +73,8 @@ class Ros2Params(BaseModel):
     image_topic: str | None = Field(None, description="Camera source: sensor_msgs Image or CompressedImage.")
     image_type: Literal["Image", "CompressedImage"] = "Image"
     state_timeout_ms: float = Field(500.0, gt=0, description="The robot is not alive when its state is older.")
+    zenoh_id: str | None = Field(None, pattern=r"^[0-9a-f]{1,32}$", description="Zenoh id of our session (the "
+                                 "robot's access-control rules name it); default: random.")
 
     @field_validator("connect")
     @classmethod
@@ -119,7 +121,33 @@ def ros2_session(params: Ros2Params, router_port: int | None):
     connect = list(params.connect) or ([loopback(router_port)] if router_port else [])
     if not connect:
         raise CatavsError("ros2 driver: no router to connect to (set ros2.connect)")
-    return zenoh.open(zenoh_config("client", connect=connect, allow_remote=True))
+    config = zenoh_config("client", connect=connect, allow_remote=True)
+    if params.zenoh_id is not None:
+        config.insert_json5("id", f'"{params.zenoh_id}"')
+    return zenoh.open(config)
+
+
+def driver_ros_keys(scenario, params: Ros2Params) -> list[str]:
+    """The rmw_zenoh keys the driver of ``scenario`` uses with ``params`` (data keys, then its
+    liveliness space ``@ros2_lv/<domain>/**``): what the robot's router must let through."""
+    from catavs.ros2.names import LIVELINESS_ROOT, data_key
+    from catavs.scenario import ArmScenario
+
+    def key(topic: str, ros_type: str) -> str:
+        return data_key(params.domain_id, params.namespace, topic, ros_type, M.type_hash(ros_type, params.distro))
+
+    if isinstance(scenario, ArmScenario):
+        cmd_type = M.TWIST_STAMPED if (params.command_type or "TwistStamped") == "TwistStamped" else M.TWIST
+        keys = [key(params.command_topic or "servo_node/delta_twist_cmds", cmd_type),
+                key(params.joint_state_topic, M.JOINT_STATE)]
+        if params.joint_velocity_topic:
+            keys.append(key(params.joint_velocity_topic, M.FLOAT64_MULTI_ARRAY))
+    else:
+        cmd_type = M.TWIST_STAMPED if params.command_type == "TwistStamped" else M.TWIST
+        keys = [key(params.command_topic or "cmd_vel", cmd_type), key(params.odometry_topic, M.ODOMETRY)]
+    if params.image_topic:
+        keys.append(key(params.image_topic, M.IMAGE if params.image_type == "Image" else M.COMPRESSED_IMAGE))
+    return keys + [f"{LIVELINESS_ROOT}/{params.domain_id}/**"]
 
 
 class _Ros2Base:

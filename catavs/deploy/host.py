@@ -101,6 +101,9 @@ def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, 
     from catavs.runtime.launch import Launch
     from catavs.runtime.run import run_launch
 
+    if m.ros2_robot and host == "robot":
+        raise CatavsError("the robot is a ROS 2 robot: catavs runs nothing there; start its rmw_zenohd with the "
+                          "router config of: catavs deploy MANIFEST --host robot --dry-run")
     problems = check_manifest(m, base_dir, allow_plain=allow_plain)
     if problems:
         raise CatavsError(f"the manifest has {len(problems)} problem(s); first: {problems[0]} "

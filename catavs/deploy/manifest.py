@@ -39,6 +39,7 @@ publishes, a topic needed across the link but not listed, missing or expired cer
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -60,6 +61,9 @@ class _Strict(BaseModel):
 
 
 class HostSpec(_Strict):
+    kind: Literal["catavs", "ros2"] = Field("catavs", description="robot only: ros2 = a ROS 2 robot running "
+                                            "rmw_zenohd (router on link.port) and its own drivers, no catavs "
+                                            "service; the base drives it with the simulator's driver: ros2.")
     address: str = Field(description="Address of the host on the link: IPv4, IPv6 or a host name "
                          "(the user's own network; checked for form).")
     local_port: int = Field(7450, ge=1, le=65535, description="Router port on 127.0.0.1 for this host's services.")
@@ -114,6 +118,11 @@ class DeployManifest(_Strict):
                 endpoint_of("tcp", spec.address, self.link.port)
             except CatavsError as err:
                 raise ValueError(f"hosts.{h}.address: {err}") from None
+        if self.hosts["base"].kind != "catavs":
+            raise ValueError("hosts.base.kind: only the robot can be a ROS 2 robot")
+        if self.hosts["robot"].kind == "ros2" and self.hosts["robot"].services:
+            raise ValueError("hosts.robot.services: a ROS 2 robot runs no catavs service (its rmw_zenohd and "
+                             "drivers are its own); place every service on the base")
         names = [s.name for spec in self.hosts.values() for s in spec.services]
         bad = sorted(n for n in names if "/" in n or n in reserved)
         if bad:
@@ -133,6 +142,15 @@ class DeployManifest(_Strict):
 
     def entries(self) -> list[tuple[str, ServiceEntry]]:
         return [(h, s) for h, spec in self.hosts.items() for s in spec.services]
+
+    @property
+    def ros2_robot(self) -> bool:
+        """The robot is a ROS 2 robot (rmw_zenohd on ``link.port``), driven from the base."""
+        return self.hosts["robot"].kind == "ros2"
+
+    def ros2_endpoint(self) -> str:
+        """Where the base's ROS 2 driver reaches the robot's rmw_zenohd (client mode)."""
+        return endpoint_of("tls" if self.link.tls else "tcp", self.hosts["robot"].address, self.link.port)
 
     @property
     def robot_kind(self) -> str:
@@ -174,6 +192,14 @@ def service_params(m: DeployManifest, host: str, entry: ServiceEntry) -> dict:
         controllers = [s.name for _, s in m.entries() if s.service.startswith("controller-")]
         extra = {"mode": "realtime", "wait_for": others, "watch": controllers,
                  "command_timeout_s": m.watchdog.command_timeout_ms / 1000.0}
+        if m.ros2_robot:  # the base drives the ROS 2 robot: connect to its rmw_zenohd (client mode)
+            from .zenoh_configs import ros2_driver_id
+
+            ros2 = dict(entry.params.get("ros2", {}))
+            ros2.setdefault("connect", [m.ros2_endpoint()])
+            ros2.setdefault("zenoh_id", ros2_driver_id(m))
+            extra.update(driver="ros2")
+            return {**common, **extra, **entry.params, "ros2": ros2}
     elif entry.service.startswith("controller-"):
         extra = {"on_loss": "hold", "feature_timeout_s": m.watchdog.feature_timeout_ms / 1000.0}
     return {**common, **extra, **entry.params}
@@ -204,6 +230,59 @@ def placement(m: DeployManifest) -> Placement:
     return pl
 
 
+def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[str]) -> list[str]:
+    """check_manifest for a ROS 2 robot: every service on the base, the driver ros2 (its parameters
+    valid), link.topics covering the driver's ROS 2 keys and ``@ros2_lv/<domain>/**`` (the rules of
+    the robot's rmw_zenohd), the link plain TCP (the driver's session has no TLS), the base's
+    certificates and users."""
+    import zenoh
+
+    from catavs.services import parse_params
+    from catavs.services.ros2_driver import driver_ros_keys
+
+    from .certs import check_certs
+    from .users import check_users
+
+    problems: list[str] = []
+    sims = [(h, e) for h, e in m.entries() if e.service == "simulator"]
+    params = None
+    for h, e in sims:
+        try:
+            params = parse_params("simulator", service_params(m, h, e))
+        except CatavsError as err:
+            problems.append(f"hosts.{h}.services ({e.name}): {err}")
+    if params is not None and params.ros2.image_topic:
+        needed = needed - {"camera"}  # the robot's camera, through the driver
+    for kind in sorted(needed - kinds):
+        problems.append(f"service {kind} is placed nowhere: add it to hosts.base.services")
+    if params is None:
+        return problems
+    keys = driver_ros_keys(load_scenario_of(m), params.ros2)
+    listed = [zenoh.KeyExpr(t) for t in m.link.topics]
+    for key in keys:
+        if not any(t.includes(zenoh.KeyExpr(key)) for t in listed):
+            problems.append(f"link.topics: the driver's ROS 2 key {key} is not covered (add {key.split('/')[0]}/**)")
+    if m.link.tls:
+        problems.append("link.tls: the driver's session to the robot's rmw_zenohd is plain TCP (rmw_zenohd's "
+                        "default); set link.tls: false and keep that link on the robot's own network")
+    from .zenoh_configs import rmw_zenohd_config
+
+    try:  # the robot's router config must be one Zenoh takes
+        zenoh.Config.from_json5(json.dumps(rmw_zenohd_config(m)))
+    except zenoh.ZError as exc:
+        problems.append(f"the robot's rmw_zenohd config is refused by Zenoh: {str(exc).splitlines()[0][:200]}")
+    cert_dir = base_dir / m.link.certs
+    problems += check_certs(cert_dir, {"base": m.hosts["base"].address})
+    problems += check_users(cert_dir, m)
+    return problems
+
+
+def load_scenario_of(m: DeployManifest):
+    from catavs.scenario import load_scenario
+
+    return load_scenario(m.params.get("scenario", "arm-eye-in-hand"))
+
+
 def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False) -> list[str]:
     """Every problem with ``m`` (empty: deployable), one sentence each. ``allow_plain`` accepts
     ``link.tls: false`` (the TLS-cost measurement of ``catavs bench faults``)."""
@@ -217,6 +296,8 @@ def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False)
     kinds = {s.service for _, s in m.entries()}
     robot = m.robot_kind
     needed = {"camera", "tracker", "features", f"controller-{robot}", "simulator"}
+    if m.ros2_robot:
+        return _check_ros2(m, base_dir, kinds, needed)
     for kind in sorted(needed - kinds):
         problems.append(f"service {kind} is placed nowhere: add it to hosts.robot.services or hosts.base.services")
     for host, entry in m.entries():

@@ -63,6 +63,8 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
     cert_dir = (base_dir / m.link.certs).resolve()
+    if m.ros2_robot:
+        return rmw_zenohd_config(m) if host == "robot" else _ros2_base_router(m, pl, cert_dir, users)
     link = endpoint_of("tls" if m.link.tls else "tcp", robot.address, m.link.port)
     listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
     connect = [link] if host == "base" else []
@@ -78,6 +80,60 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
         cfg["connect"].update({"timeout_ms": -1, "exit_on_failure": False,
                                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
     cfg["access_control"] = acl(m, host, pl)
+    return cfg
+
+
+def _ros2_base_router(m: DeployManifest, pl: Placement, cert_dir: Path, users: dict[str, str]) -> dict:
+    """The base's router when the robot is a ROS 2 robot: its services only, on 127.0.0.1 (the
+    driver reaches the robot's rmw_zenohd with its own client session), same users and rules."""
+    spec = m.hosts["base"]
+    cfg = _base("router", [f"tcp/127.0.0.1:{spec.local_port}"], [])
+    cfg["id"] = router_id(m, "base")
+    cfg["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(cert_dir / "base-users.txt")}}}
+    rules = acl(m, "base", pl)  # without the link's policy: nothing links to this router
+    rules["policies"] = [p for p in rules["policies"] if p["id"] != "link-policy"]
+    rules["subjects"] = [s for s in rules["subjects"] if s["id"] != "link"]
+    used = {r for p in rules["policies"] for r in p["rules"]}
+    rules["rules"] = [r for r in rules["rules"] if r["id"] in used]
+    cfg["access_control"] = rules
+    return cfg
+
+
+def ros2_driver_id(m: DeployManifest) -> str:
+    """The Zenoh id of the base's ROS 2 driver session (the robot's rules name it): 16 hex digits
+    from the deployment's name, the first one not 0 (Zenoh refuses leading zeros)."""
+    digest = hashlib.sha256(f"catavs/{m.name}/ros2-driver".encode()).hexdigest().lstrip("0")
+    return digest[:16]
+
+
+def rmw_zenohd_config(m: DeployManifest) -> dict:
+    """What the ROS 2 robot's rmw_zenohd should run with (``ZENOH_ROUTER_CONFIG_URI``; catavs does
+    not start it): listen on the robot's address, scouting off, and access control, default deny:
+    the robot's own ROS 2 nodes (on its loopback interface) may do anything; the base's driver
+    session (its Zenoh id) may put and subscribe only on ``link.topics`` (``<domain>/...`` data
+    keys) and declare and query liveliness tokens under ``@ros2_lv/<domain>/**``."""
+    from catavs.runtime.config import endpoint_of
+
+    robot = m.hosts["robot"]
+    cfg = _base("router", [endpoint_of("tcp", robot.address, m.link.port), f"tcp/127.0.0.1:{m.link.port}"], [])
+    data = [t for t in m.link.topics if not t.startswith("@")]
+    live = [t for t in m.link.topics if t.startswith("@ros2_lv/")]
+    every = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply"] + _LIVELINESS
+    rules = [
+        {"id": "local", "permission": "allow", "messages": every, "flows": ["ingress", "egress"], "key_exprs": ["**"]},
+        {"id": "local-graph", "permission": "allow", "messages": _LIVELINESS, "flows": ["ingress", "egress"],
+         "key_exprs": ["@ros2_lv/**"]},
+        {"id": "base-data", "permission": "allow", "messages": _PUBSUB, "flows": ["ingress", "egress"],
+         "key_exprs": data},
+        {"id": "base-graph", "permission": "allow", "messages": _LIVELINESS, "flows": ["ingress", "egress"],
+         "key_exprs": live},
+    ]
+    subjects = [{"id": "robot-nodes", "interfaces": ["lo"]},
+                {"id": "base-driver", "zids": [ros2_driver_id(m)]}]
+    policies = [{"id": "robot-nodes-policy", "subjects": ["robot-nodes"], "rules": ["local", "local-graph"]},
+                {"id": "base-driver-policy", "subjects": ["base-driver"], "rules": ["base-data", "base-graph"]}]
+    cfg["access_control"] = {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                             "policies": policies}
     return cfg
 
 
