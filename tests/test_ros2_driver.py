@@ -189,3 +189,27 @@ def test_pioneer_through_ros2_cmd_vel_and_odometry():
     assert odo[0].x_m == 0.0 and odo[-1].x_m > 0.1  # odometry from where the robot started
     np.testing.assert_allclose(driver.robot.state[0], world_from_odometry(x0, odo[-1].x_m, odo[-1].y_m,
                                                                            odo[-1].theta_rad), atol=1e-9)
+
+
+def test_the_robots_camera_through_ros2_becomes_the_pipelines_frames():
+    from catavs.schemas import CameraInfo, FrameInfo, RawImage
+
+    with RouterProcess() as router, zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
+        robot = make_service("ros2-robot", {"scenario": "pioneer-para", "images": True})
+        driver = make_service("simulator", {"scenario": "pioneer-para", "mode": "realtime", "driver": "ros2",
+                                            "teach_frames": 0, "wait_for": ["ros2-robot"],
+                                            "ros2": {"image_topic": "camera/image_raw"}})
+        keys = driver.keys
+        assert {keys.image, keys.frame, keys.camera_info} <= set(driver.outputs)
+        ros_images = _spy(spy, "0/camera/image_raw/sensor_msgs::msg::dds_::Image_/*")
+        frames, images, infos = _spy(spy, keys.frame), _spy(spy, keys.image), _spy(spy, keys.camera_info)
+        with _running(robot, router.port), _running(driver, router.port):
+            got = [decode((s := images.recv()).payload.to_bytes(), str(s.encoding), RawImage)]
+            frame = decode((s := frames.recv()).payload.to_bytes(), str(s.encoding), FrameInfo)
+            info = decode((s := infos.recv()).payload.to_bytes(), str(s.encoding), CameraInfo)
+            ros = M.read_image(ros_images.recv().payload.to_bytes())
+    sc_cam = robot._stage  # rendered through the scenario's true camera
+    assert sc_cam is not None and ros.encoding == "mono8"
+    assert (got[0].width, got[0].height, got[0].encoding) == (ros.pixels.shape[1], ros.pixels.shape[0], "mono8")
+    assert (info.width, info.height) == (ros.pixels.shape[1], ros.pixels.shape[0])
+    assert frame.phase == "run" and got[0].data and np.frombuffer(got[0].data, np.uint8).max() > 0

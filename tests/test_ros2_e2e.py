@@ -43,4 +43,5 @@ def test_pioneer_para_through_ros2_matches_the_lockstep_run(tmp_path):
     assert lock["converged"] and rt["converged"], rt
     assert abs(rt["final_lateral_error_m"] - lock["final_lateral_error_m"]) < 0.01, (rt, lock)
     assert abs(rt["final_angular_error_rad"] - lock["final_angular_error_rad"]) < 0.01, (rt, lock)
-    assert rt["distance_travelled_m"] == pytest.approx(lock["distance_travelled_m"], abs=0.05)
+    assert rt["status"].startswith("covered 12 m"), rt  # the robot's odometry, not the driver's count
+    assert abs(rt["iterations"] - lock["iterations"]) <= 0.1 * lock["iterations"], (rt, lock)
