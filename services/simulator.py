@@ -122,6 +122,7 @@ class SimulatorService(Service):
             self.distance = 0.0
             budget = pioneer_step_budget(sc, sc.control.v_mps, self.dt)
         self.driver = self._make_driver()
+        self._camera_info_sent = False  # driver ros2 with an image topic: CameraInfo goes with the first frame
         if params.driver == "ros2" and params.ros2.image_topic:  # the robot's camera is the camera source
             self.outputs += [self.keys.camera_info, self.keys.frame, self.keys.image]
         self._states_saved = 1  # Pioneer: states already in the state file's track (x0 is in the state)
@@ -388,7 +389,7 @@ class SimulatorService(Service):
 
         out = []
         for stamp_ns, image in self.driver.images():
-            if not getattr(self, "_camera_info_sent", False):
+            if not self._camera_info_sent:
                 out.append((self.keys.camera_info, camera_info(cameras(self.scenario)[1])))
                 self._camera_info_sent = True
             out += [(self.keys.frame, FrameInfo(timestamp=Timestamp.from_ns(stamp_ns), step=self.step, phase="run")),
