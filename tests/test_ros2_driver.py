@@ -116,8 +116,9 @@ def _controller_until(session, keys, n_commands: int, make_cmd):
 
 
 def test_arm_through_ros2_and_the_watchdog_stops_it_within_250_ms():
-    timeout_s = 0.15
-    with RouterProcess() as router, zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
+    timeout_s = 0.1  # the stop comes within the timeout + one control period (40 ms) + the robot's tick
+    with RouterProcess(timeout_s=TIMEOUT_S) as router, \
+            zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
         robot = make_service("ros2-robot", {"scenario": "arm-eye-in-hand"})
         driver = make_service("simulator", {"scenario": "arm-eye-in-hand", "mode": "realtime", "driver": "ros2",
                                             "teach_frames": 0, "command_timeout_s": timeout_s,
@@ -138,6 +139,10 @@ def test_arm_through_ros2_and_the_watchdog_stops_it_within_250_ms():
                     or decode_attachment(states[-1].attachment.to_bytes()).source_timestamp_ns < last_cmd_ns:
                 assert time.monotonic() < deadline
                 states.append(js_sub.recv())
+            rest_q = M.read_joint_state(states[-1].payload.to_bytes()).position_rad
+            while not np.allclose(driver.plant.joint_state(), rest_q, rtol=0, atol=1e-9):  # the driver reads it
+                assert time.monotonic() < deadline
+                time.sleep(0.01)  # poll interval of a deadline-bounded wait
             states += _drain(js_sub)
         qd = [(decode_attachment(s.attachment.to_bytes()).source_timestamp_ns,
                M.read_float64_multi_array(s.payload.to_bytes())) for s in _drain(qd_sub)]
@@ -153,13 +158,13 @@ def test_arm_through_ros2_and_the_watchdog_stops_it_within_250_ms():
     # the robot moved (its own state), the driver's model followed it
     js = [M.read_joint_state(s.payload.to_bytes()) for s in states]
     assert np.linalg.norm(js[-1].position_rad - q_start) > 1e-3
-    np.testing.assert_allclose(driver.plant.joint_state(), js[-1].position_rad, atol=1e-9)
+    np.testing.assert_allclose(js[-1].position_rad, rest_q, rtol=0, atol=1e-12)  # at rest: no motion after
     # the watchdog: a zero command and a Watchdog "stopped" within 250 ms of the controller's last command
     first_zero = min(t for t, v in qd if t > last_cmd_ns and not np.any(v))
     assert first_zero - last_cmd_ns <= 250_000_000, (first_zero - last_cmd_ns) / 1e6
-    stopped = [w for w in watchdogs if w.state == "stopped"]
+    stopped = [w for w in watchdogs if w.state == "stopped" and w.wall_time_ns > last_cmd_ns]
     assert stopped and "no command for" in stopped[0].reason
-    assert 0 < stopped[0].wall_time_ns - last_cmd_ns <= 250_000_000
+    assert stopped[0].wall_time_ns - last_cmd_ns <= 250_000_000
     # the robot itself is at rest within 250 ms (its JointState header stamps)
     at_rest = min(j.stamp_ns for j in js if j.stamp_ns > last_cmd_ns and not np.any(j.velocity_radps))
     assert at_rest - last_cmd_ns <= 250_000_000, (at_rest - last_cmd_ns) / 1e6
@@ -167,7 +172,8 @@ def test_arm_through_ros2_and_the_watchdog_stops_it_within_250_ms():
 
 
 def test_pioneer_through_ros2_cmd_vel_and_odometry():
-    with RouterProcess() as router, zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
+    with RouterProcess(timeout_s=TIMEOUT_S) as router, \
+            zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
         robot = make_service("ros2-robot", {"scenario": "pioneer-para"})
         driver = make_service("simulator", {"scenario": "pioneer-para", "mode": "realtime", "driver": "ros2",
                                             "teach_frames": 0, "command_timeout_s": 0.15, "wait_for": ["ros2-robot"]})
@@ -183,18 +189,22 @@ def test_pioneer_through_ros2_cmd_vel_and_odometry():
             while not odo or odo[-1].v_mps != 0 or odo[-1].stamp_ns < sent[-1]:
                 assert time.monotonic() < deadline
                 odo.append(M.read_odometry(odom_sub.recv().payload.to_bytes()))
+            rest = world_from_odometry(x0, odo[-1].x_m, odo[-1].y_m, odo[-1].theta_rad)
+            while not np.allclose(driver.robot.state[0], rest, rtol=0, atol=1e-9):  # the driver reads it
+                assert time.monotonic() < deadline
+                time.sleep(0.01)  # poll interval of a deadline-bounded wait
         cmds = [M.read_twist(s.payload.to_bytes()) for s in _drain(cmd_sub)]
     assert any(c.twist_vw[0] == pytest.approx(0.3) and c.twist_vw[5] == pytest.approx(0.05) for c in cmds)
     assert not np.any(cmds[-1].twist_vw)  # the watchdog's zero command
     assert odo[0].x_m == 0.0 and odo[-1].x_m > 0.1  # odometry from where the robot started
-    np.testing.assert_allclose(driver.robot.state[0], world_from_odometry(x0, odo[-1].x_m, odo[-1].y_m,
-                                                                           odo[-1].theta_rad), atol=1e-9)
+    np.testing.assert_allclose(driver.robot.state[0], rest, rtol=0, atol=1e-9)
 
 
 def test_the_robots_camera_through_ros2_becomes_the_pipelines_frames():
     from catavs.schemas import CameraInfo, FrameInfo, RawImage
 
-    with RouterProcess() as router, zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
+    with RouterProcess(timeout_s=TIMEOUT_S) as router, \
+            zenoh.open(zenoh_config("client", connect=[router.endpoint])) as spy:
         robot = make_service("ros2-robot", {"scenario": "pioneer-para", "images": True})
         driver = make_service("simulator", {"scenario": "pioneer-para", "mode": "realtime", "driver": "ros2",
                                             "teach_frames": 0, "wait_for": ["ros2-robot"],

@@ -48,7 +48,7 @@ def _until(predicate, timeout_s=10.0):
 
 
 def test_zenoh_ros2_sdk_hears_our_commands_and_we_hear_its_images(tmp_path, monkeypatch):
-    with RouterProcess() as router:
+    with RouterProcess(timeout_s=30.0) as router:
         cfg = tmp_path / "session.json5"  # the SDK's session: client of our loopback router, no scouting
         cfg.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [router.endpoint]},
                                    "listen": {"endpoints": []},

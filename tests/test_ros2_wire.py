@@ -131,7 +131,7 @@ def _wait(predicate, timeout_s=10.0):
 
 
 def test_a_node_is_seen_and_heard_in_rmw_zenohs_format():
-    with RouterProcess() as router, \
+    with RouterProcess(timeout_s=30.0) as router, \
             zenoh.open(zenoh_config("client", connect=[router.endpoint])) as ours, \
             zenoh.open(zenoh_config("client", connect=[router.endpoint])) as other:
         node = RosNode(ours, "catavs_driver", namespace="/ur", domain_id=3)
