@@ -27,7 +27,7 @@ import json
 from pathlib import Path
 
 from catavs.errors import CatavsError
-from catavs.runtime.config import ROOT, validate_endpoint
+from catavs.runtime.config import ROOT, endpoint_of, validate_endpoint
 
 from .manifest import DeployManifest, Placement
 from .users import LINK_USER, host_users
@@ -42,10 +42,7 @@ _LIVELINESS = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_
 
 def _base(mode: str, listen: list[str], connect: list[str]) -> dict:
     for e in (*listen, *connect):
-        scheme, _, rest = e.partition("/")
-        if scheme not in ("tcp", "tls"):
-            raise CatavsError(f"endpoint {e!r} refused: catavs uses tcp/ and tls/ endpoints only")
-        validate_endpoint(f"tcp/{rest}", allow_netns=True)
+        validate_endpoint(e, allow_remote=True)  # tcp/, tls/ or quic/; IPv4, [IPv6] or a host name
     return {"mode": mode, "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "listen": {"endpoints": listen}, "connect": {"endpoints": connect}}
 
@@ -66,7 +63,9 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
     cert_dir = (base_dir / m.link.certs).resolve()
-    link = f"{'tls' if m.link.tls else 'tcp'}/{robot.address}:{m.link.port}"
+    if m.ros2_robot:
+        return rmw_zenohd_config(m) if host == "robot" else _ros2_base_router(m, pl, cert_dir, users)
+    link = endpoint_of("tls" if m.link.tls else "tcp", robot.address, m.link.port)
     listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
     connect = [link] if host == "base" else []
     cfg = _base("router", listen, connect)
@@ -81,6 +80,60 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
         cfg["connect"].update({"timeout_ms": -1, "exit_on_failure": False,
                                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
     cfg["access_control"] = acl(m, host, pl)
+    return cfg
+
+
+def _ros2_base_router(m: DeployManifest, pl: Placement, cert_dir: Path, users: dict[str, str]) -> dict:
+    """The base's router when the robot is a ROS 2 robot: its services only, on 127.0.0.1 (the
+    driver reaches the robot's rmw_zenohd with its own client session), same users and rules."""
+    spec = m.hosts["base"]
+    cfg = _base("router", [f"tcp/127.0.0.1:{spec.local_port}"], [])
+    cfg["id"] = router_id(m, "base")
+    cfg["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(cert_dir / "base-users.txt")}}}
+    rules = acl(m, "base", pl)  # without the link's policy: nothing links to this router
+    rules["policies"] = [p for p in rules["policies"] if p["id"] != "link-policy"]
+    rules["subjects"] = [s for s in rules["subjects"] if s["id"] != "link"]
+    used = {r for p in rules["policies"] for r in p["rules"]}
+    rules["rules"] = [r for r in rules["rules"] if r["id"] in used]
+    cfg["access_control"] = rules
+    return cfg
+
+
+def ros2_driver_id(m: DeployManifest) -> str:
+    """The Zenoh id of the base's ROS 2 driver session (the robot's rules name it): 16 hex digits
+    from the deployment's name, the first one not 0 (Zenoh refuses leading zeros)."""
+    digest = hashlib.sha256(f"catavs/{m.name}/ros2-driver".encode()).hexdigest().lstrip("0")
+    return digest[:16]
+
+
+def rmw_zenohd_config(m: DeployManifest) -> dict:
+    """What the ROS 2 robot's rmw_zenohd should run with (``ZENOH_ROUTER_CONFIG_URI``; catavs does
+    not start it): listen on the robot's address, scouting off, and access control, default deny:
+    the robot's own ROS 2 nodes (on its loopback interface) may do anything; the base's driver
+    session (its Zenoh id) may put and subscribe only on ``link.topics`` (``<domain>/...`` data
+    keys) and declare and query liveliness tokens under ``@ros2_lv/<domain>/**``."""
+    from catavs.runtime.config import endpoint_of
+
+    robot = m.hosts["robot"]
+    cfg = _base("router", [endpoint_of("tcp", robot.address, m.link.port), f"tcp/127.0.0.1:{m.link.port}"], [])
+    data = [t for t in m.link.topics if not t.startswith("@")]
+    live = [t for t in m.link.topics if t.startswith("@ros2_lv/")]
+    every = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply"] + _LIVELINESS
+    rules = [
+        {"id": "local", "permission": "allow", "messages": every, "flows": ["ingress", "egress"], "key_exprs": ["**"]},
+        {"id": "local-graph", "permission": "allow", "messages": _LIVELINESS, "flows": ["ingress", "egress"],
+         "key_exprs": ["@ros2_lv/**"]},
+        {"id": "base-data", "permission": "allow", "messages": _PUBSUB, "flows": ["ingress", "egress"],
+         "key_exprs": data},
+        {"id": "base-graph", "permission": "allow", "messages": _LIVELINESS, "flows": ["ingress", "egress"],
+         "key_exprs": live},
+    ]
+    subjects = [{"id": "robot-nodes", "interfaces": ["lo"]},
+                {"id": "base-driver", "zids": [ros2_driver_id(m)]}]
+    policies = [{"id": "robot-nodes-policy", "subjects": ["robot-nodes"], "rules": ["local", "local-graph"]},
+                {"id": "base-driver-policy", "subjects": ["base-driver"], "rules": ["base-data", "base-graph"]}]
+    cfg["access_control"] = {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                             "policies": policies}
     return cfg
 
 
@@ -129,7 +182,9 @@ def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
 def read_client_config(path: str | Path) -> str:
     """The JSON text of a (client or router) config file, checked safe: ``mode`` given, multicast
     scouting and gossip off, explicit ``listen`` endpoints (none for a client) and ``connect`` ones,
-    each tcp/ or tls/ on 127.0.0.1 or 10.77.0.x, no plugins, no admin space. CatavsError (one line)
+    each well formed (tcp/, tls/ or quic/; an IPv4 address, a bracketed IPv6 address or a host
+    name: the user's own network, :func:`catavs.runtime.config.parse_endpoint`), no plugins, no
+    admin space. CatavsError (one line)
     otherwise, or when Zenoh refuses it."""
     import zenoh
 
