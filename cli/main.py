@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from catavs.cli import bag, bench, data, deploy, launch, runtime, sim, study
+from catavs.cli import bag, bench, data, deploy, launch, runtime, sim, study, view
 from catavs.errors import CatavsError
 
 app = typer.Typer(
@@ -25,6 +25,7 @@ app.command("sim")(sim.sim)
 app.command("demo")(launch.demo)
 app.command("up")(launch.up)
 app.command("dataset")(launch.dataset)
+app.command("view")(view.view)
 app.command("service")(runtime.service)
 app.command("router")(runtime.router)
 app.command("deploy")(deploy.deploy)
