@@ -47,3 +47,35 @@ def recover(src: Path = typer.Argument(..., help="A recording left unfinished (e
         print_json(out)
     else:
         print_summary(f"recovered {src} -> {dst}", out)
+
+
+@app.command("export")
+def export(src: Path = typer.Argument(..., help="A catavs recording (MCAP)."),
+           dst: Path = typer.Argument(..., help="The file to write."),
+           fmt: str = typer.Option("ros2", "--format", help="ros2: a ROS 2 bag (MCAP, CDR, ros2msg schemas)."),
+           as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """Export a recording for other tools; ``ros2``: ``ros2 bag info/play DST`` take it.
+
+    Example: catavs bag export datasets/pioneer-para.mcap para-ros2.mcap --format ros2
+    """
+    import time
+
+    from catavs.errors import CatavsError
+    from catavs.export.ros2bag import export_ros2
+
+    if fmt != "ros2":
+        raise CatavsError(f"--format {fmt}: unknown; the one format is ros2")
+    t0 = time.perf_counter()
+    report = export_ros2(src, dst)
+    elapsed = time.perf_counter() - t0
+    out = {"file": str(dst), "export_s": round(elapsed, 3), "topics": {t: {"type": report.types[t], "count": n}
+                                                                       for t, n in report.counts.items()},
+           "skipped": dict(report.skipped)}
+    if as_json:
+        import json
+
+        typer.echo(json.dumps(out))
+    else:
+        typer.echo(f"wrote {sum(report.counts.values())} messages on {len(report.counts)} topics to {dst} "
+                   f"in {elapsed:.2f} s; not exported: {sum(report.skipped.values())} messages on "
+                   f"{len(report.skipped)} topics ({', '.join(sorted(report.skipped))})")
