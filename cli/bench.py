@@ -57,6 +57,7 @@ def loop(
     scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="An arm scenario."),
     max_steps: int = typer.Option(None, "--max-steps", min=2, help="Cap the run."),
     as_json: bool = typer.Option(False, "--json"),
+    view: bool = typer.Option(False, "--view", help="Loop rate with a Foxglove viewer connected vs without."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; each service's memory over the run.
@@ -65,6 +66,14 @@ def loop(
     """
     from catavs.runtime.bench import bench_loop
 
+    if view:
+        from catavs.view.bench import bench_loop_view
+
+        out = bench_loop_view(scenario, max_steps)
+        print_json(out) if as_json else print_summary("loop with a viewer", {
+            "without (Hz)": out["without_view"]["loop_rate_hz"], "with (Hz)": out["with_view"]["loop_rate_hz"],
+            "ratio": out["rate_ratio_with_view"], "viewer messages": out["viewer"]["messages_received"]})
+        return
     out = bench_loop(scenario, max_steps)
     if as_json:
         print_json(out)

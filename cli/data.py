@@ -58,6 +58,7 @@ def replay(
     start_offset: float = typer.Option(0.0, "--start-offset", help="Skip the first S seconds."),
     port: int = PORT, namespace: str = NAMESPACE,
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object at the end."),
+    view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
 ) -> None:
     """Republish a recording with its original timing, with a progress line.
 
@@ -67,8 +68,10 @@ def replay(
     from catavs.runtime.replay import replay as run_replay
 
     read_run(file)  # a missing or damaged file: one line, before the progress bar
+    from catavs.cli.view import live_view
+
     _router(port)
-    with progress_bar(f"replay {file.name}", enabled=not as_json) as bar:
+    with live_view(view, port, namespace=namespace), progress_bar(f"replay {file.name}", enabled=not as_json) as bar:
         rep = run_replay(file, port, rate=rate, loop=loop, topics=topics or None, start_offset_s=start_offset,
                          namespace=namespace, progress=lambda i, n: bar(i, n, i))
     out = {"file": str(file), "sent": rep.total, "topics": dict(rep.sent), "elapsed_s": rep.elapsed_s,

@@ -58,6 +58,7 @@ def demo(
     camera_format: str = typer.Option("jpeg", "--camera-format", help="jpeg (quality 90), png or raw images "
                                       "on the wire and in the recording (raw: ~250 MB for the eye-in-hand run)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
 ) -> None:
     """The main job: a scenario (default arm-eye-in-hand) through the full distributed pipeline
     (camera, tracker, features, controller, simulator, recorder: one process each, over Zenoh on
@@ -83,9 +84,13 @@ def demo(
     launch = default_launch(scenario, record=str(rec), camera_format=camera_format)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
     budget = sc.control.max_steps if robot == "arm" else None
-    with progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
+    from catavs.cli.view import live_view
+
+    with live_view(view, scenario=sc) as viewer, \
+            progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
         run = run_launch(launch, robot, on_event=_event_printer(quiet=True), log_dir=report / "logs",
-                         progress=(lambda step, err: bar(step + 1, budget or step + 1, err)))
+                         progress=(lambda step, err: bar(step + 1, budget or step + 1, err)),
+                         during=viewer.during if viewer is not None else None)
     result = result_from_recording(rec)
     summary = result.summary()
     published, recorded = run.published(), run.recorded()

@@ -65,7 +65,8 @@ def test_counts_types_and_values_read_back_independently(exported):
     for m in read_ros2_messages(str(out)):
         back.setdefault(m.channel.topic, []).append(m.ros_msg)
         types[m.channel.topic] = m.schema.name
-    assert Counter({t: len(v) for t, v in back.items() if t != "/tf"}) == Counter({t: len(v) for t, v in source.items()})
+    assert Counter({t: len(v) for t, v in back.items() if t != "/tf"}) == \
+        Counter({t: len(v) for t, v in source.items()})
     assert report.counts == Counter({t: len(v) for t, v in back.items()})
     for topic, schema in schema_of.items():
         assert types[topic] == EXPECTED_TYPES[schema]

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import threading
 import time
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import jsonschema
@@ -37,7 +37,7 @@ DATA = Path(__file__).resolve().parent / "data" / "foxglove_schemas"
 DATASET = ROOT / "datasets" / "arm-eye-in-hand.mcap"
 
 
-@lru_cache(maxsize=None)
+@cache
 def published_validator(schema_name: str):
     """A validator of Foxglove's published schema for ``schema_name`` (built once: validate() rebuilds)."""
     schema = json.loads((DATA / f"{schema_name}.json").read_text())
@@ -67,7 +67,7 @@ def feed_dataset(path: Path, robot: str, every: int = 1) -> dict[str, list]:
 def test_derived_messages_validate_against_published_schemas(dataset, robot):
     out = feed_dataset(ROOT / "datasets" / f"{dataset}.mcap", robot)
     assert set(out) == {f"catavs/{robot}/view/{t}" for t in ("tf", "scene", "annotations", "calibration")}
-    for topic, messages in out.items():
+    for messages in out.values():
         for message in messages[::7] + messages[-1:]:
             check_published(message.SCHEMA_NAME, json.loads(message.model_dump_json()))
     frames = {(t.parent_frame_id, t.child_frame_id) for m in out[f"catavs/{robot}/view/tf"] for t in m.transforms}
@@ -109,7 +109,8 @@ def test_arm_transforms_chain_to_the_recorded_camera_pose():
 def test_line_image_lies_on_the_line_conic():
     """Each annotated pixel lifts to a sphere point on the line's interpretation plane (n . X = 0)."""
     rng = np.random.default_rng(3)
-    camera = CentralCamera(xi=0.8, K=np.array([[300.0, 0, 320], [0, 300.0, 240], [0, 0, 1]]), width_px=640, height_px=480)
+    K = np.array([[300.0, 0, 320], [0, 300.0, 240], [0, 0, 1]])
+    camera = CentralCamera(xi=0.8, K=K, width_px=640, height_px=480)
     from catavs.features import normal_from_features
 
     for _ in range(50):
@@ -207,7 +208,8 @@ async def foxglove_client(ws_port: int, deadline_s: float, stop: threading.Event
                     await asyncio.sleep(0.1)
                     sub_id = len(subs) + 1
                     subs[sub_id] = channel_id
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": channel_id}]}))
+                    again = [{"id": sub_id, "channelId": channel_id}]
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": again}))
                 continue
             opcode = frame[0]
             if opcode != 1:  # message data: opcode, uint32 subscription id, uint64 log time, payload

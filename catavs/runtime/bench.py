@@ -51,7 +51,7 @@ def _pct(x: list[float], q: float) -> float | None:
     return float(np.percentile(x, q)) if x else None
 
 
-def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None) -> dict:
+def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, during_extra=None) -> dict:
     sc = load_scenario(scenario)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
     keys = pipeline_keys(robot)
@@ -74,6 +74,8 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None) 
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
             holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
+        if during_extra is not None:  # e.g. a live viewer (catavs.view.bench)
+            during_extra(lx, step)
         if step % 25 == 0:
             for p in lx.procs:
                 rss = _rss_mb(p.popen.pid)

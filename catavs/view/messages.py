@@ -229,8 +229,9 @@ class CameraCalibration(FoxgloveMessage):
     Foxglove knows pinhole models only (with ``plumb_bob``, ``rational_polynomial``,
     ``kannala_brandt`` or ``fisheye62`` distortion); a central catadioptric camera (the unified
     model, mirror parameter xi) has none of them. catavs writes K (the collineation ``K = Kc M``),
-    ``distortion_model`` ``""`` with no coefficients and ``P = [K | 0]``: a 3-D overlay Foxglove draws with this calibration is only right for xi = 0 (a perspective
-    camera); catavs' own :class:`ImageAnnotations` are projected with the true unified model.
+    ``distortion_model`` ``""`` with no coefficients and ``P = [K | 0]``: a 3-D overlay Foxglove
+    draws with this calibration is only right for xi = 0 (a perspective camera); catavs' own
+    :class:`ImageAnnotations` are projected with the true unified model.
     """
 
     SCHEMA_NAME = "foxglove.CameraCalibration"
@@ -242,7 +243,8 @@ class CameraCalibration(FoxgloveMessage):
     distortion_model: str = ""
     D: tuple[float, ...] = ()
     K: tuple[float, ...] = Field(min_length=9, max_length=9)
-    R: tuple[float, ...] = Field((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), min_length=9, max_length=9)
+    R: tuple[float, ...] = Field((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+                                 min_length=9, max_length=9)
     P: tuple[float, ...] = Field(min_length=12, max_length=12)
 
 
