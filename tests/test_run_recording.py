@@ -24,7 +24,9 @@ def test_arm_run_round_trips(tmp_path):
     counts = write_run(result, path)
     topics = sim_topics("arm")
     n = result.t_s.size
-    assert counts == {topics.scenario: 1, topics.features: n, topics.command: n, topics.pose: n, topics.state: n}
+    view = {t: c for t, c in counts.items() if "/view/" in t}  # the viewer's topics: tests/test_view.py
+    assert {t: c for t, c in counts.items() if t not in view} == {
+        topics.scenario: 1, topics.features: n, topics.command: n, topics.pose: n, topics.state: n}
     scen = list(read_messages(path, topics.scenario, ScenarioMessage))
     assert len(scen) == 1
     # the recorded scenario is the scenario: it re-validates and equals the one run

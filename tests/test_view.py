@@ -270,3 +270,26 @@ def test_websocket_client_during_a_replay(tmp_path):
     pixels = cv2.imdecode(np.frombuffer(base64.b64decode(frame["data"]), np.uint8), cv2.IMREAD_UNCHANGED)
     assert pixels.shape[:2] == (384, 512)
     assert len(received["catavs/arm/camera/image"]) < len(received["catavs/arm/controller/features"])
+
+
+def test_quaternion_matches_scipy_on_every_branch():
+    """quaternion_xyzw against scipy: random rotations, and ones near each of Shepperd's branches
+    (trace largest; x, y or z largest: rotations by ~pi about each axis), and the identity."""
+    from scipy.spatial.transform import Rotation
+
+    from catavs.view.scene import quaternion_xyzw
+
+    rng = np.random.default_rng(7)
+    cases = list(Rotation.random(300, random_state=rng).as_matrix())
+    for axis in np.eye(3):
+        for angle in (np.pi, np.pi - 1e-9, np.pi - 1e-3):
+            cases.append(Rotation.from_rotvec(angle * (axis + 1e-4 * rng.normal(size=3))).as_matrix())
+    cases.append(np.eye(3))
+    for R in cases:
+        q = np.array(quaternion_xyzw(R))
+        q_ref = Rotation.from_matrix(R).as_quat()
+        q_ref = q_ref if q_ref[3] >= 0 else -q_ref
+        assert abs(np.linalg.norm(q) - 1.0) < 1e-12
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-9)
+        if q_ref[3] > 1e-6:  # away from w = 0 the sign convention makes them equal
+            np.testing.assert_allclose(q, q_ref, atol=1e-9)

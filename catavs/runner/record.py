@@ -1,11 +1,18 @@
 """Write a simulation run to MCAP: the scenario once, then per step the true pose, the features
-(s, s*, error), the command (commanded and applied) and the robot state.
+(s, s*, error), the command (commanded and applied) and the robot state; with ``view`` (default)
+also what a viewer needs (:mod:`catavs.view.scene`): the camera calibration once, and per step the
+transforms of every frame (``catavs/<robot>/view/tf``) and, every few steps, the 3-D scene
+(``view/scene``: the lines, the trajectory, the desired pose). No image is written, so no image
+annotations either.
 
-Log and publish times are simulation time in integer nanoseconds from the start of the run.
+Log and publish times are integer nanoseconds: the wall-clock time of the start of the writing
+(``start_ns``, UNIX time; metadata ``start_ns``) plus the simulation time of the step, so Foxglove
+shows when the run was made. Message ``timestamp`` fields stay simulation time from 0.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +35,45 @@ from catavs.schemas import (
 )
 
 
-def write_run(result: ArmRunResult | PioneerRunResult, path: str | Path) -> dict[str, int]:
-    """Record a run into ``path``; returns the message count per topic."""
+class _Offset:
+    """A :class:`RunRecorder` whose log times are ``start_ns`` + the simulation time given, and
+    which, with a scene builder, writes what the builder derives from each message too."""
+
+    def __init__(self, rec: RunRecorder, start_ns: int, builder=None) -> None:
+        self._rec, self._start_ns, self._builder = rec, start_ns, builder
+
+    def write(self, topic: str, message, t_ns: int) -> None:
+        log_ns = self._start_ns + t_ns
+        self._rec.write(topic, message, log_ns)
+        if self._builder is not None and topic.split("/", 2)[2] in ("sim/scenario", "sim/pose", "sim/state"):
+            for derived_topic, derived in self._builder.feed(topic.split("/", 2)[2], message):
+                self._rec.write(derived_topic, derived, log_ns)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self._rec.counts
+
+
+def write_run(result: ArmRunResult | PioneerRunResult, path: str | Path, *, start_ns: int | None = None,
+              view: bool = True) -> dict[str, int]:
+    """Record a run into ``path``; returns the message count per topic. ``start_ns``: the UNIX time
+    of the run's start (default: now); ``view``: also the viewer's transforms, scene, calibration."""
     robot = "arm" if isinstance(result, ArmRunResult) else "pioneer"
     topics = sim_topics(robot)
-    with RunRecorder(path, created_by="catavs sim", metadata={"scenario": result.scenario.name}) as rec:
+    start_ns = time.time_ns() if start_ns is None else int(start_ns)
+    builder = None
+    if view:
+        from catavs.view.scene import SceneBuilder
+
+        builder = SceneBuilder(robot)
+    with RunRecorder(path, created_by="catavs sim", metadata={"scenario": result.scenario.name,
+                                                               "start_ns": str(start_ns)}) as raw:
+        rec = _Offset(raw, start_ns, builder)
         rec.write(topics.scenario, ScenarioMessage(
             scenario_json=scenario_to_json(result.scenario), name=result.scenario.name,
             catavs_version=__version__, seed=result.seed, feature_mode=result.feature_mode), 0)
+        if builder is not None and builder.has_camera:
+            raw.write(builder.topics.calibration, builder.calibration(Timestamp(sec=0, nsec=0)), start_ns)
         if robot == "arm":
             _write_arm(rec, topics, result)
         else:
@@ -54,7 +92,7 @@ def _features(step: int, t_ns: int, s: np.ndarray, s_star: np.ndarray) -> Featur
         error=err.tolist(), error_norm=float(np.linalg.norm(err)), valid=[True] * (s.size // 2))
 
 
-def _write_arm(rec: RunRecorder, topics, r: ArmRunResult) -> None:
+def _write_arm(rec: _Offset, topics, r: ArmRunResult) -> None:
     eye_in_hand = r.scenario.configuration == "eye-in-hand"
     frame = "camera" if eye_in_hand else "base"
     dt = r.scenario.control.dt_s
@@ -79,7 +117,7 @@ def _write_arm(rec: RunRecorder, topics, r: ArmRunResult) -> None:
                 rotation_error_deg=float(r.rotation_error_deg[i])), t_ns)
 
 
-def _write_pioneer(rec: RunRecorder, topics, r: PioneerRunResult) -> None:
+def _write_pioneer(rec: _Offset, topics, r: PioneerRunResult) -> None:
     dt = r.scenario.control.dt_s
     dist = np.concatenate([[0.0], np.cumsum(np.abs(r.v_applied) * dt)])
     for i in range(r.t_s.size):

@@ -25,6 +25,11 @@ progress is written too, so a crash loses at most one chunk or one period. Every
 ``write_error`` and ``topic:<topic>``). ``topics`` (key expressions) keeps only what matches one. With
 ``split_bytes``, files are ``<stem>-000.mcap``, ``<stem>-001.mcap``, ... each started once the
 previous one holds ``split_bytes``. :func:`run_recorder` runs one until SIGINT/SIGTERM.
+
+With ``view=True`` the recorder also writes what a viewer needs, derived from what it records
+(:class:`catavs.view.scene.SceneBuilder`): ``catavs/<robot>/view/{tf,scene,annotations,calibration}``
+(``foxglove.FrameTransforms``, ``SceneUpdate``, ``ImageAnnotations``, ``CameraCalibration``), at
+the log time of the message they come from, counted as ``view_written``.
 """
 
 from __future__ import annotations
@@ -73,7 +78,7 @@ class Recorder:
                  split_bytes: int | None = None, status_period_s: float = 1.0,
                  flush_period_s: float | None = 1.0, name: str = "recorder",
                  fifo_capacity: int = 1024, topics: list[str] | None = None,
-                 config: zenoh.Config | None = None, keep_existing: bool = False) -> None:
+                 config: zenoh.Config | None = None, keep_existing: bool = False, view: bool = False) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
         self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
         self._config = config if config is not None else zenoh_config("client", connect=[loopback(connect_port)],
@@ -91,6 +96,7 @@ class Recorder:
         self._session = self._sub = self._token = self._status_pub = None
         self._channels: dict[tuple[str, str], tuple[int, bool]] = {}
         self._threads: list[threading.Thread] = []
+        self._view = _ViewDeriver() if view else None
 
     @property
     def counts(self) -> dict[str, int]:
@@ -225,9 +231,28 @@ class Recorder:
         self.counters["written"] += 1
         self.counters[f"topic:{topic}"] += 1
         self._dirty = True
+        if self._view is not None:
+            for derived_topic, message in self._view.derive(topic, encoding, data, self.registry):
+                self._write_derived(derived_topic, message, log_time)
         if self._split_bytes is not None and self._sink.size >= self._split_bytes:
             self._sink.close()
             self._open_file()
+
+    def _write_derived(self, topic: str, message: Message, log_time: int) -> None:
+        """A view message (:mod:`catavs.view.scene`) under its own class's schema."""
+        cls = type(message)
+        key = (topic, f"view:{cls.SCHEMA_NAME}")
+        found = self._channels.get(key)
+        if found is None:
+            data = json.dumps(schema_json(cls), separators=(",", ":")).encode("utf-8")
+            schema_id = self._sink.schema(cls.SCHEMA_NAME, SchemaEncoding.JSONSchema, data)
+            found = self._channels[key] = (self._sink.channel(topic, MessageEncoding.JSON, schema_id,
+                                                              {"schema_version": str(cls.SCHEMA_VERSION),
+                                                               "derived": "catavs.view.scene"}), True)
+        payload = message.model_dump_json().encode("utf-8")
+        self._sink.write(found[0], topic, payload, log_time, _publish_time_ns(payload, log_time))
+        self.counters["view_written"] += 1
+        self.counters[f"topic:{topic}"] += 1
 
     def _period_loop(self) -> None:
         flush_every, status_every = self._flush_period_s, self._status_period_s
@@ -253,6 +278,46 @@ class Recorder:
             counters = dict(self.counters)
         payload, encoding = encode(ServiceStatus(name=self.name, counters=counters, state=state))
         self._status_pub.put(payload, encoding=encoding)
+
+
+class _ViewDeriver:
+    """``view=True``: the transforms, scene, image annotations and camera calibration a viewer
+    needs (:class:`catavs.view.scene.SceneBuilder`), derived from what is recorded and written
+    alongside (``catavs/<robot>/view/...``), so a recording opened in Foxglove shows what the live
+    view shows. A robot whose view topics already arrive on the wire (a replay of a recording that
+    has them) is not derived again."""
+
+    _KINDS = ("sim/scenario", "camera/info", "sim/pose", "sim/state", "tracker/sites", "tracker/dots",
+              "controller/features")
+
+    def __init__(self) -> None:
+        self._builders: dict = {}
+        self._replayed: set[str] = set()
+
+    def derive(self, topic: str, encoding: str, data: bytes, registry) -> list:
+        from catavs.view.scene import SceneBuilder
+
+        parts = topic.split("/", 2)
+        if len(parts) != 3 or parts[0] != "catavs" or parts[1] not in ("arm", "pioneer"):
+            return []
+        robot, kind = parts[1], parts[2]
+        if kind.startswith("view/"):
+            self._replayed.add(robot)
+            return []
+        if robot in self._replayed or kind not in self._KINDS:
+            return []
+        mime, tag = parse_encoding(encoding)
+        cls = registry.get((tag or "").rpartition("/")[0])
+        if mime != JSON or cls is None:
+            return []
+        try:
+            message = cls.model_validate_json(data)
+        except ValueError:
+            return []
+        builder = self._builders.get(robot)
+        if builder is None:
+            builder = self._builders[robot] = SceneBuilder(robot)
+        return builder.feed(kind, message)
 
 
 def run_recorder(path: str | Path, connect_port: int, stop_event=None, **options) -> dict:

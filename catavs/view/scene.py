@@ -41,7 +41,7 @@ from catavs.features import normal_from_features
 from catavs.schemas import PoseInFrame, Timestamp
 from catavs.schemas.base import Message
 from catavs.schemas.runtime import CameraInfo, FrameTransform
-from catavs.schemas.sim import Pose, Quaternion, Vector3, pose_from_matrix
+from catavs.schemas.sim import Pose, Quaternion, Vector3
 
 from .messages import (
     ArrowPrimitive,
@@ -124,10 +124,41 @@ def _points2(uv_px: np.ndarray) -> list[dict]:
     return [{"x": u, "y": v} for u, v in np.asarray(uv_px, dtype=float).tolist()]
 
 
-def _transform(t: Timestamp, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
-    p = pose_from_matrix(T_parent_child)
-    return FrameTransform(timestamp=t, parent_frame_id=parent, child_frame_id=child,
-                          translation=p.position, rotation=p.orientation)
+def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w), w >= 0, of a rotation matrix R (3, 3) (Shepperd's method:
+    the largest of w, x, y, z is taken from the diagonal, the others from off-diagonal sums)."""
+    m = R.tolist()
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    tr = m00 + m11 + m22
+    if tr >= max(m00, m11, m22):
+        w = 0.5 * (1.0 + tr) ** 0.5
+        x, y, z = (m21 - m12) / (4 * w), (m02 - m20) / (4 * w), (m10 - m01) / (4 * w)
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * (1.0 + m00 - m11 - m22) ** 0.5
+        w, y, z = (m21 - m12) / (4 * x), (m01 + m10) / (4 * x), (m02 + m20) / (4 * x)
+    elif m11 >= m22:
+        y = 0.5 * (1.0 - m00 + m11 - m22) ** 0.5
+        w, x, z = (m02 - m20) / (4 * y), (m01 + m10) / (4 * y), (m12 + m21) / (4 * y)
+    else:
+        z = 0.5 * (1.0 - m00 - m11 + m22) ** 0.5
+        w, x, y = (m10 - m01) / (4 * z), (m02 + m20) / (4 * z), (m12 + m21) / (4 * z)
+    n = (x * x + y * y + z * z + w * w) ** 0.5
+    s = 1.0 / n if w >= 0 else -1.0 / n
+    return x * s, y * s, z * s, w * s
+
+
+def _pose_fast(T: np.ndarray) -> Pose:
+    """The Pose of a rigid transform T (4, 4), built without scipy or re-validation (hot path)."""
+    x, y, z, w = quaternion_xyzw(T[:3, :3])
+    t = T[:3, 3].tolist()
+    return Pose.model_construct(position=Vector3.model_construct(x=t[0], y=t[1], z=t[2]),
+                                orientation=Quaternion.model_construct(x=x, y=y, z=z, w=w))
+
+
+def _transform(t: Timestamp, parent: str, child: str, T_parent_child: np.ndarray | Pose) -> FrameTransform:
+    p = T_parent_child if isinstance(T_parent_child, Pose) else _pose_fast(np.asarray(T_parent_child, float))
+    return FrameTransform.model_construct(timestamp=t, parent_frame_id=parent, child_frame_id=child,
+                                          translation=p.position, rotation=p.orientation)
 
 
 def _axes(t: Timestamp, frame: str, entity_id: str, length_m: float, label: str) -> SceneEntity:
@@ -238,7 +269,8 @@ class SceneBuilder:
         if len(self._trajectory) > TRAJECTORY_POINTS:
             self._trajectory = self._trajectory[::2]
         self._poses += 1
-        out: list[tuple[str, Message]] = [(self.topics.tf, FrameTransforms(transforms=self._transforms(t, T)))]
+        out: list[tuple[str, Message]] = [(self.topics.tf, FrameTransforms.model_construct(
+            transforms=self._transforms(t, msg.pose)))]
         if self._poses % self.scene_every == 1 or self.scene_every == 1:
             out.append((self.topics.scene, self._trajectory_scene(t)))
         return out
@@ -250,7 +282,7 @@ class SceneBuilder:
 
         T_base_flange = forward_kinematics(self._arm.arm, np.array(msg.joint_positions, dtype=float))
         tool = "camera" if self._task.eye_in_hand else "target"
-        return [(self.topics.tf, FrameTransforms(transforms=(
+        return [(self.topics.tf, FrameTransforms.model_construct(transforms=(
             _transform(msg.timestamp, "world", "base", self._arm.T_world_base),
             _transform(msg.timestamp, "base", "flange", T_base_flange),
             _transform(msg.timestamp, "flange", tool, self._arm.T_flange_tool))))]
@@ -294,16 +326,16 @@ class SceneBuilder:
                                                     outline_color=YELLOW))
         return ImageAnnotations(points=tuple(points), circles=tuple(circles))
 
-    def _transforms(self, t: Timestamp, T_world_x: np.ndarray) -> tuple[FrameTransform, ...]:
+    def _transforms(self, t: Timestamp, T_world_x: Pose) -> tuple[FrameTransform, ...]:
         if self.robot == "pioneer":
-            return (_transform(t, "world", "base", T_world_x), _transform(t, "base", "camera", np.eye(4)))
+            return (_transform(t, "world", "base", T_world_x), _transform(t, "base", "camera", _IDENTITY))
         task = self._task
         if task is None:  # the scenario not seen (yet): the pose as it comes
             return (_transform(t, "world", "camera", T_world_x),)
         desired = (_transform(t, "world", "camera_desired", task.T_w_c_star) if task.eye_in_hand
                    else _transform(t, "world", "target_desired", task.T_w_o_star))
         if task.eye_in_hand:
-            out = [_transform(t, "world", "target", np.eye(4)), desired]
+            out = [_transform(t, "world", "target", _IDENTITY), desired]
             if self._arm is None:
                 out.append(_transform(t, "world", "camera", T_world_x))
             return tuple(out)

@@ -232,12 +232,13 @@ class LiveView:
         channel = self._channel(topic, type(out))
         if not channel.has_sinks():
             return
-        data = out.model_dump(mode="json")
         if out.SCHEMA_NAME == "foxglove.ImageAnnotations":
-            data = scale_annotations(data, self.image_scale)
+            payload = json.dumps(scale_annotations(out.model_dump(mode="json"), self.image_scale)).encode("utf-8")
         elif out.SCHEMA_NAME == "foxglove.CameraCalibration":
-            data = scale_calibration(data, self.image_scale)
-        channel.log(json.dumps(data, separators=(",", ":")).encode("utf-8"))
+            payload = json.dumps(scale_calibration(out.model_dump(mode="json"), self.image_scale)).encode("utf-8")
+        else:
+            payload = out.model_dump_json().encode("utf-8")
+        channel.log(payload)
         self.counters["sent"] += 1
         self.counters["derived"] += 1
 
