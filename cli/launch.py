@@ -52,6 +52,15 @@ def up(
         typer.echo("stopping", err=True)
 
 
+def _recorder_view(launch):
+    """``launch`` with its recorder writing the viewer's topics too (recorder param ``view``)."""
+    data = launch.model_dump(mode="json")
+    for entry in data["services"]:
+        if entry["service"] == "recorder":
+            entry["params"] = {**(entry.get("params") or {}), "view": True}
+    return type(launch).model_validate(data)
+
+
 def demo(
     scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="Scenario to run."),
     report: Path = typer.Option(Path("reports/demo"), "--report", help="Directory for the plots and the recording."),
@@ -82,6 +91,7 @@ def demo(
     parse_params("camera", {"format": camera_format})  # a bad format: one line, before anything starts
     rec = report / "run.mcap"
     launch = default_launch(scenario, record=str(rec), camera_format=camera_format)
+    launch = _recorder_view(launch)  # the recording carries the viewer's tf, scene, annotations (docs/viewer.md)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
     budget = sc.control.max_steps if robot == "arm" else None
     from catavs.cli.view import live_view

@@ -55,7 +55,12 @@ def service(
         text = read_client_config(zenoh_config)
         config = zenoh.Config.from_json5(text)
     wait_for_router(port, timeout_s=10.0, config_json5=text)
-    run_named_service(name, params, port, namespace, instance, config=config)
+    import zenoh
+
+    from catavs.runtime.logbridge import log_bridge
+
+    with log_bridge(instance or name, port, namespace, None if text is None else zenoh.Config.from_json5(text)):
+        run_named_service(name, params, port, namespace, instance, config=config)
 
 
 def router(

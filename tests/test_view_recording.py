@@ -83,3 +83,32 @@ def test_runtime_recorder_view_and_no_duplicates_on_replay(tmp_path):
         check_published(r.schema_name, r.data)
     for topic in view_topics:  # recorded as replayed, not derived a second time
         assert b[topic] == a[topic]
+
+
+def test_log_lines_become_foxglove_log_messages():
+    import json as _json
+    import logging
+    import queue
+
+    import zenoh
+
+    from catavs.runtime.config import loopback, zenoh_config
+    from catavs.runtime.logbridge import log_bridge, log_key
+
+    got: queue.Queue = queue.Queue()
+    with RouterProcess() as router:
+        config = zenoh_config("client", connect=[loopback(router.port)], namespace="logs")
+        with zenoh.open(config) as session:
+            sub = session.declare_subscriber(log_key("probe"), zenoh.handlers.FifoChannel(16))
+            with log_bridge("probe", router.port, namespace="logs"):
+                time.sleep(0.3)
+                logging.getLogger("catavs.test").warning("dropped %d messages", 3)
+                logging.getLogger("catavs.test").debug("not sent: below INFO")
+            sample = sub.handler.recv()
+            got.put((str(sample.encoding), sample.payload.to_bytes()))
+    encoding, payload = got.get(timeout=5)
+    assert "foxglove.Log" in encoding
+    data = _json.loads(payload)
+    check_published("foxglove.Log", data)
+    assert data["message"] == "dropped 3 messages" and data["level"] == 3 and data["name"] == "probe"
+    assert data["file"].endswith("test_view_recording.py") and data["line"] > 0
