@@ -26,24 +26,29 @@ def up(
     launch_file: Path = typer.Argument(..., help="Launch file (YAML); built-in ones: catavs/launch/*.yaml."),
     until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
     log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log."),
+    view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
 ) -> None:
     """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
+    from catavs.cli.view import live_view
     from catavs.runtime.launch import Launch, load_launch
     from catavs.runtime.run import run_launch
     from catavs.scenario import ArmScenario, load_scenario
 
     launch = load_launch(launch_file)
+    sc = load_scenario(launch.params.get("scenario", "arm-eye-in-hand")) if until_end or view else None
     if until_end:
-        scenario = launch.params.get("scenario", "arm-eye-in-hand")
-        robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
-        run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
+        robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
+        with live_view(view, namespace=launch.namespace, scenario=sc) as viewer:
+            run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir,
+                             during=viewer.during if viewer is not None else None)
         typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
         raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
     try:
-        with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
+        with Launch(launch, _event_printer(), log_dir=log_dir) as lx, \
+                live_view(view, lx.port, namespace=launch.namespace, scenario=sc):
             typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
             while True:
                 lx.poll()
