@@ -21,6 +21,7 @@ def view(
     topics: list[str] = typer.Option(None, "--topics", help="Key expressions to relay (default: catavs/**)."),
     image_rate: float = typer.Option(10.0, "--image-rate", help="Images to the viewer per second, per topic."),
     image_scale: float = typer.Option(0.5, "--image-scale", help="Scale of the images to the viewer (0.05-1)."),
+    max_rate: float = typer.Option(30.0, "--max-rate", help="Other messages to the viewer per second, per topic."),
     layout: Path = typer.Option(None, "--layout", help="Write the Foxglove layout to FILE and exit."),
     scenario: str = typer.Option(None, "--scenario", help="The run's scenario, for a view started mid-run."),
 ) -> None:
@@ -40,7 +41,7 @@ def view(
     scenarios = [_scenario(scenario)] if scenario else None
     wait_for_router(router_port, timeout_s=3.0)
     counters = run_view(router_port, port=port, namespace=namespace, topics=topics or None,
-                        image_rate_hz=image_rate, image_scale=image_scale, scenarios=scenarios,
+                        image_rate_hz=image_rate, image_scale=image_scale, scenarios=scenarios, max_rate_hz=max_rate,
                         on_start=lambda v: typer.echo(f"live view on ws://127.0.0.1:{v.port}; Ctrl-C stops", err=True))
     typer.echo(f"relayed {counters.get('sent', 0)} messages", err=True)
 

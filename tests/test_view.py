@@ -293,3 +293,8 @@ def test_quaternion_matches_scipy_on_every_branch():
         np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-9)
         if q_ref[3] > 1e-6:  # away from w = 0 the sign convention makes them equal
             np.testing.assert_allclose(q, q_ref, atol=1e-9)
+
+
+def test_annotations_rounded_for_the_live_view():
+    data = {"points": [{"points": [{"x": 10.123456, "y": 4.987654}]}], "circles": [], "texts": []}
+    assert scale_annotations(data, 0.5, decimals=1)["points"][0]["points"] == [{"x": 5.1, "y": 2.5}]

@@ -40,12 +40,17 @@ def scale_image(image: CompressedImage | RawImage, scale: float, jpeg_quality: i
                     encoding=image.encoding, step=w * bpp, data=np.ascontiguousarray(small).tobytes())
 
 
-def scale_annotations(data: dict, scale: float) -> dict:
-    """A ``foxglove.ImageAnnotations`` dict with positions and sizes scaled for a scaled image."""
-    if scale == 1.0:
+def scale_annotations(data: dict, scale: float, decimals: int | None = None) -> dict:
+    """A ``foxglove.ImageAnnotations`` dict with positions and sizes scaled for a scaled image;
+    point coordinates rounded to ``decimals`` (None: not rounded; the live view sends 0.1 px)."""
+    if scale == 1.0 and decimals is None:
         return data
     for points in data["points"]:
-        points["points"] = [{"x": p["x"] * scale, "y": p["y"] * scale} for p in points["points"]]
+        if decimals is None:
+            points["points"] = [{"x": p["x"] * scale, "y": p["y"] * scale} for p in points["points"]]
+        else:
+            points["points"] = [{"x": round(p["x"] * scale, decimals), "y": round(p["y"] * scale, decimals)}
+                                for p in points["points"]]
     for circle in data["circles"]:
         circle["position"] = {"x": circle["position"]["x"] * scale, "y": circle["position"]["y"] * scale}
         circle["diameter"] *= scale

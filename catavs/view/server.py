@@ -15,7 +15,11 @@ So that a viewer never slows the loop:
 * images are forwarded at most ``image_rate_hz`` per topic and scaled by ``image_scale``
   (JPEG re-encoded at ``jpeg_quality``; raw images resized), and the annotations are computed and
   scaled for the forwarded frames only;
-* nothing is encoded for a channel no client subscribed to (``Channel.has_sinks``).
+* other topics go out at most ``max_rate_hz`` each (default 30 Hz; None: all), the annotations
+  with each forwarded image;
+* nothing is encoded for a channel no client subscribed to (``Channel.has_sinks``);
+* the worker thread runs at niceness ``nice`` (default 10): on a busy machine the loop's processes
+  get the CPU first.
 
 The server binds 127.0.0.1 only (``host`` is not an option). :func:`run_view` runs one until
 SIGINT/SIGTERM or a stop event.
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -69,7 +74,8 @@ class LiveView:
     def __init__(self, connect_port: int, *, port: int = 8765, namespace: str | None = None,
                  topics: list[str] | None = None, image_rate_hz: float = 10.0, image_scale: float = 0.5,
                  jpeg_quality: int = 75, fifo_capacity: int = 256, config: zenoh.Config | None = None,
-                 name: str = "catavs", scenarios: list | None = None) -> None:
+                 name: str = "catavs", scenarios: list | None = None, max_rate_hz: float | None = 30.0,
+                 nice: int = 10) -> None:
         if not image_rate_hz > 0:
             raise CatavsError(f"image rate must be > 0 Hz (got {image_rate_hz})")
         if not 0.05 <= image_scale <= 1.0:
@@ -80,6 +86,11 @@ class LiveView:
         self._requested_port = port
         self.image_period_s, self.image_scale, self.jpeg_quality = 1.0 / image_rate_hz, image_scale, jpeg_quality
         self._capacity, self._name = fifo_capacity, name
+        if max_rate_hz is not None and not max_rate_hz > 0:
+            raise CatavsError(f"max rate must be > 0 Hz (got {max_rate_hz})")
+        self._min_period_s = 0.0 if max_rate_hz is None else 1.0 / max_rate_hz
+        self._last_sent: dict[str, float] = {}
+        self._nice = int(nice)
         self.counters: Counter[str] = Counter()
         self._channels: dict[str, object] = {}
         self._builders: dict[str, SceneBuilder] = {}
@@ -159,6 +170,10 @@ class LiveView:
 
     # ------------------------------------------------------------------ relay
     def _loop(self) -> None:
+        try:  # the relay yields the CPU to the loop's processes (Linux: niceness is per thread)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._nice)
+        except (AttributeError, OSError):
+            pass
         handler = self._sub.handler
         while True:
             try:
@@ -185,7 +200,18 @@ class LiveView:
                 metadata={"schema_version": str(cls.SCHEMA_VERSION)})
         return channel
 
+    def _due(self, topic: str) -> bool:
+        """At most ``max_rate_hz`` messages per topic (the loop runs faster than a viewer needs)."""
+        now = time.monotonic()
+        if now - self._last_sent.get(topic, -1e9) < self._min_period_s:
+            self.counters["rate_limited"] += 1
+            return False
+        self._last_sent[topic] = now
+        return True
+
     def _log(self, topic: str, cls: type[Message], data: bytes) -> None:
+        if not self._due(topic):
+            return
         self._channel(topic, cls).log(data)
         self.counters["sent"] += 1
 
@@ -230,10 +256,11 @@ class LiveView:
     def _send(self, topic: str, out: Message) -> None:
         """Log a derived message (images' pixel coordinates scaled like the images)."""
         channel = self._channel(topic, type(out))
-        if not channel.has_sinks():
+        if not channel.has_sinks() or (out.SCHEMA_NAME != "foxglove.ImageAnnotations" and not self._due(topic)):
             return
         if out.SCHEMA_NAME == "foxglove.ImageAnnotations":
-            payload = json.dumps(scale_annotations(out.model_dump(mode="json"), self.image_scale)).encode("utf-8")
+            data = scale_annotations(out.model_dump(mode="json"), self.image_scale, decimals=1)
+            payload = json.dumps(data, separators=(",", ":")).encode("utf-8")
         elif out.SCHEMA_NAME == "foxglove.CameraCalibration":
             payload = json.dumps(scale_calibration(out.model_dump(mode="json"), self.image_scale)).encode("utf-8")
         else:
