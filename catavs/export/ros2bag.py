@@ -210,7 +210,7 @@ def export_ros2(source: str | Path, out: str | Path) -> Ros2Export:
             parts = m.topic.split("/", 2)
             robot = parts[1] if len(parts) == 3 and parts[0] == "catavs" and parts[1] in ("arm", "pioneer") else None
             if robot is not None and m.schema_name in MESSAGE_REGISTRY:
-                builder = builders.setdefault(robot, SceneBuilder(robot))
+                builder = builders.setdefault(robot, SceneBuilder(robot, scene_every=0))
                 kind = parts[2]
                 if kind in ("sim/scenario", "sim/pose", "sim/state"):
                     message = MESSAGE_REGISTRY[m.schema_name].model_validate(m.data)

@@ -193,7 +193,7 @@ class SceneBuilder:
     ``feed(kind, message)`` with ``kind`` the last chunks of the topic the message came on
     (``sim/scenario``, ``camera/info``, ``sim/pose``, ``sim/state``, ``tracker/sites``,
     ``tracker/dots``, ``controller/features``) returns a list of ``(topic, message)``; anything
-    else returns ``[]``. ``scene_every``: a scene update every that many poses (the trajectory).
+    else returns ``[]``. ``scene_every``: a scene update every that many poses (the trajectory); 0: none.
     """
 
     robot: str
@@ -271,7 +271,7 @@ class SceneBuilder:
         self._poses += 1
         out: list[tuple[str, Message]] = [(self.topics.tf, FrameTransforms.model_construct(
             transforms=self._transforms(t, msg.pose)))]
-        if self._poses % self.scene_every == 1 or self.scene_every == 1:
+        if self.scene_every > 0 and (self._poses % self.scene_every == 1 or self.scene_every == 1):
             out.append((self.topics.scene, self._trajectory_scene(t)))
         return out
 
