@@ -26,30 +26,44 @@ def up(
     launch_file: Path = typer.Argument(..., help="Launch file (YAML); built-in ones: catavs/launch/*.yaml."),
     until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
     log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log."),
+    view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
 ) -> None:
     """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
+    from catavs.cli.view import live_view
     from catavs.runtime.launch import Launch, load_launch
     from catavs.runtime.run import run_launch
     from catavs.scenario import ArmScenario, load_scenario
 
     launch = load_launch(launch_file)
+    sc = load_scenario(launch.params.get("scenario", "arm-eye-in-hand")) if until_end or view else None
     if until_end:
-        scenario = launch.params.get("scenario", "arm-eye-in-hand")
-        robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
-        run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
+        robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
+        with live_view(view, namespace=launch.namespace, scenario=sc) as viewer:
+            run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir,
+                             during=viewer.during if viewer is not None else None)
         typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
         raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
     try:
-        with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
+        with Launch(launch, _event_printer(), log_dir=log_dir) as lx, \
+                live_view(view, lx.port, namespace=launch.namespace, scenario=sc):
             typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
             while True:
                 lx.poll()
                 time.sleep(0.1)  # supervision period
     except KeyboardInterrupt:
         typer.echo("stopping", err=True)
+
+
+def _recorder_view(launch):
+    """``launch`` with its recorder writing the viewer's topics too (recorder param ``view``)."""
+    data = launch.model_dump(mode="json")
+    for entry in data["services"]:
+        if entry["service"] == "recorder":
+            entry["params"] = {**(entry.get("params") or {}), "view": True}
+    return type(launch).model_validate(data)
 
 
 def demo(
@@ -60,6 +74,7 @@ def demo(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
     driver: str = typer.Option("simulator", "--driver", help="simulator (lock-step) or ros2: in real time, "
                                "through a ROS 2 robot over rmw_zenoh (the simulator playing the robot)."),
+    view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
 ) -> None:
     """The main job: a scenario (default arm-eye-in-hand) through the full distributed pipeline
     (camera, tracker, features, controller, simulator, recorder: one process each, over Zenoh on
@@ -83,11 +98,16 @@ def demo(
     parse_params("camera", {"format": camera_format})  # a bad format: one line, before anything starts
     rec = report / "run.mcap"
     launch = default_launch(scenario, record=str(rec), camera_format=camera_format, driver=driver)
+    launch = _recorder_view(launch)  # the recording carries the viewer's tf, scene, annotations (docs/viewer.md)
     robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
     budget = sc.control.max_steps if robot == "arm" else None
-    with progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
+    from catavs.cli.view import live_view
+
+    with live_view(view, scenario=sc) as viewer, \
+            progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
         run = run_launch(launch, robot, on_event=_event_printer(quiet=True), log_dir=report / "logs",
-                         progress=(lambda step, err: bar(step + 1, budget or step + 1, err)))
+                         progress=(lambda step, err: bar(step + 1, budget or step + 1, err)),
+                         during=viewer.during if viewer is not None else None)
     if driver == "ros2":  # real time: the run's end and the robot's final pose (no per-step plots)
         from catavs.runtime.realtime import realtime_summary
 
