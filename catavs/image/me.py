@@ -41,7 +41,11 @@ filled and both ends extended by ``margin_steps`` steps walking along the curve,
 (:func:`catavs.image.me_conic.resample`). LOST as above, with the rms against the pixel curve; a
 (re)initialisation samples the great circle of the expected (the last good) s as the sphere model,
 and its first fit switches the line to its pixel curve.
-The vectorised kernels are in :mod:`catavs.image.me_core` and :mod:`catavs.image.me_conic`.
+The vectorised kernels are in :mod:`catavs.image.me_core` and :mod:`catavs.image.me_conic`; the
+sphere model's search, likelihood test, fit and resampling (and the pixel-conic model's search and
+re-initialisation sampling) run compiled (:mod:`catavs.image.me_jit`, numba) unless
+``MEConfig(kernels="numpy")`` asks for the numpy reference; both give the same results (to 1e-9,
+``tests/test_me_jit.py``).
 """
 
 from __future__ import annotations
@@ -55,19 +59,15 @@ from scipy.optimize import linear_sum_assignment
 from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal, normal_from_features
+from catavs.image import me_core, me_jit
 from catavs.image.me_conic import fit_spheres, resample, robust_fit, robust_start, usable
 from catavs.image.me_core import (
     TWO_PI,
     cross,
-    fit_batched,
     fit_each,
-    inlier_arcs,
-    lift_with_gradient,
     mask_kernel,
     masked_median,
     plane_basis,
-    sample_arcs,
-    search_sites,
 )
 from catavs.lines import conic_pixels
 
@@ -121,8 +121,11 @@ class MEConfig:
     simpler_f: float = 4.0
     feature_iter: int = 2
     feature_fit: str = "ls"
+    kernels: str = "compiled"
 
     def __post_init__(self) -> None:
+        if self.kernels not in ("compiled", "numpy"):
+            raise ValueError(f"kernels must be 'compiled' or 'numpy' (got {self.kernels!r})")
         if self.mask not in ("ridge", "edge") or self.fit not in ("batched", "robust"):
             raise ValueError(f"mask must be 'ridge' or 'edge' and fit 'batched' or 'robust' (got {self.mask!r}, "
                              f"{self.fit!r})")
@@ -168,6 +171,7 @@ class MultiLineTracker:
 
     def __init__(self, camera_est: CentralCamera, config: MEConfig = MEConfig()):
         self.camera, self.config, self._kern = camera_est, config, mask_kernel(config.mask, config.mask_width_px)
+        self._k = me_jit if config.kernels == "compiled" else me_core  # the kernels (module doc)
         self._set(np.zeros((0, 3)))
 
     def _set(self, n: np.ndarray) -> None:
@@ -182,8 +186,8 @@ class MultiLineTracker:
     def _resample(self) -> None:
         cfg = self.config
         arcs = np.where(self.lost[:, None], [FULL], self.arcs)
-        self._flat = sample_arcs(self.camera, self.a, self.b, arcs, cfg.sample_step_px,
-                                 1024 if self.lost.any() else 128)
+        self._flat = self._k.sample_arcs(self.camera, self.a, self.b, arcs, cfg.sample_step_px,
+                                         1024 if self.lost.any() else 128)
 
     @property
     def sites(self) -> list:
@@ -243,16 +247,16 @@ class MultiLineTracker:
         P, Nr, line, psi, speed = self._flat
         count = np.bincount(line, minlength=k)
         pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
-        off, resp = search_sites(image, P, Nr, np.where(self.lost, cfg.init_range_px, cfg.range_px)[line],
+        off, resp = self._k.search_sites(image, P, Nr, np.where(self.lost, cfg.init_range_px, cfg.range_px)[line],
                                  self._kern, cfg.tangent_offsets_px)
         found = (resp >= cfg.threshold) & (resp >= cfg.likelihood_ratio * self.ref[line])
         D = np.zeros((k, int(count.max(initial=1)), 6))  # per line: u, v, response, found, psi, speed
         D[line, pos] = np.column_stack([P + off[:, None] * Nr, resp, found, psi, speed])
         Pf, R = D[..., :2], D[..., 2]
-        X, g, F = lift_with_gradient(cam, Pf, self.n)
+        X, g, F = self._k.lift_with_gradient(cam, Pf, self.n)
         F &= D[..., 3] > 0
         ab = np.stack([self.a, self.b], axis=2)
-        n, cov, inl, rms, ok = fit_batched(X, g, F, self.n, ab, cfg.irls_iter, cfg.min_scale_px)
+        n, cov, inl, rms, ok = self._k.fit_batched(X, g, F, self.n, ab, cfg.irls_iter, cfg.min_scale_px)
         ref = self.lost if cfg.fit == "batched" else np.ones(k, bool)
         if ref.any():  # (re)initialisation: the reference fit (robust start, no prediction needed)
             n[ref], cov[ref], inl[ref], rms[ref], ok[ref] = fit_each(Pf[ref], F[ref], cam)
@@ -265,8 +269,8 @@ class MultiLineTracker:
         a = self.a - self.n * np.sum(self.n * self.a, axis=1, keepdims=True)  # (a, b): minimal rotation
         self.a = a / np.sqrt(np.sum(a * a, axis=1, keepdims=True))
         self.b = cross(self.n, self.a)
-        self.arcs = np.where(o1, inlier_arcs(D[..., 4], D[..., 5], inl | ~o1, cfg.margin_steps * cfg.sample_step_px),
-                             [FULL])
+        self.arcs = np.where(o1, self._k.inlier_arcs(D[..., 4], D[..., 5], inl | ~o1,
+                                                     cfg.margin_steps * cfg.sample_step_px), [FULL])
         self.ref = np.where(ok, masked_median(inl)(R), 0.0)
         self.lost = ~ok
         self._resample()
@@ -282,7 +286,7 @@ class MultiLineTracker:
         P, Nr, line, _, _ = self._flat
         count = np.bincount(line, minlength=k)
         pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
-        off, resp = search_sites(image, P, Nr, np.where(lost, cfg.init_range_px, cfg.range_px)[line],
+        off, resp = self._k.search_sites(image, P, Nr, np.where(lost, cfg.init_range_px, cfg.range_px)[line],
                                  self._kern, cfg.tangent_offsets_px)
         found = (resp >= cfg.threshold) & (resp >= cfg.likelihood_ratio * self.ref[line])
         D = np.zeros((k, int(count.max(initial=1)), 4))  # per line: u, v, response, found
@@ -328,7 +332,7 @@ class MultiLineTracker:
                               cfg.margin_steps, self.camera)
         if ls.size:
             a, b = plane_basis(self.n[ls])
-            p2, n2, i2, _, _ = sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)), cfg.sample_step_px, 1024)
+            p2, n2, i2, _, _ = self._k.sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)), cfg.sample_step_px, 1024)
         else:
             p2, n2, i2 = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
         line = np.concatenate([tr[i1], ls[i2]])

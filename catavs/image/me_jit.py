@@ -1,0 +1,409 @@
+"""Compiled (numba, ``cache=True``) kernels of the moving-edge tracker's sphere model: the same
+functions as :mod:`catavs.image.me_core`, same arguments and results, one loop over lines and
+sites instead of ~100 small numpy operations per frame (whose dispatch cost dominated).
+
+The numpy functions of :mod:`catavs.image.me_core` stay the reference; ``MEConfig(kernels="numpy")``
+selects them. ``tests/test_me_jit.py`` checks that both give the same sites and features on every
+built-in scenario (to 1e-9) and kernel by kernel on random cases. The arithmetic follows the
+reference operation by operation, float32 where it is float32 (the search's profiles and
+responses: the sub-pixel offsets are then identical); the only differences are the order of
+summation of reductions and BLAS's fused multiply-adds in the reference's small matrix products
+(~1e-16 relative).
+
+The bilinear sampling and the mask correlation stay OpenCV's (``cv2.remap``, ``cv2.filter2D``:
+compiled already, and their fixed-point interpolation is what the reference computes): only the
+sampling maps, the profile sums and the detection/sub-pixel step around them are compiled here.
+
+:func:`warm_up` compiles (or loads from the cache) every kernel on a tiny case; services call it
+before declaring their liveliness (a running loop never waits for the compiler) and report how
+long it took.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+from numba import njit
+
+from catavs.camera import CentralCamera
+from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, TUKEY_C
+from catavs.lines import DEGENERATE_NZ
+
+TWO_PI = 2.0 * np.pi
+_F32_HALF, _F32_TWO, _F32_EPS = np.float32(0.5), np.float32(2.0), np.float32(-1e-3)
+
+
+def _cam_args(camera: CentralCamera) -> tuple:
+    K = camera.K
+    return (float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 0]), float(K[1, 1]), float(K[1, 2]),
+            float(camera.xi), float(camera.cos_view_limit), float(camera.width_px), float(camera.height_px))
+
+
+# --- resampling -------------------------------------------------------------------------------------
+@njit(cache=True)
+def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, cos_lim, width, height):
+    k = a.shape[0]
+    half_u, half_v = 0.5 * (width - 1.0), 0.5 * (height - 1.0)
+    uv = np.empty((k, dense, 2))
+    ok = np.empty((k, dense), np.bool_)
+    psi = np.empty((k, dense))
+    dpsi = np.empty(k)
+    for i in range(k):
+        dpsi[i] = (arcs[i, 1] - arcs[i, 0]) / (dense - 1)
+        for j in range(dense):
+            p = arcs[i, 0] + j * dpsi[i]
+            psi[i, j] = p
+            c, s = math.cos(p), math.sin(p)
+            X0 = c * a[i, 0] + s * b[i, 0]
+            X1 = c * a[i, 1] + s * b[i, 1]
+            Z = c * a[i, 2] + s * b[i, 2]
+            vis = Z > cos_lim + 1e-12
+            den = Z + xi if vis else 1.0
+            x, y = X0 / den, X1 / den
+            if k01 == 0.0:
+                u, v = x * k00 + k02, y * k11 + k12
+            else:
+                u, v = x * k00 + y * k01 + k02, x * k10 + y * k11 + k12
+            uv[i, j, 0], uv[i, j, 1] = u, v
+            ok[i, j] = vis and abs(u - half_u) <= half_u and abs(v - half_v) <= half_v
+    seg = np.empty((k, dense - 1))
+    cum = np.empty((k, dense - 1))
+    length = np.empty(k)
+    count = np.zeros(k, np.int64)
+    for i in range(k):
+        acc = 0.0
+        for j in range(dense - 1):
+            du, dv = uv[i, j + 1, 0] - uv[i, j, 0], uv[i, j + 1, 1] - uv[i, j, 1]
+            sg = math.hypot(du, dv) if (ok[i, j + 1] and ok[i, j]) else 0.0
+            seg[i, j] = sg
+            acc += sg
+            cum[i, j] = acc
+        length[i] = acc
+        if acc >= step_px:
+            count[i] = int(acc // step_px) + 1
+    lmax = length.max()
+    total = count.sum()
+    sites, normals = np.empty((total, 2)), np.empty((total, 2))
+    line, psis, speed = np.empty(total, np.int64), np.empty(total), np.empty(total)
+    q = 0
+    for i in range(k):
+        big = i * (lmax + step_px + 1.0)
+        off = 0.5 * (length[i] % step_px) + big
+        c = 0
+        for p in range(count[i]):
+            x = p * step_px + off
+            while c < dense - 1 and cum[i, c] + big <= x:  # searchsorted, side="right"
+                c += 1
+            cc = min(c, dense - 2)
+            sg = max(seg[i, cc], 1e-12)
+            frac = min(max((x - (cum[i, cc] + big)) / sg + 1.0, 0.0), 1.0)
+            du, dv = uv[i, cc + 1, 0] - uv[i, cc, 0], uv[i, cc + 1, 1] - uv[i, cc, 1]
+            sites[q, 0], sites[q, 1] = uv[i, cc, 0] + frac * du, uv[i, cc, 1] + frac * dv
+            normals[q, 0], normals[q, 1] = -dv / sg, du / sg
+            line[q] = i
+            psis[q] = psi[i, cc] + frac * dpsi[i]
+            speed[q] = sg / max(dpsi[i], 1e-12)
+            q += 1
+    return sites, normals, line, psis, speed
+
+
+def sample_arcs(camera: CentralCamera, a: np.ndarray, b: np.ndarray, arcs: np.ndarray, step_px: float,
+                dense: int = 128):
+    """:func:`catavs.image.me_core.sample_arcs`, compiled."""
+    if a.shape[0] == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.zeros(0), np.zeros(0)
+    return _sample_arcs(np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
+                        np.ascontiguousarray(arcs, float), float(step_px), int(dense), *_cam_args(camera))
+
+
+@njit(cache=True)
+def _mod2pi(x):
+    return np.remainder(x, TWO_PI)  # numpy's semantics (np.mod)
+
+
+@njit(cache=True)
+def _inlier_arcs(psi, speed, inl, margin_px):
+    k, m = inl.shape
+    out = np.empty((k, 2))
+    ps = np.empty(m)
+    for i in range(k):
+        key = np.empty(m)
+        for j in range(m):
+            key[j] = _mod2pi(psi[i, j]) if inl[i, j] else np.inf
+        order = np.argsort(key)
+        cnt = 0
+        for j in range(m):
+            cnt += inl[i, j]
+        first = _mod2pi(psi[i, order[0]]) + TWO_PI
+        for j in range(m):
+            ps[j] = _mod2pi(psi[i, order[j]]) if j < cnt else first
+        g, gmax = 0, -np.inf
+        for j in range(m):
+            gap = (ps[j + 1] if j + 1 < m else first) - ps[j]
+            if gap > gmax:
+                g, gmax = j, gap
+        i0 = (g + 1) % max(cnt, 1)
+        p0 = ps[i0] - margin_px / max(speed[i, order[i0]], 1e-3)
+        p1 = ps[g] + TWO_PI * (i0 > g) + margin_px / max(speed[i, order[g]], 1e-3)
+        if gmax < 3.0 * (TWO_PI - gmax) / max(cnt - 1, 1) or p1 - p0 >= TWO_PI:
+            out[i, 0], out[i, 1] = 0.0, TWO_PI
+        else:
+            out[i, 0], out[i, 1] = p0, p1
+    return out
+
+
+def inlier_arcs(psi: np.ndarray, speed: np.ndarray, inl: np.ndarray, margin_px: float) -> np.ndarray:
+    """:func:`catavs.image.me_core.inlier_arcs`, compiled."""
+    return _inlier_arcs(np.ascontiguousarray(psi, float), np.ascontiguousarray(speed, float),
+                        np.ascontiguousarray(inl, np.bool_), float(margin_px))
+
+
+# --- the search along the normals ----------------------------------------------------------------------
+@njit(cache=True)
+def _maps(sites, normals, j, t):
+    N, T, J = sites.shape[0], t.shape[0], j.shape[0]
+    mx, my = np.empty((N * T, J), np.float32), np.empty((N * T, J), np.float32)
+    for n in range(N):
+        sx, sy = np.float32(sites[n, 0]), np.float32(sites[n, 1])
+        nx, ny = np.float32(normals[n, 0]), np.float32(normals[n, 1])
+        for a in range(T):
+            r = n * T + a
+            for b in range(J):
+                mx[r, b] = sx + j[b] * nx - t[a] * ny
+                my[r, b] = sy + j[b] * ny + t[a] * nx
+    return mx, my
+
+
+@njit(cache=True)
+def _profiles(vals, N, T):
+    J = vals.shape[1]
+    prof = np.empty((N, J), np.float32)
+    for n in range(N):
+        for b in range(J):
+            acc = np.float32(vals[n * T, b])
+            for a in range(1, T):
+                acc += np.float32(vals[n * T + a, b])
+            prof[n, b] = acc
+    return prof
+
+
+@njit(cache=True)
+def _detect(r0, r1, two, ranges, rmax, H):
+    N = r0.shape[0]
+    W = 2 * rmax + 1
+    off, score_out = np.empty(N), np.empty(N)
+    smooth = np.empty(W, np.float32)
+    half, f2, eps = np.float32(0.5), np.float32(2.0), np.float32(-1e-3)
+    for n in range(N):
+        best, bs = 0, -np.inf
+        for c in range(W):
+            a = r0[n, H + c]
+            if two:
+                b = r1[n, H + c]
+                smooth[c] = half * (a + b)
+                sc = min(a, b)
+            else:
+                smooth[c] = abs(a)
+                sc = abs(a)
+            if abs(c - rmax) > ranges[n]:
+                sc = -np.inf
+            if sc > bs or (c == 0):
+                best, bs = c, sc
+        i = min(max(best, 1), W - 2)
+        rm, rz, rp = smooth[i - 1], smooth[i], smooth[i + 1]
+        den = rm - f2 * rz + rp
+        delta = np.float32(0.0)
+        if den < eps and i == best:
+            delta = min(max(half * (rm - rp) / min(den, eps), -half), half)
+        off[n] = (best - rmax) + np.float64(delta)
+        score_out[n] = np.float64(bs)
+    return off, score_out
+
+
+def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, ranges: np.ndarray,
+                 kern: np.ndarray, tangent_offsets_px) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`catavs.image.me_core.search_sites`: maps, profile sums and the detection compiled,
+    the sampling (``cv2.remap``) and the mask correlation (``cv2.filter2D``) OpenCV's, as there."""
+    H, rmax, N = kern.shape[1] // 2, int(ranges.max(initial=0)), sites.shape[0]
+    if N == 0:
+        return np.zeros(0), np.zeros(0)
+    j = np.arange(-(rmax + H), rmax + H + 1, dtype=np.float32)
+    t = np.asarray(tangent_offsets_px, dtype=np.float32)
+    mx, my = _maps(np.ascontiguousarray(sites, float), np.ascontiguousarray(normals, float), j, t)
+    vals = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = _profiles(vals, N, t.size)
+    resp = [cv2.filter2D(prof, -1, kk[None, :] / t.size, anchor=(H, 0)) for kk in kern]
+    return _detect(resp[0], resp[-1], len(resp) == 2, np.ascontiguousarray(ranges, np.int64), rmax, H)
+
+
+# --- lifting and the robust fit ---------------------------------------------------------------------------
+@njit(cache=True)
+def _lift_with_gradient(P, n, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim):
+    k, m = P.shape[0], P.shape[1]
+    X, g, ok = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m), np.bool_)
+    for i in range(k):
+        for j in range(m):
+            x = P[i, j, 0] * ki00 + P[i, j, 1] * ki01 + ki02
+            y = P[i, j, 0] * ki10 + P[i, j, 1] * ki11 + ki12
+            r2 = x * x + y * y
+            q = math.sqrt(1.0 + (1.0 - xi * xi) * r2)
+            eta = (xi + q) / (1.0 + r2)
+            X[i, j, 0], X[i, j, 1], X[i, j, 2] = eta * x, eta * y, eta - xi
+            dot = ((1.0 - xi * xi) / q - 2.0 * eta) / (1.0 + r2) * ((x * n[i, 0] + y * n[i, 1]) + n[i, 2])
+            t0, t1 = eta * n[i, 0] + dot * x, eta * n[i, 1] + dot * y
+            gu, gv = t0 * ki00 + t1 * ki10, t0 * ki01 + t1 * ki11
+            g[i, j] = max(math.sqrt(gu * gu + gv * gv), 1e-300)
+            ok[i, j] = X[i, j, 2] > cos_lim + 1e-12
+    return X, g, ok
+
+
+def lift_with_gradient(camera: CentralCamera, P: np.ndarray, n: np.ndarray):
+    """:func:`catavs.image.me_core.lift_with_gradient`, compiled."""
+    Ki = camera.K_inv
+    return _lift_with_gradient(np.ascontiguousarray(P, float), np.ascontiguousarray(n, float), Ki[0, 0], Ki[0, 1],
+                               Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit))
+
+
+@njit(cache=True)
+def _masked_median(v, mask, buf):
+    m, c = v.shape[0], 0
+    for j in range(m):
+        buf[j] = v[j] if mask[j] else 1e30
+        c += mask[j]
+    srt = np.sort(buf)
+    c = max(c, 1)
+    return 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
+
+
+@njit(cache=True)
+def _fit_batched(X, g, mask, n0, ab, iterations, min_scale_px, tukey_c, mad, min_eig, nz_min):
+    k, m = mask.shape
+    n_out, cov, inl = np.empty((k, 3)), np.empty((k, 2, 2)), np.zeros((k, m), np.bool_)
+    rms, valid = np.empty(k), np.zeros(k, np.bool_)
+    J, e, c, w, buf = np.empty((m, 2)), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for i in range(k):
+        for j in range(m):
+            for q in range(2):
+                J[j, q] = (X[i, j, 0] * ab[i, 0, q] + X[i, j, 1] * ab[i, 1, q] + X[i, j, 2] * ab[i, 2, q]) / g[i, j]
+        n = n0[i].copy()
+        for it in range(iterations + 1):
+            for j in range(m):
+                e[j] = (X[i, j, 0] * n[0] + X[i, j, 1] * n[1] + X[i, j, 2] * n[2]) / g[i, j]
+            if it == 0:
+                med = _masked_median(e, mask[i], buf)
+                for j in range(m):
+                    c[j] = e[j] - med
+            else:
+                for j in range(m):
+                    c[j] = e[j]
+            for j in range(m):
+                buf[j] = abs(c[j])
+            scale = max(mad * _masked_median(buf.copy(), mask[i], buf), 1.0 if it == 0 else min_scale_px)
+            for j in range(m):
+                u = c[j] / (tukey_c * scale)
+                u2 = u * u
+                w[j] = (1.0 - u2) ** 2 if (mask[i, j] and u2 < 1.0) else 0.0
+            if it == iterations:
+                break
+            a00 = a01 = a10 = a11 = b0 = b1 = 0.0
+            for j in range(m):
+                w0, w1 = J[j, 0] * w[j], J[j, 1] * w[j]
+                a00 += w0 * J[j, 0]
+                a01 += w0 * J[j, 1]
+                a10 += w1 * J[j, 0]
+                a11 += w1 * J[j, 1]
+                b0 += w0 * e[j]
+                b1 += w1 * e[j]
+            det = a00 * a11 - a01 * a01
+            den = det if det > 0 else np.inf
+            d0, d1 = (a11 * b0 - a10 * b1) / den, (-a01 * b0 + a00 * b1) / den
+            s2 = 0.0
+            for r in range(3):
+                n[r] = n[r] - (ab[i, r, 0] * d0 + ab[i, r, 1] * d1)
+                s2 += n[r] * n[r]
+            nn = math.sqrt(s2)
+            for r in range(3):
+                n[r] /= nn
+        n_in, sw, sres, e2 = 0, 0.0, 0.0, 0.0
+        c00 = c01 = c11 = 0.0
+        n00 = n01 = n10 = n11 = 0.0
+        for j in range(m):
+            x0 = X[i, j, 0] * ab[i, 0, 0] + X[i, j, 1] * ab[i, 1, 0] + X[i, j, 2] * ab[i, 2, 0]
+            x1 = X[i, j, 0] * ab[i, 0, 1] + X[i, j, 1] * ab[i, 1, 1] + X[i, j, 2] * ab[i, 2, 1]
+            c00 += x0 * w[j] * x0
+            c01 += x0 * w[j] * x1
+            c11 += x1 * w[j] * x1
+            sw += w[j]
+            eg = e[j] * g[i, j]
+            sres += w[j] * (eg * eg)
+            if w[j] > 0:
+                inl[i, j] = True
+                n_in += 1
+                e2 += e[j] * e[j]
+                n00 += J[j, 0] * J[j, 0]
+                n01 += J[j, 0] * J[j, 1]
+                n10 += J[j, 1] * J[j, 0]
+                n11 += J[j, 1] * J[j, 1]
+        lam1 = 0.5 * (c00 + c11) - math.hypot(0.5 * (c00 - c11), c01)
+        spread = lam1 > max(1e-12 * sw, min_eig * sres)
+        ok = abs(n[2]) > nz_min and n_in >= 5 and spread
+        if not ok:
+            n00 += 1.0
+            n11 += 1.0
+        det = n00 * n11 - n01 * n01
+        E = np.empty((3, 2))
+        for q in range(2):
+            nab = n[0] * ab[i, 0, q] + n[1] * ab[i, 1, q] + n[2] * ab[i, 2, q]
+            for r in range(3):
+                E[r, q] = ab[i, r, q] - n[r] * nab
+        nz = n[2] if ok else 1.0
+        M = np.empty((2, 2))
+        for r in range(2):
+            for q in range(2):
+                M[r, q] = (E[r, q] - n[r] / nz * E[2, q]) / nz
+        f = e2 / max(n_in - 2, 1) / det
+        adj00, adj01, adj10, adj11 = n11, -n10, -n01, n00
+        for r in range(2):
+            for q in range(2):  # ((f M) adj) M^T, the reference's order
+                t0 = (f * M[r, 0]) * adj00 + (f * M[r, 1]) * adj10
+                t1 = (f * M[r, 0]) * adj01 + (f * M[r, 1]) * adj11
+                cov[i, r, q] = t0 * M[q, 0] + t1 * M[q, 1] if ok else np.nan
+        n_out[i] = n
+        rms[i] = math.sqrt(e2 / max(n_in, 1))
+        valid[i] = ok
+    return n_out, cov, inl, rms, valid
+
+
+def fit_batched(X: np.ndarray, g: np.ndarray, mask: np.ndarray, n0: np.ndarray, ab: np.ndarray,
+                iterations: int = 2, min_scale_px: float = 0.1):
+    """:func:`catavs.image.me_core.fit_batched`, compiled."""
+    return _fit_batched(np.ascontiguousarray(X, float), np.ascontiguousarray(g, float),
+                        np.ascontiguousarray(mask, np.bool_), np.ascontiguousarray(n0, float),
+                        np.ascontiguousarray(ab, float), int(iterations), float(min_scale_px), TUKEY_C,
+                        MAD_TO_SIGMA, MIN_EIG_RATIO, DEGENERATE_NZ)
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel on a tiny case; seconds it took."""
+    t0 = time.perf_counter()
+    cam = CentralCamera.from_generalized_focal(1.0, 161.0, 161.0, 320.0, 240.0, 640, 480)
+    n = np.array([[0.3, 0.1, 0.95]])
+    n /= np.linalg.norm(n)
+    a = np.array([[0.0, 0.995, -0.1]])
+    a -= n * (a @ n.T)
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    for kernel_args in ((cam, a, b, np.array([[0.0, TWO_PI]]), 10.0, 128),):
+        p, nr, line, psi, speed = sample_arcs(*kernel_args)
+    image = np.zeros((480, 640), np.uint8)
+    from catavs.image.me_core import mask_kernel
+
+    for mask in ("ridge", "edge"):
+        search_sites(image, p, nr, np.full(line.size, 4), mask_kernel(mask, 4.0), (-2.0, 0.0, 2.0))
+    X, g, ok = lift_with_gradient(cam, p[None], n)
+    fit_batched(X, g, ok, n, np.stack([a, b], axis=2))
+    inlier_arcs(psi[None], speed[None], ok, 20.0)
+    return time.perf_counter() - t0
