@@ -141,7 +141,7 @@ def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, rang
     prof = vals.reshape(N, t.size, j.size).sum(axis=1, dtype=np.float32)  # the masks carry the 1 / T
     resp = [cv2.filter2D(prof, -1, kk[None, :] / t.size, anchor=(H, 0))[:, H:-H] for kk in kern]
     smooth = np.abs(resp[0]) if len(resp) == 1 else 0.5 * (resp[0] + resp[1])
-    score = smooth if len(resp) == 1 else np.minimum(resp[0], resp[1])
+    score = smooth.copy() if len(resp) == 1 else np.minimum(resp[0], resp[1])  # masked below, not smooth
     if ranges.min() < rmax:
         score[np.abs(np.arange(-rmax, rmax + 1))[None, :] > ranges[:, None]] = -np.inf
     best = np.argmax(score, axis=1)
