@@ -47,7 +47,8 @@ def tracker(
         return
     print_summary("640x480, 4 lines", {k: v for k, v in out["vga_4_lines"].items() if not isinstance(v, dict)}
                   | {f"sphere {k}": v for k, v in out["vga_4_lines"]["sphere"].items()}
-                  | {f"pixel-conic {k}": v for k, v in out["vga_4_lines"]["pixel_conic"].items()})
+                  | {f"pixel-conic {k}": v for k, v in out["vga_4_lines"]["pixel_conic"].items()}
+                  | {f"sphere numpy {k}": v for k, v in out["vga_4_lines"]["sphere_numpy_reference"].items()})
     for row in out["lines_growth_vga"] + out["resolution_growth_4_lines"] + out["accuracy_90deg_arcs"]:
         print_summary("", row)
 

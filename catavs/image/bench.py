@@ -4,7 +4,8 @@ Render (true camera), track (moving edges, per line), estimate (great-circle fit
 640 x 480 with four lines of the paracatadioptric eye-to-hand camera; how the cost grows with the
 number of lines (1 to 32) and the resolution (up to 2048 x 2048); and the RMS feature error of the
 great-circle fit, the paper's conic fit and Canny + ``cv2.fitEllipse`` on 90-degree arcs.
-Timings are medians of ``time.perf_counter`` over repeated frames (a loaded machine inflates them).
+The sphere and pixel-conic rows use the compiled kernels (:mod:`catavs.image.me_jit`),
+``sphere_numpy_reference`` the numpy reference. Timings are medians of ``time.perf_counter`` over repeated frames (a loaded machine inflates them).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.geometry import pose_from_translation_rotvec
+from catavs.image import me_jit
 from catavs.image.evaluate import evaluate, random_line
 from catavs.image.fit import fit_great_circle_robust
 from catavs.image.me import MEConfig, MultiLineTracker
@@ -44,8 +46,8 @@ def _frames(scene: Scene, camera: CentralCamera, n: int, opts: RenderOptions, rn
     return frames, float(np.median(t)) * 1e3
 
 
-def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str) -> dict:
-    tracker = MultiLineTracker(camera, MEConfig(model=model))
+def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str, kernels: str = "compiled") -> dict:
+    tracker = MultiLineTracker(camera, MEConfig(model=model, kernels=kernels))
     tracker.init_from_features(frames[0].image, features_from_normal(lines.n)[0])
     t_track, t_est, lost = [], [], 0
     for f in frames[1:]:
@@ -67,14 +69,17 @@ def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str) 
 def bench_tracker(frames: int = 60, seed: int = 0, accuracy_trials: int = 20) -> dict:
     """All figures of the tracker benchmark, as one dict."""
     rng = np.random.default_rng(seed)
-    out: dict = {}
+    out: dict = {"kernels_compile_or_cache_load_s": me_jit.warm_up()}
     cam = _camera(640, 480)
     scene, lines = _scene(4, rng)
     fr, render_clean = _frames(scene, cam, frames, RenderOptions(), rng)
     _, render_noisy = _frames(scene, cam, frames, RenderOptions(0.8, 3.0), rng)
     out["vga_4_lines"] = {"render_ms": render_clean, "render_blur_noise_ms": render_noisy,
                           "sphere": _track(fr, cam, lines, "sphere"),
-                          "pixel_conic": _track(fr, cam, lines, "pixel-conic")}
+                          "pixel_conic": _track(fr, cam, lines, "pixel-conic"),
+                          "sphere_numpy_reference": _track(fr, cam, lines, "sphere", "numpy"),
+                          "sites_per_frame": int(sum(len(p) for p in MultiLineTracker(cam).init_from_features(
+                              fr[0].image, features_from_normal(lines.n)[0]).sites))}
     growth = []
     for k in (1, 2, 4, 8, 16, 32):
         sc, ln = _scene(k, rng)
