@@ -171,6 +171,8 @@ def status(port: int = PORT, namespace: str = NAMESPACE, as_json: bool = typer.O
     for r in rows:
         c = r["counters"]
         stdout.print(f"{r['name']:22s} {r['state']:9s} received {c.get('received', 0):7d}  "
-                     f"published {c.get('published', 0):7d}  dropped {c.get('dropped', 0):5d}")
+                     f"published {c.get('published', 0):7d}  dropped {c.get('dropped', 0):5d}"
+                     + (f"  superseded {c['superseded']:5d}" if c.get("superseded") else "")
+                     + "".join(f"  {k} {v:.3g}" for k, v in sorted(r.get("figures", {}).items())))
     if not rows:
         stdout.print("no live service")

@@ -17,7 +17,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from .base import CatavsMessage, Timestamp
-from .sim import Pose, StepIndex
+from .sim import CaptureNs, Pose, StepIndex
 
 __all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "RunEnd",
            "View"]
@@ -47,6 +47,7 @@ class FrameInfo(CatavsMessage):
     timestamp: Timestamp
     step: StepIndex
     phase: Phase
+    capture_ns: CaptureNs = None
     init_s: tuple[float, ...] = Field((), description="Expected s, B3 B4 per line; empty: keep tracking.")
     init_marks_px: tuple[float, ...] = Field((), description="Mark centres u v px; empty: keep tracking.")
 
@@ -61,6 +62,7 @@ class EdgeSites(CatavsMessage):
     timestamp: Timestamp
     step: StepIndex
     phase: Phase
+    capture_ns: CaptureNs = None
     counts: tuple[Annotated[int, Field(ge=0)], ...] = Field(description="Sites per line.")
     u_px: tuple[float, ...] = Field(description="Site columns, px, lines concatenated.")
     v_px: tuple[float, ...] = Field(description="Site rows, px, lines concatenated.")
@@ -88,6 +90,7 @@ class Dots(CatavsMessage):
     timestamp: Timestamp
     step: StepIndex
     phase: Phase
+    capture_ns: CaptureNs = None
     u_px: tuple[float, ...]
     v_px: tuple[float, ...]
     found: tuple[bool, ...]
@@ -109,6 +112,7 @@ class FeatureEstimate(CatavsMessage):
     timestamp: Timestamp
     step: StepIndex
     phase: Phase
+    capture_ns: CaptureNs = None
     s: tuple[float, ...]
     covariance: tuple[float, ...] = ()
     valid: tuple[bool, ...]

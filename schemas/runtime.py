@@ -154,6 +154,8 @@ class ServiceStatus(CatavsMessage):
     name: str = Field(min_length=1)
     counters: dict[str, Annotated[int, Field(ge=0)]]
     state: str = Field(min_length=1, description="e.g. 'running', 'stopped'.")
+    figures: dict[str, float] = Field(default_factory=dict, description="Measured figures the service reports "
+                                      "(e.g. the driver's frame_to_command_ms_p50/p99, a compile time).")
 
 
 RUNTIME_MESSAGES: list[type[Message]] = [

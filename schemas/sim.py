@@ -64,6 +64,13 @@ class ScenarioMessage(CatavsMessage):
         return value
 
 
+#: Wall-clock time (``time.time_ns()``, ns since the epoch) the frame was captured (rendered, or
+#: read from the device), carried unchanged by every stage down to the command it produced, so the
+#: driver measures frame-to-command latency; null from a source that does not stamp its frames.
+CaptureNs = Annotated[int | None, Field(ge=0, description="Wall-clock ns (time.time_ns) of the capture of "
+                                        "the frame this message comes from; null if not stamped.")]
+
+
 class FeaturesMessage(CatavsMessage):
     """Visual features of one step: s = (B3, B4) per line, the desired s*, and their error."""
 
@@ -127,6 +134,9 @@ class ArmCommandMessage(CatavsMessage):
     )
     hold: bool = Field(False, description="A stop request (zero twist): the controller holds, lines lost or "
                        "features stale. The driver stops at once and does not take it as a sign of life.")
+    capture_ns: CaptureNs = None
+    frame_to_command_ms: float | None = Field(None, ge=0, description="Driver's executed command only: wall-clock "
+                                              "ms from the frame's capture to the command's arrival at the driver.")
 
 
 class PioneerCommandMessage(CatavsMessage):
@@ -149,6 +159,9 @@ class PioneerCommandMessage(CatavsMessage):
     status: str = Field(description="Controller status: 'follow' or 'align'.")
     hold: bool = Field(False, description="A stop request (zero velocities): the controller holds. The driver "
                        "stops at once and does not take it as a sign of life.")
+    capture_ns: CaptureNs = None
+    frame_to_command_ms: float | None = Field(None, ge=0, description="Driver's executed command only: wall-clock "
+                                              "ms from the frame's capture to the command's arrival at the driver.")
 
 
 class PioneerStateMessage(CatavsMessage):

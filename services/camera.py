@@ -109,6 +109,7 @@ class CameraService(Service):
     def handle(self, key: str, view: View) -> list:
         T = matrix_from_pose(view.T_camera_scene)
         frame = self.stage.render(T)
+        captured = time.time_ns()  # the frame exists: its capture stamp (frame-to-command latency)
         out = []
         init_s: tuple = ()
         init_marks: tuple = ()
@@ -123,7 +124,7 @@ class CameraService(Service):
                 if np.isfinite(s).all():
                     init_s = tuple(s.reshape(-1).tolist())
         out.append((self.keys.frame, FrameInfo(timestamp=view.timestamp, step=view.step, phase=view.phase,
-                                               init_s=init_s, init_marks_px=init_marks)))
+                                               init_s=init_s, init_marks_px=init_marks, capture_ns=captured)))
         out.append((self.keys.image, self.image_message(frame.image, view.timestamp)))
         return out
 
@@ -142,7 +143,7 @@ class CameraService(Service):
             image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
         stamp = Timestamp.from_ns(time.time_ns())
         out = [(self.keys.camera_info, camera_info(self.camera_est))] if self._step == 0 else []
-        out += [(self.keys.frame, FrameInfo(timestamp=stamp, step=self._step, phase="run")),
+        out += [(self.keys.frame, FrameInfo(timestamp=stamp, step=self._step, phase="run", capture_ns=stamp.to_ns())),
                 (self.keys.image, self.image_message(image, stamp))]
         self._step += 1
         return out

@@ -48,5 +48,5 @@ class FeaturesService(Service):
         known = not np.isnan(est.cov_s).all()
         cov = tuple(np.where(ok[:, None, None], est.cov_s, 0.0).reshape(-1).tolist()) if known else ()
         return [(self.keys.estimate, FeatureEstimate(
-            timestamp=message.timestamp, step=message.step, phase=message.phase,
+            timestamp=message.timestamp, step=message.step, phase=message.phase, capture_ns=message.capture_ns,
             s=np.where(ok[:, None], est.s, 0.0).reshape(-1).tolist(), covariance=cov, valid=ok.tolist()))]

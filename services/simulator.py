@@ -18,6 +18,10 @@ moves again. A command for a frame older than the timeout (a backlog flushed aft
 back) is ignored and counted. ``state_file`` keeps the robot's state on disk at every tick: a
 driver restarted in the middle of a run puts the robot back where it was (hardware would not
 have moved) and carries on with the run.
+
+Frame-to-command latency (both modes): a command carrying its frame's ``capture_ns`` is timed on
+arrival (wall clock, ms); the executed command reports it (``frame_to_command_ms``) and the status
+figures give ``frame_to_command_ms_p50`` / ``_p99`` over the last 2000 commands.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import logging
 import math
 import os
 import time
+from collections import deque
 from pathlib import Path
 from typing import Literal
 
@@ -113,6 +118,7 @@ class SimulatorService(Service):
         self.last_error = 0.0
         self.wheel_limited = 0
         self._held = None  # realtime: the command being held until the next one (or the timeout)
+        self._f2c_ms: deque[float] = deque(maxlen=2000)  # frame-to-command latencies (module doc)
         self._restored = False  # realtime: restarted mid-run from the state file
         if params.mode == "realtime":
             self.tick_period_s = self.dt
@@ -126,6 +132,13 @@ class SimulatorService(Service):
             self._latency_s: list[float] = []
             if params.state_file and Path(params.state_file).is_file():
                 self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
+
+    def figures(self) -> dict[str, float]:
+        if not self._f2c_ms:
+            return {}
+        ms = np.array(self._f2c_ms)
+        return {"frame_to_command_ms_p50": float(np.percentile(ms, 50)),
+                "frame_to_command_ms_p99": float(np.percentile(ms, 99)), "commands_timed": float(ms.size)}
 
     # --- what the camera sees and the truth -------------------------------------------------------
     def _T_camera_scene(self, phase: str) -> np.ndarray:
@@ -163,6 +176,10 @@ class SimulatorService(Service):
         if self.finished or isinstance(message, FeaturesMessage):
             return []
         if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+            if message.capture_ns is not None:  # frame-to-command latency, reported per command
+                ms = max(0.0, (time.time_ns() - message.capture_ns) / 1e6)
+                message = message.model_copy(update={"frame_to_command_ms": ms})
+                self._f2c_ms.append(ms)
             if self.params.mode == "realtime" and message.hold:  # a stop request: always honoured, at once
                 self.command = None
                 if self._held is None:

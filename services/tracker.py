@@ -10,9 +10,18 @@ the tracker has nothing to track from yet (a tracker restarted in the middle of 
 camera with ``init_every_frame``); otherwise the tracker tracks. An image smaller than the
 calibration (downsampled for the link: ``camera.scale``) is brought back to the calibrated size
 before tracking.
+
+Real time: the tracker takes the NEWEST image (``newest_only``: an image superseded by a newer
+one waiting is skipped and counted, ``superseded:<image key>``, never queued). The compiled
+moving-edge kernels are compiled (or loaded from numba's cache) before the service declares its
+liveliness; the time it took is logged and reported (status figure ``kernel_compile_s``). Each
+output carries the frame's ``capture_ns`` (stamped here at receipt when the camera sent none).
 """
 
 from __future__ import annotations
+
+import logging
+import time
 
 import cv2
 import numpy as np
@@ -26,6 +35,8 @@ from catavs.schemas import CameraInfo, CompressedImage, Dots, EdgeSites, FrameIn
 from .common import ServiceParams, frame_image
 
 __all__ = ["TrackerParams", "TrackerService"]
+
+log = logging.getLogger(__name__)
 
 
 class TrackerParams(ServiceParams):
@@ -42,6 +53,13 @@ class TrackerService(Service):
         self.stage = TrackerStage(self.camera, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
         self.inputs = [(self.keys.camera_all, (FrameInfo, RawImage, CompressedImage, CameraInfo))]
         self.outputs = [self.keys.dots if setup.n_dots is not None else self.keys.sites]
+        self.newest_only = [self.keys.image]
+        self._figures: dict[str, float] = {}
+        if setup.n_dots is None and setup.me_config.kernels == "compiled":
+            from catavs.image.me_jit import warm_up
+
+            self._figures["kernel_compile_s"] = warm_up()
+            log.info("tracker: moving-edge kernels ready in %.2f s", self._figures["kernel_compile_s"])
         self._info: FrameInfo | None = None
         self._next_step = 0
 
@@ -53,6 +71,9 @@ class TrackerService(Service):
             raise ValueError(f"image {image.shape[1]}x{image.shape[0]}: not the calibrated {w}x{h} nor a scaled copy")
         return cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
 
+    def figures(self) -> dict[str, float]:
+        return self._figures
+
     def handle(self, key: str, message) -> list:
         if isinstance(message, CameraInfo):
             return []
@@ -61,14 +82,14 @@ class TrackerService(Service):
             return []
         info, self._info = self._info, None
         if info is None or info.timestamp != message.timestamp:
-            info = FrameInfo(timestamp=message.timestamp, step=self._next_step, phase="run")
+            info = FrameInfo(timestamp=message.timestamp, step=self._next_step, phase="run", capture_ns=time.time_ns())
         self._next_step = info.step + 1
         image = self._full_size(frame_image(message))
         init = info.step == 0 or not self.stage.initialised
         init_s = np.array(info.init_s).reshape(-1, 2) if info.init_s and init else None
         init_marks = np.array(info.init_marks_px).reshape(-1, 2) if info.init_marks_px and init else None
         tracks = self.stage.process(image, init_s, init_marks)
-        head = {"timestamp": info.timestamp, "step": info.step, "phase": info.phase}
+        head = {"timestamp": info.timestamp, "step": info.step, "phase": info.phase, "capture_ns": info.capture_ns}
         if isinstance(tracks, DotTracks):
             c = np.where(tracks.found[:, None], tracks.centres, 0.0)
             return [(self.keys.dots, Dots(**head, u_px=c[:, 0].tolist(), v_px=c[:, 1].tolist(),

@@ -181,9 +181,9 @@ def test_frozen(cls):
             setattr(part, next(iter(type(part).model_fields)), None)
     for name, value in msg.__dict__.items():
         assert not isinstance(value, list), "sequences must be immutable tuples"
-        # the one mapping field (ServiceStatus.counters, a JSON object) stays a dict: known
+        # the mapping fields (ServiceStatus.counters and .figures, JSON objects) stay dicts: known
         # limitation, pydantic cannot serialise a read-only mapping proxy
-        assert not isinstance(value, dict) or (cls, name) == (ServiceStatus, "counters")
+        assert not isinstance(value, dict) or (cls, name) in ((ServiceStatus, "counters"), (ServiceStatus, "figures"))
 
 
 @messages

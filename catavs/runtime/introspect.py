@@ -94,4 +94,5 @@ def live_services(port: int, namespace: str | None = None, listen_s: float = 1.5
             continue
         status[st.name] = st
     return [{"name": n, "state": status[n].state if n in status else "?",
-             "counters": dict(status[n].counters) if n in status else {}} for n in alive]
+             "counters": dict(status[n].counters) if n in status else {},
+             "figures": dict(status[n].figures) if n in status else {}} for n in alive]

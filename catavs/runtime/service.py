@@ -28,12 +28,21 @@ missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
 ``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
 :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
-and a last one with state "stopped".
+and a last one with state "stopped", with the figures of ``Service.figures()`` (e.g. the driver's
+frame-to-command latency, the tracker's kernel compile time).
+
+Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
+camera image) is skipped when a newer sample on the same key is already waiting in the
+subscription's channel (the receiving thread drains the backlog before each sample it handles):
+a stage that cannot keep up takes the newest frame, never a queue of old ones. Skipped samples
+are counted as ``superseded`` and ``superseded:<key>``; the other samples of the backlog (e.g.
+the FrameInfo of each frame) are still handled in order.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -67,6 +76,7 @@ class Service:
     wait_for: Sequence[str] = ()
     watch: Sequence[str] = ()
     tick_period_s: float | None = None
+    newest_only: Sequence[str] = ()
     done: bool = False
 
     def handle(self, key: str, message: Message) -> list[Output]:
@@ -84,6 +94,10 @@ class Service:
 
     def on_liveliness(self, name: str, alive: bool) -> list[Output]:
         return []
+
+    def figures(self) -> dict[str, float]:
+        """Measured figures to report in the service's status (none by default)."""
+        return {}
 
 
 class StepService(Service):
@@ -151,12 +165,25 @@ class _Runner:
 
     def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
         classes = by_schema_tag(classes)
+        newest, backlog = set(self.service.newest_only), []
         while True:
-            try:
-                sample = handler.recv()
-            except zenoh.ZError:  # the subscriber was undeclared: stop
-                return
+            if backlog:
+                sample = backlog.pop(0)
+            else:
+                try:
+                    sample = handler.recv()
+                except zenoh.ZError:  # the subscriber was undeclared: stop
+                    return
             key = str(sample.key_expr)
+            if key in newest:  # newest wins (module doc): drain what is waiting
+                while (more := handler.try_recv()) is not None:
+                    backlog.append(more)
+                if any(str(s.key_expr) == key for s in backlog):
+                    with self.lock:
+                        self.counters["received"] += 1
+                        self.counters["superseded"] += 1
+                        self.counters[f"superseded:{key}"] += 1
+                    continue
             with self.lock:
                 self.counters["received"] += 1
                 try:
@@ -185,7 +212,13 @@ class _Runner:
     def publish_status(self, state: str) -> None:
         with self.lock:
             counters = dict(self.counters)
-        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters, state=state))
+            try:
+                figures = {k: float(v) for k, v in self.service.figures().items() if math.isfinite(v)}
+            except Exception as exc:  # a bug in a hook must not stop the service
+                self.drop("figures", "handler_error", f"{type(exc).__name__}: {exc}")
+                figures = {}
+        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters, state=state,
+                                                 figures=figures))
         self.status_pub.put(payload, encoding=encoding)
 
 
