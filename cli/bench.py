@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from catavs.cli.output import print_json, print_summary
+from catavs.errors import CatavsError
 
 app = typer.Typer(help="Benchmarks (figures for the README).", no_args_is_help=True)
 
@@ -57,23 +58,47 @@ def tracker(
 def loop(
     scenario: str = typer.Option("arm-eye-in-hand", "--scenario", help="An arm scenario."),
     max_steps: int = typer.Option(None, "--max-steps", min=2, help="Cap the run."),
+    mode: str = typer.Option("lockstep", "--mode", help="lockstep (exact) or realtime (the camera's rate)."),
+    fps: float = typer.Option(None, "--fps", min=1.0, max=2000.0, help="realtime: frames per second."),
+    duration: float = typer.Option(None, "--duration", min=0.1, help="realtime: seconds to run."),
+    resolution: str = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (intrinsics scaled)."),
+    lines: int = typer.Option(None, "--lines", min=1, help="Use the scenario's first N lines."),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
-    process; each service's memory over the run.
+    process; per-stage p50/p99, each service's CPU% and memory over the run.
 
-    Example: catavs bench loop --json
+    Example: catavs bench loop --resolution 640x480 --lines 4 --json;
+    catavs bench loop --mode realtime --fps 100 --duration 10 --resolution 640x480
     """
     from catavs.runtime.bench import bench_loop
 
-    out = bench_loop(scenario, max_steps)
+    res = None
+    if resolution is not None:
+        w, sep, h = resolution.lower().partition("x")
+        if not (sep and w.isdigit() and h.isdigit()):
+            raise CatavsError(f"--resolution {resolution!r}: use WxH, e.g. 640x480")
+        res = (int(w), int(h))
+    if mode == "realtime" and fps is None:
+        fps = 25.0
+    out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines)
     if as_json:
         print_json(out)
     else:
-        print_summary("distributed", out["distributed"])
-        print_summary("in one process", out["in_process"])
+        hops = out["distributed"]["stages_plus_hops"]
+        print_summary("distributed", {k: v for k, v in out["distributed"].items() if k != "stages_plus_hops"})
+        print_summary("stage + hops (ms p50/p99)", {k: f"{v['p50_ms']:.2f}/{v['p99_ms']:.2f}" for k, v in hops.items()
+                                                    if v["n"]})
+        print_summary("in one process", {k: v for k, v in out["in_process"].items() if k != "stages_ms"})
+        print_summary("stages in one process (ms p50/p99)",
+                      {k: f"{v['p50']:.2f}/{v['p99']:.2f}" for k, v in out["in_process"]["stages_ms"].items()
+                       if v["p50"] is not None})
+        if "realtime" in out:
+            print_summary("real time", out["realtime"])
+        print_summary("CPU %", {k: f"{v:.0f}" for k, v in out["cpu_percent"].items()})
         mem = out["memory_mb"]
-        print_summary("memory (MB)", {k: f"{v['first']:.0f} -> peak {v['peak']:.0f}" for k, v in mem.items()})
+        print_summary("memory (MB)", {k: f"{v['first']:.0f} -> peak {v['peak']:.0f} -> {v['last']:.0f}"
+                                      for k, v in mem.items()})
 
 
 @app.command("record")

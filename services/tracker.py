@@ -12,7 +12,8 @@ calibration (downsampled for the link: ``camera.scale``) is brought back to the 
 before tracking.
 
 Real time: the tracker takes the NEWEST image (``newest_only``: an image superseded by a newer
-one waiting is skipped and counted, ``superseded:<image key>``, never queued). The compiled
+one waiting is skipped and counted, ``superseded:<image key>``, never queued; when the first frame of a phase is skipped, the next image initialises from
+its offer). The compiled
 moving-edge kernels are compiled (or loaded from numba's cache) before the service declares its
 liveliness; the time it took is logged and reported (status figure ``kernel_compile_s``). Each
 output carries the frame's ``capture_ns`` (stamped here at receipt when the camera sent none).
@@ -61,6 +62,7 @@ class TrackerService(Service):
             self._figures["kernel_compile_s"] = warm_up()
             log.info("tracker: moving-edge kernels ready in %.2f s", self._figures["kernel_compile_s"])
         self._info: FrameInfo | None = None
+        self._start: FrameInfo | None = None
         self._next_step = 0
 
     def _full_size(self, image: np.ndarray) -> np.ndarray:
@@ -79,15 +81,19 @@ class TrackerService(Service):
             return []
         if isinstance(message, FrameInfo):
             self._info = message
+            if message.step == 0 and (message.init_s or message.init_marks_px):
+                self._start = message  # a phase's first frame: used even if its image is superseded
             return []
         info, self._info = self._info, None
         if info is None or info.timestamp != message.timestamp:
             info = FrameInfo(timestamp=message.timestamp, step=self._next_step, phase="run", capture_ns=time.time_ns())
         self._next_step = info.step + 1
+        start, self._start = self._start, None
+        offer = start if start is not None and start is not info and start.phase == info.phase else info
         image = self._full_size(frame_image(message))
-        init = info.step == 0 or not self.stage.initialised
-        init_s = np.array(info.init_s).reshape(-1, 2) if info.init_s and init else None
-        init_marks = np.array(info.init_marks_px).reshape(-1, 2) if info.init_marks_px and init else None
+        init = info.step == 0 or not self.stage.initialised or offer is not info  # (its image was skipped)
+        init_s = np.array(offer.init_s).reshape(-1, 2) if offer.init_s and init else None
+        init_marks = np.array(offer.init_marks_px).reshape(-1, 2) if offer.init_marks_px and init else None
         tracks = self.stage.process(image, init_s, init_marks)
         head = {"timestamp": info.timestamp, "step": info.step, "phase": info.phase, "capture_ns": info.capture_ns}
         if isinstance(tracks, DotTracks):

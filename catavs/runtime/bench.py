@@ -1,10 +1,18 @@
 """``catavs bench loop`` and ``catavs bench record``: figures for the README (never asserted).
 
-loop: a scenario through the distributed services (lock-step), watched by an observer client:
-frame-to-command latency per step (arrival of the step's image at the observer to arrival of its
-command: tracker, features and controller plus two hops), the loop's rate, and each service's
-resident memory over the run; then the same stages in one process (render, track, features,
-control, plant) for the same number of steps: per-step cost and rate, and the ratio.
+loop: a scenario through the distributed services (lock-step, or real time: the simulator ticks
+at ``fps``, the camera renders each view, the tracker takes the newest frame), watched by an
+observer client: frame-to-command latency per step (arrival of the step's image at the observer
+to arrival of its command: tracker, features and controller plus two hops), the arrival of every
+stage's output per step (``stages_plus_hops``: view -> image is render + 2 hops, image -> sites
+track + 1 hop, ...), the driver's own frame-to-command latency (capture stamp of the frame to the
+command's arrival at the driver, ``frame_to_command_ms`` of the executed commands), the loop's
+rate, each service's CPU% and resident memory (first/peak/last) over the run, the tracker's kernel
+compile time; then the same stages in one process (render, track, features, control, plant) for
+the same number of steps: per-stage p50/p99, per-step cost and rate, and the ratio. Real time adds
+``realtime``: the rate asked and sustained (images observed), frames the tracker dropped
+(superseded by newer ones), the driver's frame-to-command p50/p99.
+``resolution`` (intrinsics scaled) and ``lines`` (the first N) make variants of the scenario.
 
 record: a recorder process (``catavs service recorder``) fed VGA mono images (binary wire form)
 at rising rates, plus a 100 Hz small-message topic: published vs recorded, throughput, the
@@ -22,9 +30,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import zenoh
 
-from catavs.scenario import ArmScenario, cameras, load_scenario
+from catavs.errors import CatavsError
+from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
 from .config import free_port, loopback, zenoh_config
@@ -51,66 +61,162 @@ def _pct(x: list[float], q: float) -> float | None:
     return float(np.percentile(x, q)) if x else None
 
 
-def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None) -> dict:
+def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
+               fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
+               lines: int | None = None, workdir: str | Path = "/tmp") -> dict:
+    """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
+    ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
+    first ``lines`` lines; then the same stages in one process. Module doc for the figures."""
+    if mode not in ("lockstep", "realtime"):
+        raise CatavsError(f"--mode {mode!r}: use lockstep or realtime")
     sc = load_scenario(scenario)
-    robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
+    if not isinstance(sc, ArmScenario):
+        raise CatavsError(f"{scenario}: bench loop takes an arm scenario")
+    sc, variant = _variant(sc, resolution, lines, fps if mode == "realtime" else None)
+    if mode == "realtime" and duration_s is not None:
+        max_steps = max(2, int(round(duration_s / sc.control.dt_s)))
+    path = None
+    if variant:
+        path = Path(workdir) / f"bench-loop-{os.getpid()}.json"
+        path.write_text(scenario_to_json(sc), encoding="utf-8")
+    robot = "arm"
     keys = pipeline_keys(robot)
-    launch = default_launch(scenario, record=None, max_steps=max_steps)
-    t_img: dict[int, float] = {}
-    t_cmd: dict[int, float] = {}
+    sim_params = {"mode": mode, "command_timeout_s": max(0.2, 5 * sc.control.dt_s)} if mode == "realtime" else None
+    launch = default_launch(str(path) if path else scenario, record=None, max_steps=max_steps,
+                            simulator_params=sim_params)
+    watched = {keys.view: "view", keys.image: "image", keys.sites: "sites", keys.estimate: "estimate",
+               keys.controller_command: "command", keys.command: "executed"}
+    arrivals: list[tuple[float, str, bytes]] = []
     memory: dict[str, list[float]] = {}
+    cpu: dict[str, list[tuple[float, float]]] = {}
     holder: dict = {}
 
-    def watch(sample) -> None:  # callback: only timestamps into dicts (no Zenoh calls, no work)
+    def watch(sample) -> None:  # callback: only timestamps and bytes into a list (no Zenoh calls, no work)
         now = time.perf_counter()
-        key = str(sample.key_expr)
-        if key == keys.image:
-            holder.setdefault("img", []).append((now, bytes(sample.payload.to_bytes()[:300])))
-        elif key == keys.controller_command:
-            holder.setdefault("cmd", []).append((now, sample.payload.to_bytes()))
+        name = watched.get(str(sample.key_expr))
+        if name is not None:
+            payload = sample.payload.to_bytes()
+            arrivals.append((now, name, bytes(payload[:400]) if name == "image" else payload))
 
     def during(lx, step: int) -> None:
         if "session" not in holder:
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
             holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
-        if step % 25 == 0:
+        now = time.monotonic()
+        if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
+            holder["sampled"] = now
             for p in lx.procs:
-                rss = _rss_mb(p.popen.pid)
+                name, pid = p.entry.name, p.popen.pid
+                rss = _rss_mb(pid)
                 if rss is not None:
-                    memory.setdefault(p.entry.name, []).append(rss)
+                    memory.setdefault(name, []).append(rss)
+                try:
+                    t = psutil.Process(pid).cpu_times()
+                    cpu.setdefault(name, []).append((now, t.user + t.system))
+                except psutil.Error:
+                    pass
 
     t0 = time.perf_counter()
-    run = run_launch(launch, robot, during=during)
+    try:
+        run = run_launch(launch, robot, during=during)
+    finally:
+        if path is not None:
+            path.unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     if "session" in holder:
         holder["sub"].undeclare()
         holder["session"].close()
-    for t, head in holder.get("img", []):
-        n = int.from_bytes(head[:4], "little")
-        try:
-            stamp = json.loads(head[4:4 + n])["timestamp"]
-        except (ValueError, KeyError):
-            continue
-        step = round((stamp["sec"] + stamp["nsec"] / 1e9) / sc.control.dt_s)
-        t_img.setdefault(step, t)  # the teach frames share step 0's timestamp: keep the run's (last)
-        t_img[step] = t
-    for t, payload in holder.get("cmd", []):
-        t_cmd[json.loads(payload)["step"]] = t
+    t = _arrivals_by_step(arrivals, sc.control.dt_s)
+    t_img, t_cmd = t["image"], t["command"]
     lat = [1e3 * (t_cmd[k] - t_img[k]) for k in t_cmd if k in t_img]
     steps = sorted(t_cmd)
     rate = (len(steps) - 1) / (t_cmd[steps[-1]] - t_cmd[steps[0]]) if len(steps) > 1 else None
+    hops = {}
+    for a, b in (("view", "image"), ("image", "sites"), ("sites", "estimate"), ("estimate", "command"),
+                 ("command", "executed")):
+        d = [1e3 * (t[b][k] - t[a][k]) for k in t[b] if k in t[a]]
+        hops[f"{a}_to_{b}"] = {"p50_ms": _pct(d, 50), "p99_ms": _pct(d, 99), "n": len(d)}
+    driver = [m for m in t["driver_ms"] if m is not None]
     inproc = _in_process(sc, len(steps))
-    return {
-        "scenario": scenario, "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
-        "lines": len(sc.lines) + len(sc.line_marks) if robot == "arm" else 1,
+    out = {
+        "scenario": scenario, "mode": mode, "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
+        "lines": len(sc.lines) + len(sc.line_marks),
         "distributed": {"steps": len(steps), "frame_to_command_ms_p50": _pct(lat, 50),
                         "frame_to_command_ms_p99": _pct(lat, 99), "loop_rate_hz": rate, "wall_s_incl_startup": wall,
-                        "converged": bool(run.end.converged) if isinstance(run.end, RunEnd) else None},
+                        "converged": bool(run.end.converged) if isinstance(run.end, RunEnd) else None,
+                        "end_status": run.end.status if isinstance(run.end, RunEnd) else None,
+                        "driver_frame_to_command_ms_p50": _pct(driver, 50),
+                        "driver_frame_to_command_ms_p99": _pct(driver, 99),
+                        "stages_plus_hops": hops},
         "in_process": inproc,
-        "rate_ratio_distributed_over_in_process": rate / inproc["loop_rate_hz"] if rate else None,
+        "rate_ratio_distributed_over_in_process": rate / inproc["loop_rate_hz"] if rate and inproc["loop_rate_hz"]
+        else None,
         "memory_mb": {name: {"first": v[0], "peak": max(v), "last": v[-1]} for name, v in memory.items()},
+        "cpu_percent": {name: 100.0 * (v[-1][1] - v[0][1]) / (v[-1][0] - v[0][0])
+                        for name, v in cpu.items() if len(v) > 1 and v[-1][0] > v[0][0]},
+        "compile_s": {name: st.figures["kernel_compile_s"] for name, st in run.statuses.items()
+                      if "kernel_compile_s" in st.figures},
     }
+    if mode == "realtime":
+        img_times = sorted(t["image_all"])
+        dropped = sum(st.counters.get("superseded", 0) for st in run.statuses.values())
+        out["realtime"] = {
+            "fps_asked": 1.0 / sc.control.dt_s,
+            "fps_sustained": (len(img_times) - 1) / (img_times[-1] - img_times[0]) if len(img_times) > 1 else None,
+            "dropped_frames": dropped, "frame_to_command_ms_p50": _pct(driver, 50) if driver else _pct(lat, 50),
+            "frame_to_command_ms_p99": _pct(driver, 99) if driver else _pct(lat, 99),
+            "stale_commands": getattr(run.end, "stale_commands", None)}
+    return out
+
+
+def _variant(sc: ArmScenario, resolution: tuple[int, int] | None, lines: int | None, fps: float | None):
+    """The scenario at another resolution (intrinsics scaled), with its first ``lines`` lines, at
+    ``fps`` (control period 1 / fps); (scenario, changed)."""
+    d = sc.model_dump()
+    if resolution is not None:
+        w, h = resolution
+        if w < 64 or h < 48:
+            raise CatavsError(f"--resolution {w}x{h}: too small (at least 64x48)")
+        c = d["camera"]
+        f = min(w / c["width_px"], h / c["height_px"])
+        c.update(width_px=w, height_px=h, gamma_u_px=c["gamma_u_px"] * f, gamma_v_px=c["gamma_v_px"] * f,
+                 u0_px=w / 2, v0_px=h / 2)
+    if lines is not None:
+        if sc.line_marks or not 1 <= lines <= len(sc.lines):
+            raise CatavsError(f"--lines {lines}: {sc.name} has {len(sc.lines)} lines (marks: not selectable)")
+        d["lines"] = d["lines"][:lines]
+    if fps is not None:
+        d["control"]["dt_s"] = 1.0 / fps
+    if d == sc.model_dump():
+        return sc, False
+    d["name"] = f"{sc.name}-bench"
+    return type(sc).model_validate(d), True
+
+
+def _arrivals_by_step(arrivals: list, dt: float) -> dict:
+    """Arrival times per run step of each watched message; the driver's per-command latencies;
+    every image's arrival (the camera's rate)."""
+    out: dict = {k: {} for k in ("view", "image", "sites", "estimate", "command", "executed")}
+    out["driver_ms"], out["image_all"] = [], []
+    for t, name, payload in arrivals:
+        try:
+            if name == "image":
+                n = int.from_bytes(payload[:4], "little")
+                stamp = json.loads(payload[4:4 + n])["timestamp"]
+                out["image_all"].append(t)
+                out["image"][round((stamp["sec"] + stamp["nsec"] / 1e9) / dt)] = t  # teach frames: the run's last
+                continue
+            msg = json.loads(payload)
+        except (ValueError, KeyError):
+            continue
+        if msg.get("phase", "run") != "run":
+            continue
+        step = msg["step"]
+        if name == "executed":
+            out["driver_ms"].append(msg.get("frame_to_command_ms"))
+        out[name].setdefault(step, t)
+    return out
 
 
 def _in_process(sc, steps: int) -> dict:
@@ -140,16 +246,22 @@ def _in_process(sc, steps: int) -> dict:
     s_star = np.mean(taught, axis=0)
     ctrl = ArmController(task, s_star, plant.T_c_b, model_rng(sc.seed), "image")
     f2c, total = [], []
+    stage: dict[str, list[float]] = {"render": [], "track": [], "features": [], "control": []}
     for k in range(steps):
         a = time.perf_counter()
         T = plant.T_camera_target()
         frame = cam.render(T)
         b = time.perf_counter()
         first = k == 0
-        est = feats.estimate(tracker.process(frame.image, cam.expected_s(T) if first and not setup.pairs else None,
-                                             frame.marks_px if first and setup.pairs else None))
+        tracks = tracker.process(frame.image, cam.expected_s(T) if first and not setup.pairs else None,
+                                 frame.marks_px if first and setup.pairs else None)
+        b1 = time.perf_counter()
+        est = feats.estimate(tracks)
+        b2 = time.perf_counter()
         out = ctrl.step(k, est.s, est.valid)
         c = time.perf_counter()
+        for name, dt in (("render", b - a), ("track", b1 - b), ("features", b2 - b1), ("control", c - b2)):
+            stage[name].append(1e3 * dt)
         if out.command is None:
             break
         plant.apply(out.command.twist_vw, sc.control.dt_s)
@@ -158,7 +270,8 @@ def _in_process(sc, steps: int) -> dict:
         total.append(d - a)
     return {"steps": len(total), "frame_to_command_ms_p50": _pct(f2c, 50), "frame_to_command_ms_p99": _pct(f2c, 99),
             "loop_rate_hz": len(total) / sum(total) if total else None,
-            "render_ms_mean": None if not total else 1e3 * float(np.mean(total)) - float(np.mean(f2c))}
+            "render_ms_mean": None if not total else 1e3 * float(np.mean(total)) - float(np.mean(f2c)),
+            "stages_ms": {name: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for name, v in stage.items()}}
 
 
 def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str | Path = "/tmp") -> dict:

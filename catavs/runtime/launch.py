@@ -139,10 +139,11 @@ def load_launch(path: str | Path) -> LaunchFile:
 
 
 def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
-                   jpeg_quality: int | None = None, max_steps: int | None = None) -> LaunchFile:
+                   jpeg_quality: int | None = None, max_steps: int | None = None,
+                   simulator_params: dict | None = None) -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
     simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
-    recorder)."""
+    recorder); ``simulator_params`` override the simulator's (e.g. ``mode: realtime``)."""
     from catavs.scenario import ArmScenario, load_scenario
 
     robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
@@ -153,7 +154,8 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
         {"name": "features", "service": "features"},
         {"name": f"controller-{robot}", "service": f"controller-{robot}"},
         {"name": "simulator", "service": "simulator",
-         "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {})}},
+         "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {}),
+                    **(simulator_params or {})}},
     ]
     if record is not None:
         services.append({"name": "recorder", "service": "recorder", "params": {"out": record.format(name=scenario)}})
