@@ -31,6 +31,13 @@ missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
 and a last one with state "stopped", with the figures of ``Service.figures()`` (e.g. the driver's
 frame-to-command latency, the tracker's kernel compile time).
 
+Shared memory: a binary message (an image, :mod:`catavs.runtime.wire`) of at least
+``SHM_MIN_BYTES`` is put from a Zenoh shared-memory pool (:class:`catavs.runtime.shm.ShmPayloads`,
+``SHM_POOL_BYTES``) unless the service sets ``shared_memory = False``: subscribers on the same
+host receive it through shared memory, others (the two-host link) over the network as before.
+When the pool is full (subscribers still hold its buffers) or shared memory is unavailable, the
+message goes as plain bytes (counted: ``shm_fallback``).
+
 Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
 camera image) is skipped when a newer sample on the same key is already waiting in the
 subscription's channel (the receiving thread drains the backlog before each sample it handles):
@@ -63,6 +70,10 @@ __all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "enc
 
 log = logging.getLogger(__name__)
 Output = tuple[str, Message]
+#: Binary payloads this large or larger go through shared memory (module doc).
+SHM_MIN_BYTES = 64 * 1024
+#: Size of each service's shared-memory pool (~200 VGA mono frames).
+SHM_POOL_BYTES = 64 * 1024 * 1024
 
 
 class Service:
@@ -77,6 +88,7 @@ class Service:
     watch: Sequence[str] = ()
     tick_period_s: float | None = None
     newest_only: Sequence[str] = ()
+    shared_memory: bool = True
     done: bool = False
 
     def handle(self, key: str, message: Message) -> list[Output]:
@@ -129,6 +141,7 @@ class _Runner:
         for key in service.outputs:
             self.publisher(key)
         self.status_pub = session.declare_publisher(status_key(service.name))
+        self._shm = None  # the shared-memory pool, made on the first large binary output (False: unavailable)
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
@@ -148,9 +161,29 @@ class _Runner:
     def publish(self, outputs: list[Output]) -> None:
         for out_key, out in outputs:
             payload, encoding = encode(out)
+            if len(payload) >= SHM_MIN_BYTES and self.service.shared_memory and getattr(out, "BINARY_FIELD", None):
+                payload = self.shm_payload(payload)
             self.publisher(out_key).put(payload, encoding=encoding)
             self.counters["published"] += 1
             self.counters[f"published:{out_key}"] += 1
+
+    def shm_payload(self, payload: bytes):
+        """``payload`` in the shared-memory pool, or itself when that fails (module doc)."""
+        if self._shm is None:
+            from .shm import ShmPayloads
+
+            try:
+                self._shm = ShmPayloads(SHM_POOL_BYTES, block=False)
+            except (zenoh.ZError, OSError) as exc:
+                log.warning("%s: no shared memory (%s): images go as bytes", self.service.name, exc)
+                self._shm = False
+        if self._shm is not False:
+            try:
+                return self._shm.payload(payload)
+            except zenoh.ZError:
+                pass
+        self.counters["shm_fallback"] += 1
+        return payload
 
     def call(self, hook: Callable[[], list[Output]], what: str) -> None:
         with self.lock:
