@@ -151,3 +151,24 @@ def faults(
     f2c = result["frame_to_command"]
     typer.echo(f"frame-to-command p50: TLS {f2c['p50_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} ms, "
                f"ratio {f2c['tls_over_tcp_p50']:.2f}")
+
+
+@app.command("shm")
+def shm(
+    frames: int = typer.Option(200, "--frames", min=10),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """One VGA image hop (publisher -> router -> subscriber on 127.0.0.1) with and without Zenoh
+    shared memory.
+
+    Example: catavs bench shm --json
+    """
+    from catavs.runtime.shm import bench_shm_hop
+
+    out = bench_shm_hop(frames)
+    if as_json:
+        print_json(out)
+    else:
+        print_summary("TCP loopback", out["tcp"])
+        print_summary("shared memory", out["shm"])
+        print_summary("", {"shm_over_tcp_p50": out["shm_over_tcp_p50"]})

@@ -190,7 +190,8 @@ class ArmControllerService(_Controller):
 
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, ArmCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns, frame=self.task.twist_frame, v_x=0.0, v_y=0.0, v_z=0.0,
+            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            frame=self.task.twist_frame, v_x=0.0, v_y=0.0, v_z=0.0,
             w_x=0.0, w_y=0.0, w_z=0.0, gain=0.0, saturated=False, rank=0, condition_number=None, hold=True))
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
@@ -202,7 +203,8 @@ class ArmControllerService(_Controller):
         v = c.twist_vw
         cond = float(c.condition_number) if np.isfinite(c.condition_number) else None
         out.append((self.keys.controller_command, ArmCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns, frame=self.task.twist_frame, v_x=v[0], v_y=v[1], v_z=v[2],
+            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            frame=self.task.twist_frame, v_x=v[0], v_y=v[1], v_z=v[2],
             w_x=v[3], w_y=v[4], w_z=v[5], gain=float(c.gain), saturated=bool(c.saturated), rank=int(c.rank),
             condition_number=cond)))
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
@@ -231,7 +233,8 @@ class PioneerControllerService(_Controller):
 
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, PioneerCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns, v=0.0, omega=0.0, y_hat=0.0, theta_hat=0.0, lateral_error=0.0,
+            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            v=0.0, omega=0.0, y_hat=0.0, theta_hat=0.0, lateral_error=0.0,
             stage=0, status="hold", hold=True))
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
@@ -240,7 +243,8 @@ class PioneerControllerService(_Controller):
             return self.lost(m, out, f"step {m.step}: the line is lost (out of view, or y <= 0)")
         cmd, self.state = pioneer_control_step(s[0], self.config, self.target, self.state)
         out.append((self.keys.controller_command, PioneerCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns, v=float(cmd.v), omega=float(cmd.omega), y_hat=float(cmd.y_hat),
+            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            v=float(cmd.v), omega=float(cmd.omega), y_hat=float(cmd.y_hat),
             theta_hat=float(cmd.theta_hat), lateral_error=float(cmd.lateral_error), stage=int(cmd.stage),
             status=cmd.status)))
         err = float(np.linalg.norm(s.reshape(-1) - self.s_star))

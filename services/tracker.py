@@ -12,8 +12,8 @@ calibration (downsampled for the link: ``camera.scale``) is brought back to the 
 before tracking.
 
 Real time: the tracker takes the NEWEST image (``newest_only``: an image superseded by a newer
-one waiting is skipped and counted, ``superseded:<image key>``, never queued; when the first frame of a phase is skipped, the next image initialises from
-its offer). The compiled
+one waiting is skipped and counted, ``superseded:<image key>``, never queued; when the first
+frame of a phase is skipped, the next image initialises from its offer). The compiled
 moving-edge kernels are compiled (or loaded from numba's cache) before the service declares its
 liveliness; the time it took is logged and reported (status figure ``kernel_compile_s``). Each
 output carries the frame's ``capture_ns`` (stamped here at receipt when the camera sent none).

@@ -49,7 +49,8 @@ def test_sampling_lifting_fit_and_arcs_match_the_reference(seed):
         arcs = np.where(rng.random((k, 1)) < 0.4, [[0.0, 2 * np.pi]],
                         np.sort(rng.uniform(-1, 7, (k, 2)), axis=1))
         for dense in (128, 1024):
-            ref, jit = me_core.sample_arcs(cam, a, b, arcs, 10.0, dense), me_jit.sample_arcs(cam, a, b, arcs, 10.0, dense)
+            ref = me_core.sample_arcs(cam, a, b, arcs, 10.0, dense)
+            jit = me_jit.sample_arcs(cam, a, b, arcs, 10.0, dense)
             for x, y in zip(ref, jit, strict=True):
                 _close(x, y)
         P, _, line, psi, speed = ref

@@ -12,7 +12,7 @@ import zenoh
 from zenoh_inbox import Inbox
 
 from catavs.runtime import RouterProcess, Service, decode, encode, run_service, status_key, topic, zenoh_config
-from catavs.schemas import FeaturesMessage, FrameInfo, RawImage, Timestamp
+from catavs.schemas import FrameInfo, RawImage, Timestamp
 from catavs.schemas.runtime import ServiceStatus
 
 TIMEOUT_S = 20.0

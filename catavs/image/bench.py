@@ -5,7 +5,8 @@ Render (true camera), track (moving edges, per line), estimate (great-circle fit
 number of lines (1 to 32) and the resolution (up to 2048 x 2048); and the RMS feature error of the
 great-circle fit, the paper's conic fit and Canny + ``cv2.fitEllipse`` on 90-degree arcs.
 The sphere and pixel-conic rows use the compiled kernels (:mod:`catavs.image.me_jit`),
-``sphere_numpy_reference`` the numpy reference. Timings are medians of ``time.perf_counter`` over repeated frames (a loaded machine inflates them).
+``sphere_numpy_reference`` the numpy reference. Timings are medians of ``time.perf_counter``
+over repeated frames (a loaded machine inflates them).
 """
 
 from __future__ import annotations

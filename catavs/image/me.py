@@ -332,7 +332,8 @@ class MultiLineTracker:
                               cfg.margin_steps, self.camera)
         if ls.size:
             a, b = plane_basis(self.n[ls])
-            p2, n2, i2, _, _ = self._k.sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)), cfg.sample_step_px, 1024)
+            p2, n2, i2, _, _ = self._k.sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)),
+                                                   cfg.sample_step_px, 1024)
         else:
             p2, n2, i2 = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
         line = np.concatenate([tr[i1], ls[i2]])
