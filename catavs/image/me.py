@@ -245,13 +245,10 @@ class MultiLineTracker:
         if cfg.model == "pixel-conic":
             return self._track_conic(image)
         P, Nr, line, psi, speed = self._flat
-        count = np.bincount(line, minlength=k)
-        pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
         off, resp = self._k.search_sites(image, P, Nr, np.where(self.lost, cfg.init_range_px, cfg.range_px)[line],
-                                 self._kern, cfg.tangent_offsets_px)
+                                         self._kern, cfg.tangent_offsets_px)
         found = (resp >= cfg.threshold) & (resp >= cfg.likelihood_ratio * self.ref[line])
-        D = np.zeros((k, int(count.max(initial=1)), 6))  # per line: u, v, response, found, psi, speed
-        D[line, pos] = np.column_stack([P + off[:, None] * Nr, resp, found, psi, speed])
+        D, count = self._k.scatter_sites(P, off, Nr, resp, found, psi, speed, line, k)  # u, v, resp, found, psi, speed
         Pf, R = D[..., :2], D[..., 2]
         X, g, F = self._k.lift_with_gradient(cam, Pf, self.n)
         F &= D[..., 3] > 0

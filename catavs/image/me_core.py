@@ -155,6 +155,18 @@ def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, rang
     return best - rmax + delta, score.ravel()[row + best].astype(float)
 
 
+def scatter_sites(P: np.ndarray, off: np.ndarray, Nr: np.ndarray, resp: np.ndarray, found: np.ndarray,
+                  psi: np.ndarray, speed: np.ndarray, line: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The searched sites (N,) of k lines (``line`` (N,) sorted) padded per line: D (k, m, 6) of
+    (u, v) moved to the edge found (``P + off Nr`` px), response, found (0/1), psi rad, speed
+    px/rad; zeros where padded (m = the most sites of a line, >= 1). Returns (D, count (k,))."""
+    count = np.bincount(line, minlength=k)
+    pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
+    D = np.zeros((k, int(count.max(initial=1)), 6))
+    D[line, pos] = np.column_stack([P + off[:, None] * Nr, resp, found, psi, speed])
+    return D, count
+
+
 def masked_median(mask: np.ndarray):
     """A function giving the median over axis 1 of (k, m) arrays where mask (k, m) (1e30 if none)."""
     c = np.maximum(mask.sum(axis=1), 1)

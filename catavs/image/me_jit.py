@@ -36,10 +36,20 @@ TWO_PI = 2.0 * np.pi
 _F32_HALF, _F32_TWO, _F32_EPS = np.float32(0.5), np.float32(2.0), np.float32(-1e-3)
 
 
+_CAMERAS: dict[int, tuple[CentralCamera, tuple]] = {}  # id -> (camera, its scalars): cameras are frozen
+
+
 def _cam_args(camera: CentralCamera) -> tuple:
+    hit = _CAMERAS.get(id(camera))
+    if hit is not None and hit[0] is camera:
+        return hit[1]
     K = camera.K
-    return (float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 0]), float(K[1, 1]), float(K[1, 2]),
+    args = (float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 0]), float(K[1, 1]), float(K[1, 2]),
             float(camera.xi), float(camera.cos_view_limit), float(camera.width_px), float(camera.height_px))
+    if len(_CAMERAS) > 64:
+        _CAMERAS.clear()
+    _CAMERAS[id(camera)] = (camera, args)
+    return args
 
 
 # --- resampling -------------------------------------------------------------------------------------
@@ -159,6 +169,39 @@ def inlier_arcs(psi: np.ndarray, speed: np.ndarray, inl: np.ndarray, margin_px: 
     """:func:`catavs.image.me_core.inlier_arcs`, compiled."""
     return _inlier_arcs(np.ascontiguousarray(psi, float), np.ascontiguousarray(speed, float),
                         np.ascontiguousarray(inl, np.bool_), float(margin_px))
+
+
+@njit(cache=True)
+def _scatter_sites(P, off, Nr, resp, found, psi, speed, line, k):
+    N = line.shape[0]
+    count = np.zeros(k, np.int64)
+    for q in range(N):
+        count[line[q]] += 1
+    m = 1
+    for i in range(k):
+        m = max(m, count[i])
+    D = np.zeros((k, m, 6))
+    start, prev = 0, -1
+    for q in range(N):
+        i = line[q]
+        if i != prev:
+            start, prev = q, i
+        j = q - start
+        D[i, j, 0] = P[q, 0] + off[q] * Nr[q, 0]
+        D[i, j, 1] = P[q, 1] + off[q] * Nr[q, 1]
+        D[i, j, 2] = resp[q]
+        D[i, j, 3] = 1.0 if found[q] else 0.0
+        D[i, j, 4] = psi[q]
+        D[i, j, 5] = speed[q]
+    return D, count
+
+
+def scatter_sites(P, off, Nr, resp, found, psi, speed, line, k):
+    """:func:`catavs.image.me_core.scatter_sites`, compiled."""
+    return _scatter_sites(np.ascontiguousarray(P, float), np.ascontiguousarray(off, float),
+                          np.ascontiguousarray(Nr, float), np.ascontiguousarray(resp, float),
+                          np.ascontiguousarray(found, np.bool_), np.ascontiguousarray(psi, float),
+                          np.ascontiguousarray(speed, float), np.ascontiguousarray(line, np.int64), int(k))
 
 
 # --- the search along the normals ----------------------------------------------------------------------
@@ -406,4 +449,5 @@ def warm_up() -> float:
     X, g, ok = lift_with_gradient(cam, p[None], n)
     fit_batched(X, g, ok, n, np.stack([a, b], axis=2))
     inlier_arcs(psi[None], speed[None], ok, 20.0)
+    scatter_sites(p, np.zeros(line.size), nr, np.zeros(line.size), np.ones(line.size, bool), psi, speed, line, 1)
     return time.perf_counter() - t0
