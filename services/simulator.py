@@ -23,6 +23,10 @@ have moved) and carries on with the run.
 arm or Pioneer) or ``ros2`` (real time only: a ROS 2 robot over rmw_zenoh, parameters ``ros2``,
 :mod:`catavs.services.ros2_driver`; the watchdog above applies unchanged and also stops the robot
 when its state stops coming).
+
+Frame-to-command latency (both modes): a command carrying its frame's ``capture_ns`` is timed on
+arrival (wall clock, ms); the executed command reports it (``frame_to_command_ms``) and the status
+figures give ``frame_to_command_ms_p50`` / ``_p99`` over the last 2000 commands.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import logging
 import math
 import os
 import time
+from collections import deque
 from pathlib import Path
 from typing import Literal
 
@@ -133,6 +138,7 @@ class SimulatorService(Service):
         self.last_error = 0.0
         self.wheel_limited = 0
         self._held = None  # realtime: the command being held until the next one (or the timeout)
+        self._f2c_ms: deque[float] = deque(maxlen=2000)  # frame-to-command latencies (module doc)
         self._restored = False  # realtime: restarted mid-run from the state file
         if params.mode == "realtime":
             self.tick_period_s = self.dt
@@ -152,6 +158,13 @@ class SimulatorService(Service):
             return Ros2ArmDriver(self.plant, self.params.ros2) if self.arm else \
                 Ros2PioneerDriver(self.robot, self.params.ros2, start=pioneer_plant(self.scenario).state[0])
         return SimulatedArmDriver(self.plant) if self.arm else SimulatedPioneerDriver(self.robot)
+
+    def figures(self) -> dict[str, float]:
+        if not self._f2c_ms:
+            return {}
+        ms = np.array(self._f2c_ms)
+        return {"frame_to_command_ms_p50": float(np.percentile(ms, 50)),
+                "frame_to_command_ms_p99": float(np.percentile(ms, 99)), "commands_timed": float(ms.size)}
 
     # --- what the camera sees and the truth -------------------------------------------------------
     def _T_camera_scene(self, phase: str) -> np.ndarray:
@@ -190,6 +203,10 @@ class SimulatorService(Service):
         if self.finished or isinstance(message, FeaturesMessage):
             return []
         if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+            if message.capture_ns is not None:  # frame-to-command latency, reported per command
+                ms = max(0.0, (time.time_ns() - message.capture_ns) / 1e6)
+                message = message.model_copy(update={"frame_to_command_ms": ms})
+                self._f2c_ms.append(ms)
             if self.params.mode == "realtime" and message.hold:  # a stop request: always honoured, at once
                 self.command = None
                 if self._held is None:

@@ -152,7 +152,7 @@ def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, rang
     prof = vals.reshape(N, t.size, j.size).sum(axis=1, dtype=np.float32)  # the masks carry the 1 / T
     resp = [cv2.filter2D(prof, -1, kk[None, :] / t.size, anchor=(H, 0))[:, H:-H] for kk in kern]
     smooth = np.abs(resp[0]) if len(resp) == 1 else 0.5 * (resp[0] + resp[1])
-    score = smooth if len(resp) == 1 else np.minimum(resp[0], resp[1])
+    score = smooth.copy() if len(resp) == 1 else np.minimum(resp[0], resp[1])  # masked below, not smooth
     if ranges.min() < rmax:
         score[np.abs(np.arange(-rmax, rmax + 1))[None, :] > ranges[:, None]] = -np.inf
     best = np.argmax(score, axis=1)
@@ -164,6 +164,18 @@ def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, rang
     ok = (den < -1e-3) & (i == row + best)  # a proper peak inside the candidates
     delta = np.minimum(np.maximum(0.5 * (rm - rp) / np.minimum(den, -1e-3), -0.5), 0.5) * ok
     return best - rmax + delta, score.ravel()[row + best].astype(float)
+
+
+def scatter_sites(P: np.ndarray, off: np.ndarray, Nr: np.ndarray, resp: np.ndarray, found: np.ndarray,
+                  psi: np.ndarray, speed: np.ndarray, line: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The searched sites (N,) of k lines (``line`` (N,) sorted) padded per line: D (k, m, 6) of
+    (u, v) moved to the edge found (``P + off Nr`` px), response, found (0/1), psi rad, speed
+    px/rad; zeros where padded (m = the most sites of a line, >= 1). Returns (D, count (k,))."""
+    count = np.bincount(line, minlength=k)
+    pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
+    D = np.zeros((k, int(count.max(initial=1)), 6))
+    D[line, pos] = np.column_stack([P + off[:, None] * Nr, resp, found, psi, speed])
+    return D, count
 
 
 def masked_median(mask: np.ndarray):

@@ -141,10 +141,11 @@ def load_launch(path: str | Path) -> LaunchFile:
 
 def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
                    jpeg_quality: int | None = None, max_steps: int | None = None,
-                   driver: str = "simulator") -> LaunchFile:
+                   simulator_params: dict | None = None, driver: str = "simulator") -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
     simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
-    recorder). ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
+    recorder); ``simulator_params`` override the simulator's (e.g. ``mode: realtime``).
+    ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
     wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot)."""
     from catavs.scenario import ArmScenario, load_scenario
 
@@ -156,7 +157,8 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
         {"name": "features", "service": "features"},
         {"name": f"controller-{robot}", "service": f"controller-{robot}"},
         {"name": "simulator", "service": "simulator",
-         "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {})}},
+         "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {}),
+                    **(simulator_params or {})}},
     ]
     if driver == "ros2":
         services[-1]["params"].update(mode="realtime", driver="ros2")

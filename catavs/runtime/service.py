@@ -28,12 +28,28 @@ missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
 ``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
 :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
-and a last one with state "stopped".
+and a last one with state "stopped", with the figures of ``Service.figures()`` (e.g. the driver's
+frame-to-command latency, the tracker's kernel compile time).
+
+Shared memory: a binary message (an image, :mod:`catavs.runtime.wire`) of at least
+``SHM_MIN_BYTES`` is put from a Zenoh shared-memory pool (:class:`catavs.runtime.shm.ShmPayloads`,
+``SHM_POOL_BYTES``) unless the service sets ``shared_memory = False``: subscribers on the same
+host receive it through shared memory, others (the two-host link) over the network as before.
+When the pool is full (subscribers still hold its buffers) or shared memory is unavailable, the
+message goes as plain bytes (counted: ``shm_fallback``).
+
+Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
+camera image) is skipped when a newer sample on the same key is already waiting in the
+subscription's channel (the receiving thread drains the backlog before each sample it handles):
+a stage that cannot keep up takes the newest frame, never a queue of old ones. Skipped samples
+are counted as ``superseded`` and ``superseded:<key>``; the other samples of the backlog (e.g.
+the FrameInfo of each frame) are still handled in order.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -54,6 +70,10 @@ __all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "enc
 
 log = logging.getLogger(__name__)
 Output = tuple[str, Message]
+#: Binary payloads this large or larger go through shared memory (module doc).
+SHM_MIN_BYTES = 64 * 1024
+#: Size of each service's shared-memory pool (~200 VGA mono frames).
+SHM_POOL_BYTES = 64 * 1024 * 1024
 
 
 class Service:
@@ -67,6 +87,8 @@ class Service:
     wait_for: Sequence[str] = ()
     watch: Sequence[str] = ()
     tick_period_s: float | None = None
+    newest_only: Sequence[str] = ()
+    shared_memory: bool = True
     done: bool = False
 
     def handle(self, key: str, message: Message) -> list[Output]:
@@ -84,6 +106,10 @@ class Service:
 
     def on_liveliness(self, name: str, alive: bool) -> list[Output]:
         return []
+
+    def figures(self) -> dict[str, float]:
+        """Measured figures to report in the service's status (none by default)."""
+        return {}
 
 
 class StepService(Service):
@@ -115,6 +141,7 @@ class _Runner:
         for key in service.outputs:
             self.publisher(key)
         self.status_pub = session.declare_publisher(status_key(service.name))
+        self._shm = None  # the shared-memory pool, made on the first large binary output (False: unavailable)
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
@@ -134,9 +161,29 @@ class _Runner:
     def publish(self, outputs: list[Output]) -> None:
         for out_key, out in outputs:
             payload, encoding = encode(out)
+            if len(payload) >= SHM_MIN_BYTES and self.service.shared_memory and getattr(out, "BINARY_FIELD", None):
+                payload = self.shm_payload(payload)
             self.publisher(out_key).put(payload, encoding=encoding)
             self.counters["published"] += 1
             self.counters[f"published:{out_key}"] += 1
+
+    def shm_payload(self, payload: bytes):
+        """``payload`` in the shared-memory pool, or itself when that fails (module doc)."""
+        if self._shm is None:
+            from .shm import ShmPayloads
+
+            try:
+                self._shm = ShmPayloads(SHM_POOL_BYTES, block=False)
+            except (zenoh.ZError, OSError) as exc:
+                log.warning("%s: no shared memory (%s): images go as bytes", self.service.name, exc)
+                self._shm = False
+        if self._shm is not False:
+            try:
+                return self._shm.payload(payload)
+            except zenoh.ZError:
+                pass
+        self.counters["shm_fallback"] += 1
+        return payload
 
     def call(self, hook: Callable[[], list[Output]], what: str) -> None:
         with self.lock:
@@ -151,12 +198,28 @@ class _Runner:
 
     def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
         classes = by_schema_tag(classes)
+        newest, backlog = set(self.service.newest_only), []
         while True:
-            try:
-                sample = handler.recv()
-            except zenoh.ZError:  # the subscriber was undeclared: stop
-                return
+            if backlog:
+                sample = backlog.pop(0)
+            else:
+                try:
+                    sample = handler.recv()
+                except zenoh.ZError:  # the subscriber was undeclared: stop
+                    return
             key = str(sample.key_expr)
+            if key in newest:  # newest wins (module doc): drain what is waiting
+                try:
+                    while (more := handler.try_recv()) is not None:
+                        backlog.append(more)
+                except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
+                    pass
+                if any(str(s.key_expr) == key for s in backlog):
+                    with self.lock:
+                        self.counters["received"] += 1
+                        self.counters["superseded"] += 1
+                        self.counters[f"superseded:{key}"] += 1
+                    continue
             with self.lock:
                 self.counters["received"] += 1
                 try:
@@ -185,7 +248,13 @@ class _Runner:
     def publish_status(self, state: str) -> None:
         with self.lock:
             counters = dict(self.counters)
-        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters, state=state))
+            try:
+                figures = {k: float(v) for k, v in self.service.figures().items() if math.isfinite(v)}
+            except Exception as exc:  # a bug in a hook must not stop the service
+                self.drop("figures", "handler_error", f"{type(exc).__name__}: {exc}")
+                figures = {}
+        payload, encoding = encode(ServiceStatus(name=self.service.name, counters=counters, state=state,
+                                                 figures=figures))
         self.status_pub.put(payload, encoding=encoding)
 
 
@@ -242,15 +311,17 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
             runner.publish_status("running")
             period = service.tick_period_s
             next_status = time.monotonic() + status_period_s
+            next_tick = time.monotonic()  # ticks on a fixed schedule (a source's rate), none skipped
             while not stop_event.is_set() and not service.done:
                 now = time.monotonic()
-                if period is not None:
+                if period is not None and now >= next_tick:
                     runner.call(service.tick, "tick")
+                    next_tick = max(next_tick + period, now - period)  # after a stall: no burst of ticks
                 if now >= next_status:
                     runner.publish_status("running")
                     next_status = now + status_period_s
-                stop_event.wait(min(period if period is not None else status_period_s,
-                                    max(0.0, next_status - time.monotonic())) or 0.001)
+                until = min(next_tick, next_status) if period is not None else next_status
+                stop_event.wait(max(0.0, until - time.monotonic()) or 0.0005)
         finally:
             token.undeclare()
             for sub in subs:
