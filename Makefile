@@ -6,10 +6,12 @@ STAMP   = $(VENV)/.catavs-installed
 
 .PHONY: demo test test-all install lint clean
 
+# setuptools prints an informational 'Editable installation' note for every editable install
+# of a package-dir layout like ours (not a problem to fix): filtered by its text, nothing else.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	PYTHONWARNINGS='ignore:Editable installation' $(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)

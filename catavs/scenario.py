@@ -25,7 +25,7 @@ from pydantic import (
 )
 
 from catavs.camera import CentralCamera, MirrorType, mirror_xi_phi
-from catavs.errors import ScenarioError
+from catavs.errors import ScenarioError, first_error
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
@@ -324,10 +324,8 @@ def builtin_names() -> list[str]:
 
 
 def _format_validation(source: str, err: ValidationError) -> str:
-    first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"][1:] if not str(p).startswith(("arm", "pioneer")))
-    more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
-    return f"{source}: {loc or 'scenario'}: {first['msg']}{more}"
+    skip = {"scenario", "arm", "pioneer"}  # the document's wrapper and the union's tags
+    return f"{source}: {first_error(err, 'scenario', model=_ScenarioDoc, skip=lambda p: p in skip)}"
 
 
 def parse_scenario(data: object, source: str = "scenario") -> ArmScenario | PioneerScenario:

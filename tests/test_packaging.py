@@ -29,7 +29,17 @@ def test_package_list_matches_folders():
                 continue
             rel = init.parent.relative_to(base).parts
             on_disk.add(".".join([name, *rel]))
-    assert listed == on_disk
+    # data folders ship as packages without __init__.py (setuptools warns about data folders
+    # that are not listed); each has its package-data entry and is a folder on disk
+    data = set(cfg["package-data"]) - on_disk
+    for pkg in data:
+        parent, _, leaf = pkg.rpartition(".")
+        while parent not in mapping:
+            parent, _, up = parent.rpartition(".")
+            leaf = f"{up}/{leaf}"
+        folder = ROOT / mapping[parent] / leaf
+        assert folder.is_dir() and not (folder / "__init__.py").exists(), pkg
+    assert listed == on_disk | data
 
 
 def test_no_generic_top_level_modules(tmp_path):
