@@ -335,9 +335,46 @@ def parse_scenario(data: object, source: str = "scenario") -> ArmScenario | Pion
     if data.get("kind") not in ("arm", "pioneer"):
         raise ScenarioError(f"{source}: kind: must be 'arm' or 'pioneer' (got {data.get('kind')!r})")
     try:
-        return _ScenarioDoc.model_validate({"scenario": data}).scenario
+        scenario = _ScenarioDoc.model_validate({"scenario": data}).scenario
     except ValidationError as err:
         raise ScenarioError(_format_validation(source, err)) from None
+    check_units(data, source)
+    return scenario
+
+
+MAX_DT_S = 1.0  # a control period above 1 s is a unit slip (40 for 40 ms), not a controller
+
+
+class UnitWarning(UserWarning):
+    """A value whose unit looks mistaken but may be meant (radians in a ``_deg`` field)."""
+
+
+def _radian_like(values: list[float]) -> bool:
+    """Non-zero angles all within ±2π and not all whole numbers: radians written where degrees
+    are expected, most likely (a few degrees are written as whole numbers in practice)."""
+    nonzero = [abs(v) for v in values if v != 0]
+    return bool(nonzero) and max(nonzero) <= 2 * np.pi and any(v != round(v) for v in nonzero)
+
+
+def check_units(data: object, source: str = "scenario", path: str = "") -> None:
+    """Plausible units in a decoded scenario: ``dt_s`` above :data:`MAX_DT_S` is an error
+    (milliseconds written as seconds); a ``_deg`` field whose values look like radians is a
+    :class:`UnitWarning` (ambiguous: 1.5° is possible)."""
+    import warnings
+
+    items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(data, list) else ()
+    for key, value in items:
+        where = f"{path}.{key}" if path else str(key)
+        if key == "dt_s" and isinstance(value, int | float) and value > MAX_DT_S:
+            raise ScenarioError(f"{source}: {where}: {value:g} s per step is implausible; dt_s is in seconds "
+                                f"(40 ms is 0.04)")
+        if isinstance(key, str) and key.endswith("_deg"):
+            vals = value if isinstance(value, list) else [value]
+            if all(isinstance(v, int | float) for v in vals) and _radian_like([float(v) for v in vals]):
+                warnings.warn(f"{source}: {where}: {value} look like radians; the field is in degrees",
+                              UnitWarning, stacklevel=2)
+        if isinstance(value, dict | list):
+            check_units(value, source, where)
 
 
 def load_scenario(name_or_path: str) -> ArmScenario | PioneerScenario:

@@ -14,40 +14,66 @@ from catavs.errors import CatavsError
 
 __all__ = ["echo", "hz", "record", "replay", "reprocess", "status", "topics"]
 
-PORT = typer.Option(7447, "--port", "-p", help="Router port on 127.0.0.1.")
-NAMESPACE = typer.Option(None, "--namespace", help="Zenoh namespace.")
+PORT = typer.Option(None, "--port", "-p", help="Router port on 127.0.0.1 (default: the running `catavs up` "
+                    "or `demo`, from the run registry; else 7447).")
+NAMESPACE = typer.Option(None, "--namespace", help="Zenoh namespace (default: the registered run's).")
 
 
-def _router(port: int) -> None:
+def _router(port: int | None, namespace: str | None = None) -> tuple[int, str | None]:
+    """The router's port and namespace (``--port``, else the run registry, else 7447), once it accepts."""
+    from catavs.cli.ports import resolve
     from catavs.runtime.router import wait_for_router
 
+    port, namespace = resolve(port, namespace)
     wait_for_router(port, timeout_s=3.0)
+    return port, namespace
 
 
 def record(
+    keys: list[str] = typer.Argument(None, help="Key expressions to keep (as --topics)."),
     out_dir: Path = typer.Option(Path("runs"), "--out", "-o", help="Directory for the MCAP file."),
     topics: list[str] = typer.Option(None, "--topics", help="Key expressions to keep (default: catavs/**)."),
+    all_topics: bool = typer.Option(False, "--all", "-a", help="Every topic under catavs/** (the default; "
+                                    "ROS 2's record -a)."),
+    duration: float = typer.Option(None, "--duration", "-d", min=0.0, help="Stop after this many seconds."),
+    max_bag_size: float = typer.Option(None, "--max-bag-size", "-b", min=0.001, help="Split into files of "
+                                       "about this many MB: DIR/catavs-<time>-000.mcap, -001, ..."),
     port: int = PORT, namespace: str = NAMESPACE,
 ) -> None:
-    """Record every topic (or --topics) to DIR/catavs-<UTC time>.mcap until Ctrl-C.
+    """Record every topic (or the given key expressions) to DIR/catavs-<UTC time>.mcap until Ctrl-C
+    or --duration.
 
-    Example: catavs record -o runs --topics 'catavs/arm/**'
+    Example: catavs record -a -o runs --duration 10 --max-bag-size 100
     """
     import signal
 
     from catavs.runtime.recorder import run_recorder
 
-    _router(port)
+    selected = [*(keys or []), *(topics or [])]
+    if all_topics and selected:
+        raise CatavsError("record: give --all or key expressions, not both")
+    topics = selected
+    port, namespace = _router(port, namespace)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise CatavsError(f"--out {out_dir}: cannot create the directory ({err.strerror})") from None
     path = out_dir / time.strftime("catavs-%Y%m%dT%H%M%SZ.mcap", time.gmtime())
-    typer.echo(f"recording to {path}; Ctrl-C stops", err=True)
+    until = f"for {duration:g} s" if duration is not None else "until Ctrl-C"
+    typer.echo(f"recording tcp/127.0.0.1:{port} to {path} {until}", err=True)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    result = run_recorder(path, port, stop, namespace=namespace, topics=topics or None)
-    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics in {path}", err=True)
+    timer = threading.Timer(duration, stop.set) if duration is not None else None
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
+    split = int(max_bag_size * 1e6) if max_bag_size is not None else None
+    result = run_recorder(path, port, stop, namespace=namespace, topics=topics or None, split_bytes=split)
+    if timer is not None:
+        timer.cancel()
+    files = result.get("files") or [str(path)]
+    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics; wrote "
+               f"{', '.join(files)}", err=True)
 
 
 def replay(
@@ -67,7 +93,7 @@ def replay(
     from catavs.runtime.replay import replay as run_replay
 
     read_run(file)  # a missing or damaged file: one line, before the progress bar
-    _router(port)
+    port, namespace = _router(port, namespace)
     with progress_bar(f"replay {file.name}", enabled=not as_json) as bar:
         rep = run_replay(file, port, rate=rate, loop=loop, topics=topics or None, start_offset_s=start_offset,
                          namespace=namespace, progress=lambda i, n: bar(i, n, i))
@@ -117,27 +143,54 @@ def topics(duration: float = typer.Option(2.0, "--duration", help="Listen this l
     """Topics seen under catavs/** while listening: schema, count, rate, size."""
     from catavs.runtime.introspect import samples, summarise_topics
 
-    _router(port)
+    port, namespace = _router(port, namespace)
     rows = summarise_topics(list(samples(port, "catavs/**", duration, namespace)), duration)
     if as_json:
         print_json(rows)
         return
     for r in rows:
-        stdout.print(f"{r['topic']:40s} {r['schema']:28s} {r['count']:6d}  {r['rate_hz']:8.1f} Hz  "
-                     f"{r['mean_bytes']:9.0f} B")
+        typer.echo(f"{r['topic']:40s} {r['schema']:28s} {r['count']:6d}  {r['rate_hz']:8.1f} Hz  "
+                   f"{r['mean_bytes']:9.0f} B")
     if not rows:
-        stdout.print(f"nothing published in {duration:g} s")
+        typer.echo(f"nothing published in {duration:g} s on tcp/127.0.0.1:{port}")
 
 
-def echo(key: str = typer.Argument(..., help="Key expression, e.g. catavs/arm/features/s."),
-         count: int = typer.Option(None, "-n", help="Stop after N messages."),
+def echo(key: str = typer.Argument(..., help="Key expression, e.g. catavs/arm/controller/features."),
+         count: int = typer.Option(None, "-n", "--count", help="Stop after N messages."),
+         as_json: bool = typer.Option(False, "--json", help="Plain JSON lines, {\"key\": ..., \"message\": ...} "
+                                      "(for jq); default: KEY then the message."),
          port: int = PORT, namespace: str = NAMESPACE) -> None:
-    """Print each message on KEY as one line of JSON (images: header and byte count) until Ctrl-C."""
+    """Print each message on KEY as one line (images: header and byte count) until Ctrl-C or -n.
+
+    Example: catavs echo 'catavs/arm/sim/state' -n 3 --json
+    """
+    import json
+
     from catavs.runtime.introspect import samples
 
-    _router(port)
+    port, namespace = _router(port, namespace)
     for s in samples(port, key, None, namespace, count):
-        typer.echo(f"{s.key} {s.text()}")
+        if as_json:
+            typer.echo(json.dumps({"key": s.key, "encoding": s.encoding, "message": _message(s)}))
+        else:
+            typer.echo(f"{s.key} {s.text()}")
+
+
+def _message(s):
+    """A sample's message as a JSON value, whole (a binary image: its header, data as a byte count)."""
+    import json
+
+    from catavs.runtime.introspect import BINARY, parse_encoding
+
+    mime, _ = parse_encoding(s.encoding)
+    try:
+        if mime == BINARY and len(s.payload) >= 4:
+            n = int.from_bytes(s.payload[:4], "little")
+            head = json.loads(s.payload[4:4 + n])
+            return {**head, "data": f"<{len(s.payload) - 4 - n} bytes>"} if isinstance(head, dict) else head
+        return json.loads(s.payload)
+    except (ValueError, UnicodeDecodeError):
+        return f"<{len(s.payload)} bytes>"
 
 
 def hz(key: str = typer.Argument(..., help="Key expression."),
@@ -146,7 +199,7 @@ def hz(key: str = typer.Argument(..., help="Key expression."),
     """Rate of KEY, printed every second: messages/s, mean and max gap."""
     from catavs.runtime.introspect import samples
 
-    _router(port)
+    port, namespace = _router(port, namespace)
     times: list[float] = []
     last_print = time.monotonic()
     for s in samples(port, key, duration, namespace):
@@ -163,14 +216,14 @@ def status(port: int = PORT, namespace: str = NAMESPACE, as_json: bool = typer.O
     """Live services (liveliness tokens) with the counters of their last status."""
     from catavs.runtime.introspect import live_services
 
-    _router(port)
+    port, namespace = _router(port, namespace)
     rows = live_services(port, namespace)
     if as_json:
         print_json(rows)
         return
     for r in rows:
         c = r["counters"]
-        stdout.print(f"{r['name']:22s} {r['state']:9s} received {c.get('received', 0):7d}  "
-                     f"published {c.get('published', 0):7d}  dropped {c.get('dropped', 0):5d}")
+        typer.echo(f"{r['name']:22s} {r['state']:9s} received {c.get('received', 0):7d}  "
+                   f"published {c.get('published', 0):7d}  dropped {c.get('dropped', 0):5d}")
     if not rows:
-        stdout.print("no live service")
+        typer.echo(f"no live service on tcp/127.0.0.1:{port}")

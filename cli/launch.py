@@ -1,4 +1,9 @@
-"""``catavs up``, ``catavs demo``: launches of the distributed pipeline."""
+"""``catavs up`` (alias ``launch``), ``catavs demo``, ``catavs dataset``: launches of the distributed pipeline.
+
+Every run shows its phases on stderr (router, services launched, connected, teaching, servoing
+with step / error / rate, stopping) and ends with a summary and the paths it wrote. Its router is
+in the run registry (:mod:`catavs.cli.ports`): ``catavs topic list`` finds it without ``--port``.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +12,10 @@ from pathlib import Path
 
 import typer
 
-from catavs.cli.output import print_json, print_summary, progress_bar, stdout
+from catavs.cli.output import print_json, print_summary, stdout
 from catavs.errors import CatavsError
 
-__all__ = ["dataset", "demo", "up"]
+__all__ = ["apply_launch_args", "dataset", "demo", "up"]
 
 
 def _event_printer(quiet: bool = False):
@@ -22,29 +27,146 @@ def _event_printer(quiet: bool = False):
     return on_event
 
 
+def apply_launch_args(launch, args: list[str], where: str):
+    """``launch`` with ROS 2 style ``name:=value`` arguments applied: ``scenario:=pioneer-para``
+    (a launch parameter), ``camera.format:=jpeg`` (one service's parameter), ``router.port:=7447``.
+    Values are YAML scalars or lists. CatavsError (one line) on a malformed or unknown name."""
+    import yaml
+
+    from catavs.runtime.launch import LaunchFile, check_launch
+
+    data = launch.model_dump(mode="json")
+    by_name = {s["name"]: s for s in data["services"]}
+    for arg in args or []:
+        name, sep, text = arg.partition(":=")
+        if not sep or not name:
+            raise CatavsError(f"launch argument {arg!r}: use name:=value (e.g. scenario:=pioneer-para)")
+        try:
+            value = yaml.safe_load(text) if text else ""
+        except yaml.YAMLError:
+            raise CatavsError(f"launch argument {arg!r}: the value is not a YAML scalar or list") from None
+        head, dot, key = name.partition(".")
+        if not dot:
+            data["params"][name] = value
+        elif head == "router" and key == "port":
+            data["router"]["port"] = value
+        elif head in by_name:
+            by_name[head]["params"][key] = value
+        else:
+            import difflib
+
+            near = difflib.get_close_matches(head, [*by_name, "router"], n=1)
+            hint = f" (did you mean {near[0]}.{key}?)" if near else ""
+            raise CatavsError(f"launch argument {arg!r}: no service {head!r} in the launch{hint}")
+    try:
+        return check_launch(LaunchFile.model_validate(data), where)
+    except Exception as exc:  # pydantic's ValidationError: one line
+        from pydantic import ValidationError
+
+        from catavs.errors import first_error
+
+        if isinstance(exc, ValidationError):
+            raise CatavsError(f"launch {where}: {first_error(exc, model=LaunchFile)}") from None
+        raise
+
+
+def _with_port(launch):
+    """``launch`` on a fixed port (a free one if the file says 0), so that it can be registered."""
+    from catavs.runtime.config import free_port
+    from catavs.runtime.launch import RouterSpec
+
+    if launch.router.port:
+        return launch
+    return launch.model_copy(update={"router": RouterSpec(port=free_port())})
+
+
+def _robot(launch) -> str:
+    from catavs.scenario import load_scenario
+    from catavs.services.common import robot_of
+
+    return robot_of(load_scenario(launch.params.get("scenario", "arm-eye-in-hand")))
+
+
+def _recordings(launch) -> list[Path]:
+    return [Path(str(s.params["out"])) for s in launch.services if s.service == "recorder" and "out" in s.params]
+
+
+def launch_params(launch) -> dict:
+    """Service name -> the parameters it starts with, defaults filled in (for ``catavs param``)."""
+    from catavs.services import parse_params
+
+    return {e.name: parse_params(e.service, launch.params_of(e)).model_dump(mode="json") for e in launch.services}
+
+
+def _run(launch, label: str, budget: int | None, log_dir: Path | None, enabled: bool = True):
+    """Run ``launch`` to its end with phases and progress on stderr, registered in the run registry."""
+    from catavs.cli.ports import Registered
+    from catavs.cli.progress import run_progress
+    from catavs.runtime.run import run_launch
+
+    robot = _robot(launch)
+    with Registered(launch.router.port, label, launch.namespace, launch_params(launch)), \
+            run_progress(label, len(launch.services), budget, enabled=enabled) as rp:
+        run = run_launch(launch, robot, on_event=rp.event, log_dir=log_dir, progress=rp.step, during=rp.during)
+        rp.done(f"services stopped; run {run.end.status if run.end else 'did not end'}"
+                f"{f' after {run.end.steps} steps' if run.end else ''}")
+    return run, rp
+
+
+def _lost(run) -> dict[str, int]:
+    published, recorded = run.published(), run.recorded()
+    return {t: published[t] - recorded.get(t, 0) for t in published if published[t] != recorded.get(t, 0)
+            and t.startswith("catavs/") and "/@" not in t}
+
+
 def up(
     launch_file: Path = typer.Argument(..., help="Launch file (YAML); built-in ones: catavs/launch/*.yaml."),
-    until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
+    args: list[str] = typer.Argument(None, help="name:=value arguments: scenario:=NAME, seed:=N (launch "
+                                     "parameters), SERVICE.KEY:=VALUE (one service's), router.port:=N."),
+    until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends; print "
+                                   "the summary and the files written."),
     log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log."),
+    as_json: bool = typer.Option(False, "--json", help="With --until-end: one JSON object at the end."),
 ) -> None:
     """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
+
+    Its router goes in the run registry: `catavs topic list`, `echo`, `hz`, `status`, `record`
+    and `param` find it without --port.
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
     from catavs.runtime.launch import Launch, load_launch
-    from catavs.runtime.run import run_launch
-    from catavs.scenario import ArmScenario, load_scenario
 
-    launch = load_launch(launch_file)
+    launch = _with_port(apply_launch_args(load_launch(launch_file), args, str(launch_file)))
+    where = f"tcp/127.0.0.1:{launch.router.port}"
     if until_end:
-        scenario = launch.params.get("scenario", "arm-eye-in-hand")
-        robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
-        run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
-        typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
-        raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
+        run, rp = _run(launch, launch.name, None, log_dir, enabled=not as_json)
+        summary = {"launch": str(launch_file), "router": where, "status": run.end.status if run.end else None,
+                   "converged": bool(run.end is not None and run.end.converged),
+                   "steps": run.end.steps if run.end else None, "services": sorted(run.statuses)}
+        recs = [p for p in _recordings(launch) if p.is_file()]
+        if recs:
+            from catavs.runtime.results import result_from_recording
+
+            rp.say(f"reading the recording {recs[0]}")
+            summary.update(result_from_recording(recs[0]).summary())
+            summary["recording"] = [f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in recs]
+            summary["messages_lost_by_recorder"] = sum(_lost(run).values())
+        if log_dir is not None:
+            summary["logs"] = f"{log_dir}/"
+        summary["phases_s"] = rp.phases
+        if as_json:
+            print_json(summary)
+        else:
+            print_summary(f"catavs up {launch_file}", summary)
+        raise typer.Exit(0 if summary["converged"] else 1)
+    from catavs.cli.ports import Registered
+
     try:
-        with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
-            typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
+        with Registered(launch.router.port, launch.name, launch.namespace, launch_params(launch)), \
+                Launch(launch, _event_printer(), log_dir=log_dir) as lx:
+            typer.echo(f"{len(lx.procs)} services on {where}; look with `catavs topic list` or `catavs status` "
+                       f"(or --port {lx.port}); Ctrl-C stops them", err=True)
             while True:
                 lx.poll()
                 time.sleep(0.1)  # supervision period
@@ -65,40 +187,39 @@ def demo(
 
     Example: catavs demo --scenario pioneer-para --report reports/pioneer
     """
-    from catavs.report import write_report
     from catavs.runtime.launch import default_launch
-    from catavs.runtime.results import result_from_recording
-    from catavs.runtime.run import run_launch
     from catavs.scenario import ArmScenario, load_scenario
+    from catavs.services import parse_params
 
     sc = load_scenario(scenario)
     try:
         report.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise CatavsError(f"--report {report}: cannot create the directory ({err.strerror})") from None
-    from catavs.services import parse_params
-
     parse_params("camera", {"format": camera_format})  # a bad format: one line, before anything starts
     rec = report / "run.mcap"
-    launch = default_launch(scenario, record=str(rec), camera_format=camera_format)
-    robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
-    budget = sc.control.max_steps if robot == "arm" else None
-    with progress_bar(f"demo {sc.name} (distributed)", enabled=not as_json) as bar:
-        run = run_launch(launch, robot, on_event=_event_printer(quiet=True), log_dir=report / "logs",
-                         progress=(lambda step, err: bar(step + 1, budget or step + 1, err)))
+    launch = _with_port(default_launch(scenario, record=str(rec), camera_format=camera_format))
+    budget = sc.control.max_steps if isinstance(sc, ArmScenario) else None
+    run, rp = _run(launch, f"demo {sc.name}", budget, report / "logs", enabled=not as_json)
+    from catavs.report import write_report
+    from catavs.runtime.results import result_from_recording
+
+    rp.say(f"reading the recording {rec} ({rec.stat().st_size / 1e6:.1f} MB)" if rec.is_file() else
+           f"no recording at {rec}")
     result = result_from_recording(rec)
     summary = result.summary()
-    published, recorded = run.published(), run.recorded()
-    lost = {t: published[t] - recorded.get(t, 0) for t in published if published[t] != recorded.get(t, 0)
-            and t.startswith("catavs/") and "/@" not in t}
+    lost = _lost(run)
     summary.update({"distributed": True, "services": sorted(run.statuses), "recording": str(rec),
-                    "recorded_messages": sum(recorded.values()), "messages_lost_by_recorder": sum(lost.values()),
-                    "report": [str(p) for p in write_report(result, report)]})
+                    "recorded_messages": sum(run.recorded().values()), "messages_lost_by_recorder": sum(lost.values())})
+    rp.say(f"writing the plots into {report}/")
+    summary["report"] = [str(p) for p in write_report(result, report)]
+    rp.say("done")
+    summary["phases_s"] = rp.phases | {"total": round(rp.elapsed(), 1)}
     if as_json:
         print_json(summary)
     else:
         print_summary(f"catavs demo {sc.name} (distributed)", summary)
-        stdout.print(f"report: {report}/  recording: {rec}  logs: {report / 'logs'}/")
+        stdout.print(f"wrote: plots {report}/*.png  recording {rec}  logs {report / 'logs'}/")
     if not summary["converged"] or lost:
         raise typer.Exit(1)
 
@@ -114,20 +235,16 @@ def dataset(
     Example: catavs dataset arm-eye-to-hand datasets/arm-eye-to-hand.mcap --jpeg-quality 50
     """
     from catavs.runtime.launch import default_launch
-    from catavs.runtime.run import run_launch
-    from catavs.scenario import ArmScenario, load_scenario
+    from catavs.scenario import load_scenario
 
     sc = load_scenario(scenario)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise CatavsError(f"{out}: cannot create the directory ({err.strerror})") from None
-    launch = default_launch(scenario, record=str(out), camera_format="jpeg", jpeg_quality=jpeg_quality,
-                            max_steps=max_steps)
-    robot = "arm" if isinstance(sc, ArmScenario) else "pioneer"
-    with progress_bar(f"dataset {sc.name}") as bar:
-        run = run_launch(launch, robot, on_event=_event_printer(quiet=True),
-                         progress=lambda step, err: bar(step + 1, max_steps or step + 1, err))
+    launch = _with_port(default_launch(scenario, record=str(out), camera_format="jpeg", jpeg_quality=jpeg_quality,
+                                       max_steps=max_steps))
+    run, _ = _run(launch, f"dataset {sc.name}", max_steps, None)
     lost = sum(run.published().get(t, 0) - n for t, n in run.recorded().items())
-    stdout.print(f"{out}: {out.stat().st_size / 1e6:.2f} MB, {sum(run.recorded().values())} messages, "
+    stdout.print(f"wrote {out}: {out.stat().st_size / 1e6:.2f} MB, {sum(run.recorded().values())} messages, "
                  f"{lost} lost; run: {run.end.status if run.end else 'did not end'}")

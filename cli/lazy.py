@@ -36,7 +36,7 @@ def load_command(name: str, target: str) -> click.Command:
         cmd = typer.main.get_group(obj)
     else:
         single = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-        single.command(name)(obj)
+        single.command(name, **getattr(obj, "typer_command_kwargs", {}))(obj)
         cmd = typer.main.get_command(single)
     cmd.name = name
     return cmd

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import typer
 
 from catavs.errors import CatavsError
 
-__all__ = ["parse_sets", "router", "service"]
+__all__ = ["param_rows", "parse_sets", "router", "service"]
 
 
 def parse_sets(sets: list[str]) -> dict:
@@ -28,17 +29,73 @@ def parse_sets(sets: list[str]) -> dict:
     return out
 
 
+def param_rows(kind: str) -> list[dict]:
+    """The ``--set`` keys of service ``kind``: name, type, default and meaning of each."""
+    from catavs.services import params_model
+
+    rows = []
+    for key, f in params_model(kind).model_fields.items():
+        bounds = [f"{sym} {getattr(m, attr)}" for m in f.metadata for attr, sym in
+                  (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")) if getattr(m, attr, None) is not None]
+        rows.append({"key": key, "type": _type_name(f.annotation) + (f" ({', '.join(bounds)})" if bounds else ""),
+                     "default": f.get_default(call_default_factory=True), "meaning": f.description or ""})
+    return rows
+
+
+def _type_name(annotation) -> str:
+    """``int``, ``raw|jpeg|png`` (a Literal), ``float | None``, ``list[str]``."""
+    import typing
+
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Literal:
+        return "|".join(str(a) for a in args)
+    if args:
+        if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+            return " | ".join(_type_name(a) for a in args)
+        return f"{getattr(origin, '__name__', str(origin))}[{', '.join(_type_name(a) for a in args)}]"
+    if annotation is type(None):
+        return "None"
+    return getattr(annotation, "__name__", str(annotation).replace("typing.", ""))
+
+
+def _print_params(kind: str) -> None:
+    from rich.table import Table
+
+    from catavs.cli.output import stdout
+
+    table = Table(title=f"catavs service {kind} --set KEY=VALUE", title_justify="left")
+    for col in ("key", "type", "default", "meaning"):
+        table.add_column(col, overflow="fold")
+    for r in param_rows(kind):
+        table.add_row(r["key"], r["type"], "" if r["default"] is None else repr(r["default"]), r["meaning"])
+    stdout.print(table)
+
+
 def service(
-    name: str = typer.Argument(..., help="camera, tracker, features, controller-arm, controller-pioneer, "
+    ctx: typer.Context,
+    name: str = typer.Argument(None, help="camera, tracker, features, controller-arm, controller-pioneer, "
                                "simulator or recorder."),
     port: int = typer.Option(7447, "--port", "-p", help="Router port on 127.0.0.1."),
     namespace: str = typer.Option(None, "--namespace", help="Zenoh namespace (prefixes every key)."),
     instance: str = typer.Option(None, "--name", help="Instance name (liveliness, status; default: NAME)."),
-    sets: list[str] = typer.Option(None, "--set", "-s", help="Parameter key=value (repeatable)."),
+    sets: list[str] = typer.Option(None, "--set", "-s", help="Parameter key=value (repeatable); "
+                                   "catavs service NAME --help lists the keys."),
     zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Client config (JSON5) to use instead of "
                                       "tcp/127.0.0.1:PORT: a deployment's, with the service's user and password."),
+    show_help: bool = typer.Option(False, "--help", "-h", help="Show this message (with NAME: its --set keys) "
+                                   "and exit."),
 ) -> None:
-    """Run one service until Ctrl-C (a client of the router at tcp/127.0.0.1:PORT)."""
+    """Run one service until Ctrl-C (a client of the router at tcp/127.0.0.1:PORT).
+
+    Example: catavs service camera --port 7447 --set scenario=arm-eye-in-hand --set format=jpeg
+    """
+    if show_help or name is None:
+        typer.echo(ctx.get_help())
+        if name is not None:
+            _print_params(name)
+        elif not show_help:
+            raise CatavsError("service: give the service NAME (catavs service NAME --help lists its --set keys)")
+        return
     from catavs.runtime.router import wait_for_router
     from catavs.services import parse_params, run_named_service
 
@@ -54,8 +111,25 @@ def service(
 
         text = read_client_config(zenoh_config)
         config = zenoh.Config.from_json5(text)
+    log = _service_log(instance or name)
+    where = "its --zenoh-config endpoints" if text else f"tcp/127.0.0.1:{port}"
+    log.info("starting %s (%.1f s of CPU for start-up); connecting to %s", name, time.process_time(), where)
     wait_for_router(port, timeout_s=10.0, config_json5=text)
-    run_named_service(name, params, port, namespace, instance, config=config)
+    log.info("connected; running (parameters: %s)", ", ".join(f"{k}={v!r}" for k, v in params.items()) or "defaults")
+    counters = run_named_service(name, params, port, namespace, instance, config=config)
+    shown = {k: v for k, v in (counters or {}).items() if ":" not in k} if isinstance(counters, dict) else counters
+    log.info("stopped; counters: %s", shown)
+
+
+def _service_log(name: str):
+    """Log lines of a service on stderr with times (a launch writes them to <log dir>/NAME.log)."""
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return logging.getLogger(f"catavs.service.{name}")
+
+
+service.typer_command_kwargs = {"context_settings": {"help_option_names": []}}  # --help is ours (NAME's keys)
 
 
 def router(
@@ -76,5 +150,8 @@ def router(
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
+    from catavs.cli.ports import Registered
+
     typer.echo(f"router listening on {'its config endpoints' if text else f'tcp/127.0.0.1:{port}'}", err=True)
-    run_router(port, stop, config_json5=text)
+    with Registered(port, "router"):
+        run_router(port, stop, config_json5=text)

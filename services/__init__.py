@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from catavs.errors import CatavsError, first_error
 
-__all__ = ["SERVICES", "make_service", "parse_params", "run_named_service"]
+__all__ = ["SERVICES", "make_service", "params_model", "parse_params", "run_named_service"]
 
 
 class RecorderParams(BaseModel):
@@ -53,16 +53,25 @@ def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
 from catavs.runtime.launch import SERVICE_KINDS as SERVICES  # noqa: E402  (one list of service kinds)
 
 
-def parse_params(kind: str, params: dict) -> BaseModel:
-    """The validated parameters of service ``kind``; CatavsError naming the bad field."""
+def params_model(kind: str) -> type[BaseModel]:
+    """The parameter model of service ``kind`` (its ``--set`` keys); CatavsError for an unknown kind."""
     factories = _factories()
     if kind not in factories:
-        raise CatavsError(f"unknown service {kind!r}; services: {', '.join(SERVICES)}")
-    model = factories[kind][0]
+        import difflib
+
+        near = difflib.get_close_matches(kind, list(SERVICES), n=1)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        raise CatavsError(f"unknown service {kind!r}{hint}; services: {', '.join(SERVICES)}")
+    return factories[kind][0]
+
+
+def parse_params(kind: str, params: dict) -> BaseModel:
+    """The validated parameters of service ``kind``; CatavsError naming the bad field."""
+    model = params_model(kind)
     try:
         return model.model_validate(params)
     except ValidationError as exc:
-        raise CatavsError(f"service {kind}: parameter {first_error(exc, '(params)')}") from None
+        raise CatavsError(f"service {kind}: parameter {first_error(exc, '(params)', model=model)}") from None
 
 
 def make_service(kind: str, params: dict, name: str | None = None):

@@ -41,7 +41,7 @@ from catavs.errors import CatavsError, first_error
 from .config import _check_key, free_port
 from .router import RouterProcess
 
-__all__ = ["Launch", "LaunchFile", "ServiceEntry", "default_launch", "load_launch"]
+__all__ = ["Launch", "LaunchFile", "ServiceEntry", "check_launch", "default_launch", "load_launch"]
 
 SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
 _SCENARIO_PARAMS = {"scenario", "seed"}
@@ -127,7 +127,11 @@ def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> Base
 def load_launch(path: str | Path) -> LaunchFile:
     """The launch file at ``path``; CatavsError (one line) when missing, not YAML, or invalid."""
     p = Path(path)
-    launch = load_yaml_model(p, LaunchFile, "launch file")
+    return check_launch(load_yaml_model(p, LaunchFile, "launch file"), p)
+
+
+def check_launch(launch: LaunchFile, p: str | Path) -> LaunchFile:
+    """``launch`` with every service's parameters checked; CatavsError (one line) naming the entry."""
     from catavs.services import parse_params
 
     for i, entry in enumerate(launch.services):
