@@ -118,6 +118,15 @@ def _set_equal_3d(ax, pts: np.ndarray) -> None:
 
 
 # ------------------------------------------------------------------------------------ arm
+def _shade_steps(ax, it: np.ndarray, marked: np.ndarray, label: str) -> None:
+    """Shade the runs of consecutive marked steps (bool (N,)) on ``ax``, one legend entry."""
+    if not np.any(marked):
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], marked.astype(int), [0]])))
+    for k, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+        ax.axvspan(it[a] - 0.5, it[b - 1] + 0.5, color="orange", alpha=0.25, lw=0, label=label if k == 0 else None)
+
+
 def _arm_figures(r: ArmRunResult, plt) -> list:
     eye_in_hand = r.scenario.configuration == "eye-in-hand"
     tag = f"{r.scenario.name} ({r.feature_mode} features)"
@@ -144,10 +153,13 @@ def _arm_figures(r: ArmRunResult, plt) -> list:
             ax.plot(it, r.twist_applied[:, sl][:, i], color=c, label=f"{sym}{_AXES[i]}")
             ax.plot(it, r.twist_commanded[:, sl][:, i], color=c, lw=0.8, ls="--", alpha=0.6)
         ax.plot([], [], "k--", lw=0.8, alpha=0.6, label="commanded")
+        _shade_steps(ax, it, r.twist_mismatch, "applied twist off the command by > 5 %")
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_ylabel(f"{'translational' if sym == 'v' else 'rotational'} velocity ({unit})")
         ax.legend(fontsize=8)
-    axes[0].set_title(f"Camera velocities (Fig. 5a, b): applied solid, commanded dashed\n{tag}")
+    marked = int(np.count_nonzero(r.twist_mismatch))
+    axes[0].set_title(f"Camera velocities (Fig. 5a, b): applied solid, commanded dashed\n{tag}"
+                      f"{f'; {marked} steps off the command (shaded)' if marked else ''}")
     axes[1].set_xlabel("iteration")
     figs.append(("velocities", fig))
 

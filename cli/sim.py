@@ -9,7 +9,6 @@ import typer
 
 from catavs.cli.output import print_json, print_summary, progress_bar
 from catavs.errors import CatavsError
-from catavs.runner import simulate
 from catavs.scenario import builtin_names, load_scenario
 
 
@@ -36,9 +35,24 @@ def _writable_dir(path: Path, what: str) -> None:
         raise CatavsError(f"{what} {path}: cannot create the directory ({err.strerror})") from None
 
 
+def with_max_steps(scenario, max_steps: int | None):
+    """``scenario`` stopped after ``max_steps`` control steps: the arm's step budget; the Pioneer's
+    run length, ``distance_m``, capped at ``max_steps · v · dt`` (it ends by distance)."""
+    from catavs.scenario import ArmScenario
+
+    if max_steps is None:
+        return scenario
+    if isinstance(scenario, ArmScenario):
+        return scenario.model_copy(update={"control": scenario.control.model_copy(update={"max_steps": max_steps})})
+    c = scenario.control
+    return scenario.model_copy(update={"distance_m": min(scenario.distance_m, max_steps * c.v_mps * c.dt_s)})
+
+
 def run_and_report(name: str, features: Features | None, seed: int | None, out: Path | None,
-                   report: Path | None, as_json: bool) -> dict:
-    scenario = load_scenario(name)
+                   report: Path | None, as_json: bool, max_steps: int | None = None) -> dict:
+    from catavs.runner import simulate
+
+    scenario = with_max_steps(load_scenario(name), max_steps)
     with progress_bar(f"sim {scenario.name}", enabled=not as_json) as progress:
         result = simulate(scenario, features.value if features else None, seed, progress)
     summary = result.summary()
@@ -69,12 +83,14 @@ def sim(
     out: Path = typer.Option(None, "--out", help="Write the run to this MCAP file."),
     report: Path = typer.Option(None, "--report", help="Write PNG plots into this directory."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    max_steps: int = typer.Option(None, "--max-steps", min=1, help="Stop after this many control steps "
+                                  "(the arm's step budget; the Pioneer's distance capped to match)."),
 ) -> None:
     """Simulate a scenario to convergence (or its step limit) and print a summary.
 
     Example: catavs sim arm-eye-in-hand --features exact --report reports/eih --out runs/eih.mcap
     """
-    summary = run_and_report(scenario, features, seed, out, report, as_json)
+    summary = run_and_report(scenario, features, seed, out, report, as_json, max_steps)
     if not summary["converged"]:
         raise typer.Exit(1)
 

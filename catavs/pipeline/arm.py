@@ -164,7 +164,7 @@ class ArmPlant:
         tool0 = task.T_w_c0 if task.eye_in_hand else task.T_w_o0
         self._reachable(tool_star)
         self.robot = self._make_robot(tool0)
-        self.limits = {"velocity": 0, "position": 0, "near_singular": 0}
+        self.limits = {"velocity": 0, "position": 0, "near_singular": 0, "damped": 0}
 
     def _make_robot(self, T_world_tool0: np.ndarray):
         spec = self.task.scenario.robot
@@ -250,6 +250,7 @@ class ArmPlant:
         self.limits["velocity"] += int(rep.velocity_limited)
         self.limits["position"] += int(rep.position_limited)
         self.limits["near_singular"] += int(rep.near_singular)
+        self.limits["damped"] += int(getattr(rep, "damped", False))  # the free flyer never damps
         return ArmApplied(applied, bool(rep.velocity_limited), bool(rep.position_limited),
                           bool(rep.near_singular))
 

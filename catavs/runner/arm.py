@@ -40,6 +40,10 @@ from catavs.scenario import ArmScenario
 #: Frames of the desired image tracked and averaged to teach s* (image features).
 TEACH_FRAMES = 5
 
+#: A step whose applied twist differs from the commanded one by more than this fraction of the
+#: command's norm is marked (the damped inverse kinematics near a singularity, a limit).
+TWIST_TOLERANCE = 0.05
+
 @dataclass
 class ArmRunResult:
     """Time series of one run (N steps) and its outcome."""
@@ -75,6 +79,19 @@ class ArmRunResult:
     def error_norm(self) -> np.ndarray:
         return np.linalg.norm(self.s - self.s_star, axis=1)
 
+    @property
+    def twist_deviation(self) -> np.ndarray:
+        """(N,) |twist_applied - twist_commanded| / |twist_commanded| (0 where the command is 0):
+        how far the robot did not do what it was told (damped inverse kinematics, limits)."""
+        diff = np.linalg.norm(self.twist_applied - self.twist_commanded, axis=1)
+        norm = np.linalg.norm(self.twist_commanded, axis=1)
+        return np.divide(diff, norm, out=np.zeros_like(diff), where=norm > 0)
+
+    @property
+    def twist_mismatch(self) -> np.ndarray:
+        """(N,) bool: the steps whose twist deviation exceeds :data:`TWIST_TOLERANCE`."""
+        return self.twist_deviation > TWIST_TOLERANCE
+
     def summary(self) -> dict:
         """The JSON summary of ``catavs sim --json``."""
         return {
@@ -97,6 +114,8 @@ class ArmRunResult:
             "max_condition_number_used": float(self.condition_steps.max()) if self.t_s.size else None,
             "saturated_steps": int(np.count_nonzero(self.saturated)),
             "limits_hit": self.limits_hit,
+            "twist_mismatch_steps": int(np.count_nonzero(self.twist_mismatch)),
+            "max_twist_deviation": float(self.twist_deviation.max()) if self.t_s.size else None,
         }
 
 

@@ -211,6 +211,9 @@ class ArmStepReport:
     velocity_limited / position_limited: whether a velocity / position limit acted.
     manipulability, condition_number: of J at the start of the step (see singularity_measures).
     near_singular: condition_number above the arm's ``singular_condition`` threshold.
+    damped: the damped pseudo-inverse damped this step (s_min below the arm's damping_threshold),
+    so the twist applied is not the twist commanded even without any limit acting.
+    smallest_singular_value: s_min of J at the start of the step (m or rad per rad).
     """
 
     frame: str
@@ -222,6 +225,8 @@ class ArmStepReport:
     manipulability: float
     condition_number: float
     near_singular: bool
+    damped: bool = False
+    smallest_singular_value: float = float("nan")
 
 
 class SimulatedArm:
@@ -285,11 +290,13 @@ class SimulatedArm:
         qdot_applied = (q_new - self._q) / dt
         self._q = q_new
         manip, cond = singularity_measures(J)
+        s_min = float(np.linalg.svd(J, compute_uv=False)[-1])
         return ArmStepReport(
             frame=frame, qdot_commanded=qdot_cmd, qdot_applied=qdot_applied,
             twist_applied=J @ qdot_applied, velocity_limited=bool(ratio > 1.0),
             position_limited=bool(np.any(q_new != q_free)), manipulability=float(manip),
-            condition_number=float(cond), near_singular=bool(cond > self.singular_condition))
+            condition_number=float(cond), near_singular=bool(cond > self.singular_condition),
+            damped=bool(s_min < self.damping_threshold), smallest_singular_value=s_min)
 
 
 __all__ = ["ArmStepReport", "DHArm", "SimulatedArm", "body_jacobian", "forward_kinematics",
