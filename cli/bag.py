@@ -11,24 +11,56 @@ from catavs.cli.output import print_json, print_summary
 app = typer.Typer(help="MCAP recordings: info, recover.", no_args_is_help=True)
 
 
+def _utc(ns) -> str:
+    import datetime as dt
+
+    if not isinstance(ns, int):
+        return "—"
+    t = dt.datetime.fromtimestamp(ns / 1e9, dt.timezone.utc)
+    return t.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
+
+
 @app.command("info")
 def info(path: Path = typer.Argument(..., help="An .mcap file."),
-         as_json: bool = typer.Option(False, "--json")) -> None:
-    """Topics, schemas, message counts, rates and duration of a recording.
+         as_json: bool = typer.Option(False, "--json", help="One JSON object (times in ns since the epoch).")) -> None:
+    """Topics, schemas, message counts, rates and duration of a recording: one table.
 
-    Example: catavs bag info runs/eih.mcap
+    Example: catavs bag info datasets/pioneer-para.mcap
     """
+    from rich.console import Console
+    from rich.table import Table
+
+    from catavs.cli.output import stdout
     from catavs.runtime.bag import bag_info
 
     out = bag_info(path)
     if as_json:
         print_json(out)
         return
-    topics = out.pop("topics", {})
-    print_summary(f"{path}", out)
-    if isinstance(topics, dict):
-        for name, t in topics.items():
-            print_summary(name, t if isinstance(t, dict) else {"value": t})
+    topics = out.get("topics", {})
+    size = path.stat().st_size if path.is_file() else 0
+    duration = out.get("duration_s")
+    head = (f"{path}: {_size(size)}, {out.get('messages', 0)} messages, "
+            f"{f'{duration:.2f} s' if isinstance(duration, int | float) else '—'}, "
+            f"{_utc(out.get('start_ns'))} to {_utc(out.get('end_ns'))}"
+            f"{'' if out.get('finished', True) else ' (unfinished: catavs bag recover)'}")
+    table = Table(title=head, title_justify="left")
+    for col, justify in (("topic", "left"), ("schema", "left"), ("messages", "right"), ("rate", "right")):
+        table.add_column(col, justify=justify, no_wrap=col == "topic", overflow="fold")
+    for name, t in (topics.items() if isinstance(topics, dict) else ()):
+        t = t if isinstance(t, dict) else {}
+        rate = t.get("rate_hz")
+        table.add_row(name, ", ".join(t.get("schemas", [])), str(t.get("count", "")),
+                      f"{rate:.1f} Hz" if isinstance(rate, int | float) else "—")
+    (stdout if stdout.is_terminal else Console(width=120)).print(table)  # a pipe: no folded names
+    rest = {k: v for k, v in out.items() if k not in ("topics", "path", "finished", "messages", "start_ns",
+                                                       "end_ns", "duration_s")}
+    if rest:
+        print_summary("", rest)
 
 
 @app.command("recover")

@@ -81,18 +81,33 @@ def deploy(
 @certs_app.command("make")
 def make(
     manifest: Path = typer.Argument(..., help="The deployment manifest (its hosts and link.certs)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Folder to write (default: link.certs if absolute, "
+                             "else ~/.config/catavs/certs/<manifest name>)."),
     days: int = typer.Option(365, "--days", min=1, help="Validity of the certificates."),
+    force: bool = typer.Option(False, "--force", help="Write inside a git work tree all the same."),
 ) -> None:
-    """Make the link's CA, one certificate per host and a password per session, in link.certs.
+    """Make the link's CA, one certificate per host and a password per session.
+
+    They go to a folder outside the source tree (the CA's private key is a secret): --out DIR, an
+    absolute link.certs, or the per-user ~/.config/catavs/certs/<name>, where `catavs deploy` finds
+    them. A folder inside a git work tree is refused unless --force.
 
     Example: catavs certs make catavs/deploy/examples/arm-two-hosts.yaml
     """
-    from catavs.deploy.certs import make_certs
+    from catavs.deploy.certs import git_work_tree, make_certs, user_cert_dir
     from catavs.deploy.manifest import load_manifest
     from catavs.deploy.users import make_users
 
     m, base = load_manifest(manifest)
-    out = base / m.link.certs
-    files = make_certs(out, {h: s.address for h, s in m.hosts.items()}, days=days) + make_users(out, m)
-    typer.echo(f"{out}: {len(files)} files ({', '.join(p.name for p in files)}); give each host only ca.pem and "
+    given = Path(m.link.certs).expanduser()
+    target = out.expanduser() if out is not None else given if given.is_absolute() else user_cert_dir(m.name)
+    tree = git_work_tree(target)
+    if tree is not None and not force:
+        raise CatavsError(f"{target}: inside the git work tree {tree}; secrets (the CA's private key, passwords) "
+                          "do not belong in a source tree: give --out DIR elsewhere, or --force")
+    if out is not None and not given.is_absolute() and target.resolve() != (base / given).resolve():
+        typer.echo(f"note: catavs deploy looks in {base / given} then {user_cert_dir(m.name)}; set link.certs: "
+                   f"{target.resolve()} in the manifest to use {target}", err=True)
+    files = make_certs(target, {h: s.address for h, s in m.hosts.items()}, days=days) + make_users(target, m)
+    typer.echo(f"{target}: {len(files)} files ({', '.join(p.name for p in files)}); give each host only ca.pem and "
                "its own <host>.pem, <host>.key, <host>-users.txt, <host>-sessions.yaml; keep ca.key off both")

@@ -31,6 +31,35 @@ from catavs.errors import CatavsError
 __all__ = ["check_certs", "make_certs", "write_private"]
 
 
+def user_cert_dir(manifest_name: str) -> Path:
+    """The per-user folder of a deployment's secrets: ``$XDG_CONFIG_HOME/catavs/certs/<name>``
+    (default ``~/.config/catavs/certs/<name>``), outside any source tree."""
+    root = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
+    return root / "catavs" / "certs" / manifest_name
+
+
+def cert_dir(m, base_dir: str | Path) -> Path:
+    """Where manifest ``m``'s certificates and passwords are: ``link.certs`` (absolute, ``~``, or
+    relative to the manifest's folder ``base_dir``) when that folder exists or is absolute, else
+    :func:`user_cert_dir` (where ``catavs certs make`` writes by default)."""
+    given = Path(m.link.certs).expanduser()
+    if given.is_absolute():
+        return given
+    local = Path(base_dir) / given
+    return local if local.exists() else user_cert_dir(m.name)
+
+
+def git_work_tree(path: str | Path) -> Path | None:
+    """The top of the git work tree ``path`` is in (its nearest existing ancestor's), or None."""
+    p = Path(path).expanduser().resolve()
+    while not p.exists():
+        p = p.parent
+    for d in (p, *p.parents):
+        if (d / ".git").exists():
+            return d
+    return None
+
+
 def _name(cn: str) -> x509.Name:
     return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "catavs"),
                       x509.NameAttribute(NameOID.COMMON_NAME, cn)])

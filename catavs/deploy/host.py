@@ -67,7 +67,9 @@ class HostPlan:
 def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> HostPlan:
     """What ``host`` runs (the manifest is assumed checked)."""
     pl = placement(m)
-    users = load_users(base_dir / m.link.certs, host)
+    from .certs import cert_dir
+
+    users = load_users(cert_dir(m, base_dir), host)
     run_dir = run_dir.resolve()
     services = []
     for entry in m.hosts[host].services:

@@ -250,7 +250,9 @@ def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False)
     if not m.link.tls and not allow_plain:
         problems.append("link.tls is false: the link would be plain TCP with the routers told apart by their "
                         "Zenoh ids, which anyone can claim; only catavs bench faults uses it (with --allow-plain)")
-    cert_dir = base_dir / m.link.certs
+    from .certs import cert_dir as _cert_dir
+
+    cert_dir = _cert_dir(m, base_dir)
     problems += check_certs(cert_dir, {h: s.address for h, s in m.hosts.items()})
     from .users import check_users
 

@@ -65,7 +65,9 @@ def router_id(m: DeployManifest, host: str) -> str:
 def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, users: dict[str, str]) -> dict:
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
-    cert_dir = (base_dir / m.link.certs).resolve()
+    from .certs import cert_dir as _cert_dir
+
+    cert_dir = _cert_dir(m, base_dir).resolve()
     link = f"{'tls' if m.link.tls else 'tcp'}/{robot.address}:{m.link.port}"
     listen = [f"tcp/127.0.0.1:{spec.local_port}"] + ([link] if host == "robot" else [])
     connect = [link] if host == "base" else []
