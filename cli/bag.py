@@ -31,10 +31,9 @@ def info(path: Path = typer.Argument(..., help="An .mcap file."),
 
     Example: catavs bag info datasets/pioneer-para.mcap
     """
-    from rich.console import Console
     from rich.table import Table
 
-    from catavs.cli.output import stdout
+    from catavs.cli.output import wide
     from catavs.runtime.bag import bag_info
 
     out = bag_info(path)
@@ -48,7 +47,9 @@ def info(path: Path = typer.Argument(..., help="An .mcap file."),
             f"{f'{duration:.2f} s' if isinstance(duration, int | float) else '—'}, "
             f"{_utc(out.get('start_ns'))} to {_utc(out.get('end_ns'))}"
             f"{'' if out.get('finished', True) else ' (unfinished: catavs bag recover)'}")
-    table = Table(title=head, title_justify="left")
+    console = wide()
+    console.print(head, highlight=False, markup=False)
+    table = Table()
     for col, justify in (("topic", "left"), ("schema", "left"), ("messages", "right"), ("rate", "right")):
         table.add_column(col, justify=justify, no_wrap=col == "topic", overflow="fold")
     for name, t in (topics.items() if isinstance(topics, dict) else ()):
@@ -56,7 +57,7 @@ def info(path: Path = typer.Argument(..., help="An .mcap file."),
         rate = t.get("rate_hz")
         table.add_row(name, ", ".join(t.get("schemas", [])), str(t.get("count", "")),
                       f"{rate:.1f} Hz" if isinstance(rate, int | float) else "—")
-    (stdout if stdout.is_terminal else Console(width=120)).print(table)  # a pipe: no folded names
+    console.print(table)
     rest = {k: v for k, v in out.items() if k not in ("topics", "path", "finished", "messages", "start_ns",
                                                        "end_ns", "duration_s")}
     if rest:

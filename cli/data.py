@@ -92,7 +92,8 @@ def replay(
     from catavs.recording import read_run
     from catavs.runtime.replay import replay as run_replay
 
-    read_run(file)  # a missing or damaged file: one line, before the progress bar
+    if next(read_run(file), None) is None:  # a missing, damaged or empty file: one line, before connecting
+        raise CatavsError(f"{file}: no complete message to play (cut before its first chunk was written?)")
     port, namespace = _router(port, namespace)
     with progress_bar(f"replay {file.name}", enabled=not as_json) as bar:
         rep = run_replay(file, port, rate=rate, loop=loop, topics=topics or None, start_offset_s=start_offset,

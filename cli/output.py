@@ -15,6 +15,11 @@ stdout = Console()
 stderr = Console(stderr=True)
 
 
+def wide() -> Console:
+    """The console for tables: stdout on a terminal, else 120 columns (a pipe or a file: names unfolded)."""
+    return stdout if stdout.is_terminal else Console(width=120)
+
+
 @contextmanager
 def progress_bar(label: str, enabled: bool = True) -> Iterator:
     """A progress callback ``(done, total, value)`` drawing a bar on stderr (no-op if disabled)."""

@@ -61,14 +61,14 @@ def _type_name(annotation) -> str:
 def _print_params(kind: str) -> None:
     from rich.table import Table
 
-    from catavs.cli.output import stdout
+    from catavs.cli.output import wide
 
     table = Table(title=f"catavs service {kind} --set KEY=VALUE", title_justify="left")
     for col in ("key", "type", "default", "meaning"):
-        table.add_column(col, overflow="fold")
+        table.add_column(col, overflow="fold", no_wrap=col != "meaning")
     for r in param_rows(kind):
         table.add_row(r["key"], r["type"], "" if r["default"] is None else repr(r["default"]), r["meaning"])
-    stdout.print(table)
+    wide().print(table)
 
 
 def service(
