@@ -125,7 +125,8 @@ def up(
                                      "parameters), SERVICE.KEY:=VALUE (one service's), router.port:=N."),
     until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends; print "
                                    "the summary and the files written."),
-    log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log."),
+    log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log "
+                                 "(default: runs/<launch name>-logs)."),
     as_json: bool = typer.Option(False, "--json", help="With --until-end: one JSON object at the end."),
 ) -> None:
     """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
@@ -139,6 +140,7 @@ def up(
 
     launch = _with_port(apply_launch_args(load_launch(launch_file), args, str(launch_file)))
     where = f"tcp/127.0.0.1:{launch.router.port}"
+    log_dir = log_dir if log_dir is not None else Path("runs") / f"{launch.name}-logs"
     if until_end:
         run, rp = _run(launch, launch.name, None, log_dir, enabled=not as_json)
         summary = {"launch": str(launch_file), "router": where, "status": run.end.status if run.end else None,
@@ -152,8 +154,7 @@ def up(
             summary.update(result_from_recording(recs[0]).summary())
             summary["recording"] = [f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in recs]
             summary["messages_lost_by_recorder"] = sum(_lost(run).values())
-        if log_dir is not None:
-            summary["logs"] = f"{log_dir}/"
+        summary["logs"] = f"{log_dir}/"
         summary["phases_s"] = rp.phases
         if as_json:
             print_json(summary)
@@ -165,8 +166,8 @@ def up(
     try:
         with Registered(launch.router.port, launch.name, launch.namespace, launch_params(launch)), \
                 Launch(launch, _event_printer(), log_dir=log_dir) as lx:
-            typer.echo(f"{len(lx.procs)} services on {where}; look with `catavs topic list` or `catavs status` "
-                       f"(or --port {lx.port}); Ctrl-C stops them", err=True)
+            typer.echo(f"{len(lx.procs)} services on {where}, logs in {log_dir}/; look with `catavs topic list` "
+                       f"or `catavs status` (or --port {lx.port}); Ctrl-C stops them", err=True)
             while True:
                 lx.poll()
                 time.sleep(0.1)  # supervision period

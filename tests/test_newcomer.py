@@ -225,6 +225,7 @@ def test_topic_list_finds_the_run_of_up_without_a_port(tmp_path):
         if up.poll() is None:
             up.kill()
             up.wait()
+    assert out.strip(), err[-3000:]
     summary = json.loads(out)
     assert summary["steps"] and summary["router"].startswith("tcp/127.0.0.1:"), err
     assert str(rec) in summary["recording"][0] and "teach" in summary["phases_s"], summary
