@@ -85,19 +85,28 @@ def replay(
     port: int = PORT, namespace: str = NAMESPACE,
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object at the end."),
 ) -> None:
-    """Republish a recording with its original timing, with a progress line.
+    """Republish a recording with its original timing, with a progress line. In a terminal:
+    space pauses and resumes, s (or the right arrow) sends one message, q stops.
 
-    Example: catavs replay datasets/arm-eye-in-hand.mcap --rate 2 --topics catavs/arm/camera/image
+    Example: catavs play datasets/arm-eye-in-hand.mcap --rate 2 --topics catavs/arm/camera/image
     """
+    from catavs.cli.keys import play_keys
+    from catavs.cli.output import stderr
     from catavs.recording import read_run
+    from catavs.runtime.replay import ReplayControl
     from catavs.runtime.replay import replay as run_replay
 
     if next(read_run(file), None) is None:  # a missing, damaged or empty file: one line, before connecting
         raise CatavsError(f"{file}: no complete message to play (cut before its first chunk was written?)")
     port, namespace = _router(port, namespace)
-    with progress_bar(f"replay {file.name}", enabled=not as_json) as bar:
-        rep = run_replay(file, port, rate=rate, loop=loop, topics=topics or None, start_offset_s=start_offset,
-                         namespace=namespace, progress=lambda i, n: bar(i, n, i))
+    control, stop = ReplayControl(), threading.Event()
+    with play_keys(control, stop, lambda text: stderr.print(f"play: {text}", highlight=False)) as keys:
+        if keys and not as_json:
+            stderr.print("play: space pauses and resumes, s steps one message, q stops", highlight=False)
+        with progress_bar(f"play {file.name}", enabled=not as_json) as bar:
+            rep = run_replay(file, port, rate=rate, loop=loop, topics=topics or None, start_offset_s=start_offset,
+                             namespace=namespace, progress=lambda i, n: bar(i, n, i), stop_event=stop,
+                             control=control)
     out = {"file": str(file), "sent": rep.total, "topics": dict(rep.sent), "elapsed_s": rep.elapsed_s,
            "recording_span_s": rep.recording_span_s, "skipped_unknown_schema": rep.skipped_unknown_schema,
            "messages_per_s": rep.total / rep.elapsed_s if rep.elapsed_s > 0 else None}

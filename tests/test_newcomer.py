@@ -280,3 +280,54 @@ def test_twist_mismatch_marks_the_steps_off_the_command():
     assert list(np.flatnonzero(r2.twist_mismatch)) == [2]
     assert r2.summary()["twist_mismatch_steps"] == 1
     assert abs(r2.summary()["max_twist_deviation"] - 2 * TWIST_TOLERANCE) < 1e-12
+
+
+# --- play: pause, resume, step ------------------------------------------------------------------
+
+def test_replay_control_pauses_steps_and_resumes():
+    import threading
+
+    from catavs.runtime.replay import ReplayControl
+
+    c = ReplayControl()
+    assert c.gate() is False  # running: no wait
+    c.step()  # pause with one step credit: the next gate passes at once, the one after blocks
+    assert c.paused and c.gate() is True
+    passed = threading.Event()
+    t = threading.Thread(target=lambda: (c.gate(), passed.set()))
+    t.start()
+    assert not passed.wait(0.3)  # blocked while paused
+    c.step()
+    assert passed.wait(5.0)  # one step let it through
+    t.join()
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: c.gate(stop))
+    t.start()
+    stop.set()  # a stop wakes a paused gate
+    t.join(5.0)
+    assert not t.is_alive()
+    assert c.toggle() is False and c.gate() is False  # resumed
+
+
+def test_play_paused_sends_one_message_per_step():
+    import threading
+
+    from catavs.runtime import RouterProcess
+    from catavs.runtime.replay import ReplayControl, replay
+
+    data = ROOT / "datasets/pioneer-para.mcap"
+    control, stop, third = ReplayControl(), threading.Event(), threading.Event()
+    control.toggle()  # start paused
+    for _ in range(3):
+        control.step()  # three steps: three messages, then it waits
+    with RouterProcess() as router:
+        sent: list = []
+        player = threading.Thread(target=lambda: sent.append(replay(
+            data, router.port, rate=0, topics=["catavs/pioneer/sim/state"], control=control, stop_event=stop,
+            progress=lambda i, n: third.set() if i >= 3 else None)))
+        player.start()
+        assert third.wait(60.0)
+        assert not player.join(1.0) and player.is_alive()  # paused after the third, not finished
+        stop.set()
+        player.join(30.0)
+    assert sent and sent[0].total == 3

@@ -8,6 +8,7 @@ router takes them (BLOCK congestion control: nothing dropped). ``loop`` starts o
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -23,7 +24,7 @@ from catavs.schemas.runtime import MESSAGE_REGISTRY
 from .config import loopback, zenoh_config
 from .wire import encode
 
-__all__ = ["ReplayReport", "recorded_messages", "replay"]
+__all__ = ["ReplayControl", "ReplayReport", "recorded_messages", "replay"]
 
 
 @dataclass
@@ -47,10 +48,49 @@ def recorded_messages(path: str | Path, topics: Iterable[str] | None = None):
         yield rm.topic, rm.log_time_ns, (cls.model_validate(rm.data) if cls is not None else None)
 
 
+class ReplayControl:
+    """Pause, resume and single-step a running :func:`replay` from another thread (the CLI's
+    keyboard: space, s). After a pause or a step the next message goes out at once and the ones
+    after it keep their recorded gaps."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self.paused = False
+        self._steps = 0
+
+    def toggle(self) -> bool:
+        """Pause if running, resume if paused; returns whether it is now paused."""
+        with self._cond:
+            self.paused = not self.paused
+            self._cond.notify_all()
+            return self.paused
+
+    def step(self) -> None:
+        """Pause (if running) and let exactly one more message go."""
+        with self._cond:
+            self.paused = True
+            self._steps += 1
+            self._cond.notify_all()
+
+    def gate(self, stop_event=None) -> bool:
+        """Block while paused with no step to take (or until ``stop_event``); True if it blocked
+        or took a step (the caller then resyncs its clock)."""
+        with self._cond:
+            if not self.paused:
+                return False
+            while self.paused and self._steps == 0 and not (stop_event is not None and stop_event.is_set()):
+                self._cond.wait(0.1)  # wake up to look at stop_event
+            if self.paused and self._steps:
+                self._steps -= 1
+            return True
+
+
 def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False,
            topics: Iterable[str] | None = None, start_offset_s: float = 0.0, namespace: str | None = None,
-           progress: Callable[[int, int], None] | None = None, stop_event=None) -> ReplayReport:
-    """Republish ``path`` on the router at ``tcp/127.0.0.1:<port>``; ``progress(sent, total)``."""
+           progress: Callable[[int, int], None] | None = None, stop_event=None,
+           control: ReplayControl | None = None) -> ReplayReport:
+    """Republish ``path`` on the router at ``tcp/127.0.0.1:<port>``; ``progress(sent, total)``;
+    ``control`` pauses, resumes and steps it."""
     if rate < 0:
         raise CatavsError(f"--rate {rate:g}: must be >= 0 (0: as fast as possible)")
     if start_offset_s < 0:
@@ -80,6 +120,11 @@ def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False
                 if message is None:
                     report.skipped_unknown_schema += 1
                     continue
+                if control is not None and control.gate(stop_event):
+                    if stop_event is not None and stop_event.is_set():
+                        loop = False
+                        break
+                    lap = time.monotonic() - (t_ns - t0) / 1e9 / rate if rate > 0 else lap  # this one now
                 if rate > 0:
                     delay = lap + (t_ns - t0) / 1e9 / rate - time.monotonic()
                     if delay > 0:
