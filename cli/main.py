@@ -62,6 +62,7 @@ app = typer.Typer(
     name="catavs",
     help="Visual servoing from 3-D lines seen by central catadioptric cameras (Hadj-Abdelkader et al. 2008).",
     cls=LazyGroup,
+    rich_markup_mode=None,  # plain help for `catavs --help`: typer's rich help imports markdown-it (~0.1-0.5 s)
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
