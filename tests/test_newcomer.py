@@ -331,3 +331,36 @@ def test_play_paused_sends_one_message_per_step():
         stop.set()
         player.join(30.0)
     assert sent and sent[0].total == 3
+
+
+@pytest.mark.slow
+def test_record_all_with_duration_and_split(tmp_path):
+    """record -a --duration --max-bag-size: stops by itself, splits, every message in some file."""
+    from catavs.recording import read_run
+    from catavs.runtime import RouterProcess
+    from catavs.runtime.replay import replay
+
+    data = ROOT / "datasets/pioneer-para.mcap"
+    with RouterProcess() as router:
+        rec = subprocess.Popen([*CATAVS, "record", "-a", "-o", str(tmp_path), "--duration", "25",
+                                "--max-bag-size", "0.2", "--port", str(router.port)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            # wait until the recorder's liveliness token is up, then send a dataset through
+            from catavs.runtime.introspect import live_services
+
+            deadline = time.monotonic() + 60
+            while not any(r["name"] == "recorder" for r in live_services(router.port, listen_s=0.2)):
+                assert time.monotonic() < deadline and rec.poll() is None, rec.stderr.read() if rec.poll() else ""
+            sent = replay(data, router.port, rate=0, topics=["catavs/pioneer/tracker/sites"])
+            _, err = rec.communicate(timeout=120)  # --duration ends it
+        finally:
+            if rec.poll() is None:
+                rec.kill()
+                rec.wait()
+    assert rec.returncode == 0, err
+    files = sorted(tmp_path.glob("catavs-*-*.mcap"))
+    assert len(files) >= 2, (files, err)  # split at ~0.2 MB (whole chunks of 1 MB, ~0.13 MB compressed)
+    assert all(str(f) in err for f in files)  # the paths written are printed
+    got = sum(1 for f in files for m in read_run(f) if m.topic == "catavs/pioneer/tracker/sites")
+    assert got == sent.total
