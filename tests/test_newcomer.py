@@ -99,6 +99,15 @@ def test_misspelled_launch_field_and_service_parameter(tmp_path):
     p = tmp_path / "l.yaml"
     p.write_text(yaml.safe_dump(doc))
     one_line_error(run("up", str(p)), "servics: unknown field (did you mean services?)")
+    doc["services"] = doc.pop("servics")
+    doc["namspace"] = doc.pop("namespace")  # optional: suggested from the model's fields
+    p.write_text(yaml.safe_dump(doc))
+    one_line_error(run("up", str(p)), "namspace: unknown field (did you mean namespace?)")
+    m = yaml.safe_load((ROOT / "catavs/deploy/examples/arm-two-hosts.yaml").read_text())
+    m["hosts"]["robot"]["local_prot"] = m["hosts"]["robot"].pop("local_port")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(m))
+    one_line_error(run("deploy", "check", str(tmp_path / "m.yaml")),
+                   "hosts.robot.local_prot: unknown field (did you mean hosts.robot.local_port?)")
     one_line_error(run("service", "camera", "--set", "fromat=jpeg"), "fromat: unknown field (did you mean format?)")
     one_line_error(run("up", "catavs/launch/arm-eye-in-hand.yaml", "camra.format:=jpeg", cwd=ROOT),
                    "no service 'camra' in the launch (did you mean camera.format?)")

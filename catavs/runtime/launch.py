@@ -121,7 +121,7 @@ def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> Base
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise CatavsError(f"{what} {p}: {first_error(exc)}") from None
+        raise CatavsError(f"{what} {p}: {first_error(exc, model=model)}") from None
 
 
 def load_launch(path: str | Path) -> LaunchFile:
