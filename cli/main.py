@@ -89,6 +89,11 @@ def main(argv: list[str] | None = None) -> None:
         typer.echo(f"catavs: error: {clean_message(str(err))}", err=True)
         sys.exit(2)
     except typer.TyperException as err:  # a bad option or argument (click's usage errors)
+        if type(err).__name__ == "NoArgsIsHelpError":  # `catavs` or `catavs GROUP` alone: the help
+            help_text = err.format_message() if hasattr(err, "format_message") else ""
+            if help_text:  # (typer's rich help has already printed itself)
+                typer.echo(help_text, err=True)
+            sys.exit(2)
         ctx = getattr(err, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         message = err.format_message() if hasattr(err, "format_message") else str(err)
