@@ -9,7 +9,6 @@ import typer
 
 from catavs.cli.output import print_json, print_summary, progress_bar
 from catavs.errors import CatavsError
-from catavs.scenario import builtin_names, load_scenario
 
 
 class Features(str, Enum):
@@ -23,8 +22,13 @@ def scenarios() -> None:
 
     Example: catavs scenarios
     """
-    for name in builtin_names():
-        typer.echo(f"{name:31s} {load_scenario(name).description}")
+    from importlib import resources
+
+    import yaml
+
+    folder = resources.files("catavs") / "scenarios"  # read as YAML only: no model, no numpy (fast)
+    for f in sorted((p for p in folder.iterdir() if p.name.endswith(".yaml")), key=lambda p: p.name[:-5]):
+        typer.echo(f"{f.name[:-5]:31s} {(yaml.safe_load(f.read_text()) or {}).get('description', '')}")
 
 
 def _writable_dir(path: Path, what: str) -> None:
@@ -51,6 +55,7 @@ def with_max_steps(scenario, max_steps: int | None):
 def run_and_report(name: str, features: Features | None, seed: int | None, out: Path | None,
                    report: Path | None, as_json: bool, max_steps: int | None = None) -> dict:
     from catavs.runner import simulate
+    from catavs.scenario import load_scenario
 
     scenario = with_max_steps(load_scenario(name), max_steps)
     with progress_bar(f"sim {scenario.name}", enabled=not as_json) as progress:
