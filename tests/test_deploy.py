@@ -40,7 +40,8 @@ def test_the_example_checks_once_its_certificates_are_made(tmp_path):
     bad = catavs("deploy", "check", str(path))
     assert bad.returncode == 2 and "ca.pem: missing" in bad.stderr and "Traceback" not in bad.stderr
     assert "robot-sessions.yaml: missing" in bad.stderr
-    assert catavs("certs", "make", str(path)).returncode == 0
+    # next to the manifest, where link.certs says (by default certs make writes to ~/.config/catavs/certs/)
+    assert catavs("certs", "make", str(path), "--out", str(tmp_path / "certs")).returncode == 0
     good = catavs("deploy", "check", str(path))
     assert good.returncode == 0, good.stderr
     assert "ok (7 services on 2 hosts" in good.stdout
