@@ -62,7 +62,9 @@ def router_id(m: DeployManifest, host: str) -> str:
 def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, users: dict[str, str]) -> dict:
     """The router config of ``host`` (a dict; ``json.dumps`` it for Zenoh)."""
     spec, robot = m.hosts[host], m.hosts["robot"]
-    cert_dir = (base_dir / m.link.certs).resolve()
+    from .certs import cert_dir as _cert_dir
+
+    cert_dir = _cert_dir(m, base_dir).resolve()
     if m.ros2_robot:
         return rmw_zenohd_config(m) if host == "robot" else _ros2_base_router(m, pl, cert_dir, users)
     link = endpoint_of("tls" if m.link.tls else "tcp", robot.address, m.link.port)
