@@ -139,8 +139,12 @@ def test_a_node_is_seen_and_heard_in_rmw_zenohs_format():
         sub = node.subscription("joint_states", M.JOINT_STATE)
         zid = str(ours.zid())
         # what `ros2 node list` / `ros2 topic list` read: tokens under @ros2_lv (not matched by **)
-        tokens = _wait(lambda: {str(r.ok.key_expr) for r in other.liveliness().get("@ros2_lv/3/**", timeout=2.0)
-                                if r.ok is not None} or None)
+        def graph() -> set[str] | None:  # the node, its publisher and its subscription, once all arrived
+            found = {str(r.ok.key_expr) for r in other.liveliness().get("@ros2_lv/3/**", timeout=2.0)
+                     if r.ok is not None}
+            return found if len(found) >= 3 else None
+
+        tokens = _wait(graph)
         assert f"@ros2_lv/3/{zid}/0/0/NN/%/%ur/catavs_driver" in tokens
         assert (f"@ros2_lv/3/{zid}/0/1/MP/%/%ur/catavs_driver/%ur%cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/"
                 f"{PUBLISHED_JAZZY[M.TWIST_STAMPED]}/::,1:,:,:,,") in tokens
