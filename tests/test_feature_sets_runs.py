@@ -31,9 +31,11 @@ def test_sphere_features_converge_exact(name):
     assert res.converged, res.status
     assert res.s.shape[1] == 3 * len(res.lines_target)
     assert res.translation_error_m[-1] < 1e-4 and res.rotation_error_deg[-1] < 1e-2
-    # s and s* carry the same, continuous sign: |n - n*| never jumps by more than a step's motion
+    # the sign of n is continuous: a flip would move some component of a unit n by at least
+    # 2 / sqrt(3) = 1.15 in one step; a step's motion moves it by at most
+    # dt (|w|max + |v|max / h) ~ 0.04 (1 + 0.5 / h), ~0.05 here
     jumps = np.abs(np.diff(res.s, axis=0)).max()
-    assert jumps < 0.05
+    assert jumps < 0.5
 
 
 def test_sphere_features_converge_sampled():
