@@ -311,17 +311,15 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
             runner.publish_status("running")
             period = service.tick_period_s
             next_status = time.monotonic() + status_period_s
-            next_tick = time.monotonic()  # ticks on a fixed schedule (a source's rate), none skipped
             while not stop_event.is_set() and not service.done:
                 now = time.monotonic()
-                if period is not None and now >= next_tick:
+                if period is not None:
                     runner.call(service.tick, "tick")
-                    next_tick = max(next_tick + period, now - period)  # after a stall: no burst of ticks
                 if now >= next_status:
                     runner.publish_status("running")
                     next_status = now + status_period_s
-                until = min(next_tick, next_status) if period is not None else next_status
-                stop_event.wait(max(0.0, until - time.monotonic()) or 0.0005)
+                stop_event.wait(min(period if period is not None else status_period_s,
+                                    max(0.0, next_status - time.monotonic())) or 0.001)
         finally:
             token.undeclare()
             for sub in subs:
