@@ -24,7 +24,10 @@ A sample that does not decode is dropped, counted by reason and logged (one line
 reason, then every 1000th): ``bad_json`` (not JSON/UTF-8), ``bad_binary`` (a binary payload
 shorter than its header says), ``wrong_schema`` (the encoding names another schema or version, or
 none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any other validation failure:
-missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
+missing fields, wrong sizes, out of range), ``too_deep`` (JSON nested past the recursion limit),
+``too_large``, ``bad_utf8`` (a lone surrogate in a string), ``decoder_error`` (anything else a
+decoder raised). A receive or liveliness thread that dies anyway makes :func:`run_service` raise
+(the process exits non-zero and its supervisor restarts it): a live token means "processing". An exception in ``handle`` counts as
 ``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
 :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
@@ -115,6 +118,7 @@ class _Runner:
         for key in service.outputs:
             self.publisher(key)
         self.status_pub = session.declare_publisher(status_key(service.name))
+        self.fatal: str | None = None  # why a receive or liveliness thread died (see guarded)
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
@@ -164,12 +168,26 @@ class _Runner:
                 except DecodeError as exc:
                     self.drop(key, exc.reason, exc.detail)
                     continue
+                except Exception as exc:  # noqa: BLE001  (a decoder must never kill the receive thread)
+                    self.drop(key, "decoder_error", f"{type(exc).__name__}: {exc}")
+                    continue
                 try:
                     outputs = self.service.handle(key, message)
+                    self.publish(outputs)
                 except Exception as exc:  # a bug in handle must not stop the service
                     self.drop(key, "handler_error", f"{type(exc).__name__}: {exc}")
                     continue
-                self.publish(outputs)
+
+    def guarded(self, target: Callable[..., None], *args) -> None:
+        """Run a receive or liveliness thread's ``target``; if it dies (anything it raises), record
+        why in ``fatal``: :func:`run_service` then stops with an error, so the process exits non-zero
+        and its supervisor restarts it (a live token over a dead thread would say "running" while
+        nothing is processed)."""
+        try:
+            target(*args)
+        except BaseException as exc:  # noqa: BLE001  (reported to the main thread, which raises)
+            self.fatal = f"{threading.current_thread().name} died: {type(exc).__name__}: {exc}"
+            log.error("%s: %s", self.service.name, self.fatal)
 
     def liveliness(self, handler) -> None:
         while True:
@@ -222,14 +240,16 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
         runner = _Runner(service, session)
         subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
                 for key, _ in service.inputs]
-        threads = [threading.Thread(target=runner.receive, args=(sub.handler, _classes(spec)), daemon=True,
+        threads = [threading.Thread(target=runner.guarded, args=(runner.receive, sub.handler, _classes(spec)),
+                                    daemon=True,
                                     name=f"{service.name}-recv-{i}")
                    for i, (sub, (_, spec)) in enumerate(zip(subs, service.inputs, strict=True))]
         if service.watch:
             live_sub = session.liveliness().declare_subscriber(f"{ROOT}/@live/*", zenoh.handlers.FifoChannel(64),
                                                               history=True)
             subs.append(live_sub)
-            threads.append(threading.Thread(target=runner.liveliness, args=(live_sub.handler,), daemon=True,
+            threads.append(threading.Thread(target=runner.guarded, args=(runner.liveliness, live_sub.handler),
+                                            daemon=True,
                                             name=f"{service.name}-live"))
         for thread in threads:
             thread.start()
@@ -243,6 +263,8 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
             period = service.tick_period_s
             next_status = time.monotonic() + status_period_s
             while not stop_event.is_set() and not service.done:
+                if runner.fatal is not None:
+                    raise CatavsError(f"service {service.name}: {runner.fatal}")
                 now = time.monotonic()
                 if period is not None:
                     runner.call(service.tick, "tick")

@@ -91,6 +91,28 @@ def decode_any(payload: bytes, encoding: str, classes: Iterable[type[Message]] |
     """The message a sample carries, of the class among ``classes`` (or a :func:`by_schema_tag`
     mapping, built once per subscription) its encoding names; DecodeError (with its drop reason:
     see :mod:`catavs.runtime.service`) otherwise."""
+    try:
+        return _decode_any(payload, encoding, classes)
+    except DecodeError:
+        raise
+    except RecursionError:
+        raise DecodeError("too_deep", "nested beyond the decoder's recursion limit") from None
+    except MemoryError:
+        raise DecodeError("too_large", f"{len(payload)} bytes: out of memory while decoding") from None
+    except Exception as exc:  # whatever else a decoder raises: the sample is dropped, never the thread
+        raise DecodeError("decoder_error", f"{type(exc).__name__}: {exc}") from None
+
+
+def _check_utf8(header: dict) -> None:
+    """DecodeError ``bad_utf8`` when a string of ``header`` holds a lone surrogate (JSON ``\\ud800``
+    escapes decode to one; it cannot be written back as UTF-8)."""
+    try:
+        json.dumps(header, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise DecodeError("bad_utf8", f"header: a string is not valid UTF-8 ({exc.reason})") from None
+
+
+def _decode_any(payload: bytes, encoding: str, classes) -> Message:
     mime, schema = parse_encoding(encoding)
     by_tag = classes if isinstance(classes, dict) else by_schema_tag(classes)
     cls = by_tag.get(schema or "")
@@ -113,6 +135,7 @@ def decode_any(payload: bytes, encoding: str, classes: Iterable[type[Message]] |
                 raise DecodeError("bad_json", f"header: {exc}") from None
             if not isinstance(header, dict) or field in header:
                 raise DecodeError("invalid", f"header must be a JSON object without {field!r}")
+            _check_utf8(header)
             header[field] = payload[_LEN.size + n:]
             return cls.model_validate(header)
     except ValidationError as exc:
