@@ -66,16 +66,20 @@ def deploy(
             rd = run_dir or Path("runs") / f"{m.name}-{h}"
             stdout.print_json(json.dumps(plan_host(m, base, h, rd).redacted()))
         return
+    from catavs.runtime.launch import Shutdown, shutdown_signals
+
     rd = run_dir or Path("runs") / f"{m.name}-{host}"
-    if until_end:
-        run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer(), allow_plain=allow_plain)
-        typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
-        raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
     try:
-        typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
-        deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain)
-    except KeyboardInterrupt:
-        typer.echo("stopping", err=True)
+        with shutdown_signals():
+            if until_end:
+                run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer(),
+                                  allow_plain=allow_plain)
+                typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
+                raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
+            typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
+            deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain)
+    except Shutdown as sig:
+        typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
 
 
 @certs_app.command("make")

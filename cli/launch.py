@@ -31,25 +31,26 @@ def up(
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
-    from catavs.runtime.launch import Launch, load_launch
+    from catavs.runtime.launch import Launch, Shutdown, load_launch, shutdown_signals
     from catavs.runtime.run import run_launch
     from catavs.scenario import ArmScenario, load_scenario
 
     launch = load_launch(launch_file)
-    if until_end:
-        scenario = launch.params.get("scenario", "arm-eye-in-hand")
-        robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
-        run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
-        typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
-        raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
     try:
-        with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
-            typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
-            while True:
-                lx.poll()
-                time.sleep(0.1)  # supervision period
-    except KeyboardInterrupt:
-        typer.echo("stopping", err=True)
+        with shutdown_signals():
+            if until_end:
+                scenario = launch.params.get("scenario", "arm-eye-in-hand")
+                robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
+                run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
+                typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
+                raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
+            with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
+                typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
+                while True:
+                    lx.poll()
+                    time.sleep(0.1)  # supervision period
+    except Shutdown as sig:
+        typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
 
 
 def demo(

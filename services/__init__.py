@@ -83,7 +83,7 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
 
     stop_event = stop_event if stop_event is not None else threading.Event()
     if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGINT, signal.SIGTERM):
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(signum, lambda *_: stop_event.set())
     if kind == "recorder":
         p = parse_params(kind, params)

@@ -79,6 +79,8 @@ class SimulatorParams(ServiceParams):
     watch: list[str] = Field(default_factory=list, description="realtime: stop when these services' liveliness "
                              "goes (the controller: it died, or the link is down).")
     state_file: str | None = Field(None, description="realtime: keep the robot's state here (restart mid-run).")
+    resend_after_s: float = Field(10.0, gt=0, description="lockstep: re-send the view nobody answered after this "
+                                  "long (a message lost while the router restarted).")
 
 
 class SimulatorService(Service):
@@ -114,6 +116,10 @@ class SimulatorService(Service):
         self.wheel_limited = 0
         self._held = None  # realtime: the command being held until the next one (or the timeout)
         self._restored = False  # realtime: restarted mid-run from the state file
+        self._pending: tuple[list, float] | None = None  # lockstep: the last view sent, and when
+        self.resent = self.duplicates = 0  # lockstep: views re-sent, late duplicate answers ignored
+        if params.mode == "lockstep":
+            self.tick_period_s = min(1.0, params.resend_after_s / 2)
         if params.mode == "realtime":
             self.tick_period_s = self.dt
             self._tick_phase, self._tick_i, self._last_cmd_time = "teach", 0, None
@@ -139,6 +145,8 @@ class SimulatorService(Service):
                                      T_camera_scene=pose_from_matrix(self._T_camera_scene(phase))))]
         if phase == "run":
             out.append((self.keys.pose, self._pose(stamp)))
+        if self.params.mode == "lockstep":
+            self._pending = (out[:1], time.monotonic())
         return out
 
     def _pose(self, stamp) -> PoseInFrame:
@@ -185,6 +193,12 @@ class SimulatorService(Service):
         if self.params.mode == "realtime":
             return self._realtime_status(message)
         st: ControllerStatus = message
+        view = self._pending[0][0][1] if self._pending else None
+        if view is not None and (st.phase != view.phase or st.step != view.step):
+            self.duplicates += 1  # a late answer to a view already answered (it was re-sent)
+            log.warning("simulator: ignored a %s status for step %d (waiting for %s step %d; %d so far)",
+                        st.phase, st.step, view.phase, view.step, self.duplicates)
+            return []
         if st.phase == "teach":
             if st.step + 1 < self.params.teach_frames:
                 return self._view(st.step + 1, "teach")
@@ -306,7 +320,36 @@ class SimulatorService(Service):
         age = None if self._last_cmd_time is None else time.monotonic() - self._last_cmd_time
         return self._watch("stopped", f"{name} lost (it stopped, or the link is down)", age)
 
+    def on_stop(self) -> list:
+        """realtime: the driver's last act, before anything else stops: zero velocity applied and
+        Watchdog "stopped" (reason "shutdown")."""
+        if self.params.mode != "realtime" or self.finished:
+            return []
+        age = None if self._last_cmd_time is None else time.monotonic() - self._last_cmd_time
+        out = self._watch("stopped", "shutdown", age)
+        if self._held is not None:
+            self._held = self._zero(self._held)
+            out += self._apply(self._held)
+        self.command = None
+        self._persist()
+        return out
+
+    def _resend(self) -> list:
+        """lockstep: the last view again when nobody answered it for ``resend_after_s``."""
+        if self.finished or self._pending is None:
+            return []
+        out, sent = self._pending
+        if time.monotonic() - sent < self.params.resend_after_s:
+            return []
+        self.resent += 1
+        self._pending = (out, time.monotonic())
+        log.warning("simulator: no answer to %s view %d for %g s: sent again (%d so far)", out[0][1].phase,
+                    out[0][1].step, self.params.resend_after_s, self.resent)
+        return list(out)
+
     def tick(self) -> list:
+        if self.params.mode == "lockstep":
+            return self._resend()
         if self.finished:
             return []
         if self._tick_phase == "teach":

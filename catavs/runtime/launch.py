@@ -16,8 +16,20 @@ Each service runs as its own process, ``python -m catavs.cli service KIND --port
 --set key=value ...``, a Zenoh client of the router. The supervisor restarts a service that exits
 (policy ``on-failure``: a non-zero exit; ``always``; ``no``) after a backoff that doubles at each
 restart up to ``backoff_max_s``, at most ``max_restarts`` times, and reports every change of state.
-Stopping sends SIGINT to every service (the recorder last, so it receives everything), waits, then
-SIGKILLs what is left, and stops the router.
+The router is supervised the same way (the launch's policy): a router that dies is restarted on
+its port, the clients reconnect by themselves and the lock-step loop resumes (the simulator
+re-sends a view nobody answered).
+
+Each child runs in its own process group (a terminal's Ctrl-C reaches only the supervisor, which
+stops them in order) and dies with the supervisor even when it is SIGKILLed
+(``PR_SET_PDEATHSIG``: SIGTERM, which every service handles as a clean stop).
+
+Stopping (:meth:`Launch.stop`) goes in reverse data order, one stage at a time: the simulator
+(the robot's driver: zero velocity, Watchdog "stopped: shutdown") first, then the controllers,
+features, tracker, camera, and the recorder last (so it receives everything and finishes its
+file); each gets SIGTERM, a wait, then SIGKILL; then the router. A process already dead is only
+reaped. :func:`shutdown_signals` turns SIGTERM, SIGHUP and SIGINT into :class:`Shutdown` in the
+supervisor (``catavs up``, ``catavs deploy``), which leaves through that stop and exits 0.
 """
 
 from __future__ import annotations
@@ -28,7 +40,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -39,9 +52,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from catavs.errors import CatavsError, first_error
 
 from .config import _check_key, free_port
-from .router import RouterProcess
+from .router import RouterProcess, die_with_parent
 
-__all__ = ["Launch", "LaunchFile", "ServiceEntry", "default_launch", "load_launch"]
+__all__ = ["Launch", "LaunchFile", "ServiceEntry", "Shutdown", "default_launch", "load_launch", "shutdown_signals"]
+
+#: Stop order (reverse data order: the robot first, the recorder last); lower stops first.
+_STOP_RANK = {"simulator": 0, "controller-arm": 1, "controller-pioneer": 1, "features": 2, "tracker": 3,
+              "camera": 4, "recorder": 5}
 
 SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder")
 _SCENARIO_PARAMS = {"scenario", "seed"}
@@ -60,6 +77,8 @@ class RestartPolicy(_Strict):
 
 class RouterSpec(_Strict):
     port: int = Field(0, ge=0, le=65535, description="0: a free port.")
+    start_timeout_s: float = Field(30.0, gt=0, description="How long the router may take to accept clients "
+                                   "(a loaded machine: 15 s seen).")
 
 
 class ServiceEntry(_Strict):
@@ -188,10 +207,15 @@ class Launch:
         self.on_event = on_event or (lambda *a: None)
         self.log_dir = Path(log_dir) if log_dir else None
         self.router: RouterProcess | None = None
+        self.router_restarts = 0
         self.procs = [_Proc(e, launch.params_of(e), e.restart or launch.restart) for e in launch.services]
 
     def __enter__(self) -> Launch:
-        self.start()
+        try:
+            self.start()
+        except BaseException:  # a failed or interrupted start leaves nothing running
+            self.stop()
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
@@ -209,13 +233,35 @@ class Launch:
         return cmd
 
     def start(self) -> None:
-        self.router = RouterProcess(self.port, config_json5=self.router_json5, probe_json5=self.probe_json5)
+        self._start_router()
+        for proc in self.procs:
+            self._spawn(proc)
+
+    def _start_router(self) -> None:
+        self.router = RouterProcess(self.port, timeout_s=self.launch.router.start_timeout_s,
+                                    config_json5=self.router_json5, probe_json5=self.probe_json5)
         self.router.__enter__()
         where = f"tcp/127.0.0.1:{self.port}" if self.router_json5 is None else \
             ", ".join(json.loads(self.router_json5)["listen"]["endpoints"])
         self.on_event("router", "running", where)
-        for proc in self.procs:
-            self._spawn(proc)
+
+    def _poll_router(self) -> None:
+        """A router that died is restarted on its port (the launch's restart policy and budget);
+        CatavsError when the budget is spent."""
+        if self.router is None or self.router.process.is_alive():
+            return
+        code = self.router.process.exitcode
+        self.router.stop()  # reap
+        p = self.launch.restart
+        if p.policy == "no" or self.router_restarts >= p.max_restarts:
+            self.router = None
+            self.on_event("router", "failed", f"code {code}")
+            raise CatavsError(f"the Zenoh router on port {self.port} died (code {code}) and its restart budget "
+                              f"({p.max_restarts}) is spent")
+        self.router_restarts += 1
+        self.on_event("router", "exited", f"code {code}; restarting (restart {self.router_restarts})")
+        self._start_router()
+        self.on_event("router", "restarted", f"restart {self.router_restarts}")
 
     def _spawn(self, proc: _Proc) -> None:
         out = subprocess.DEVNULL
@@ -225,14 +271,16 @@ class Launch:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         logged = out is not subprocess.DEVNULL
         proc.popen = subprocess.Popen(self.command(proc), stdout=out, stderr=subprocess.STDOUT if logged else None,
-                                      env=env)
+                                      env=env, process_group=0, preexec_fn=die_with_parent)
         if logged:
             out.close()  # the child has its own copy
         proc.state, proc.restart_at = "running", None
         self.on_event(proc.entry.name, "running", f"pid {proc.popen.pid}")
 
     def poll(self) -> None:
-        """Supervise once: notice exits, restart per policy when the backoff has passed."""
+        """Supervise once: notice exits (the router's too), restart per policy when the backoff has
+        passed."""
+        self._poll_router()
         now = time.monotonic()
         for proc in self.procs:
             if proc.state == "running" and proc.popen.poll() is not None:
@@ -262,13 +310,14 @@ class Launch:
         return None
 
     def stop(self, timeout_s: float = 15.0) -> None:
-        """SIGINT every service (the recorder last), wait, SIGKILL what is left; stop the router."""
-        order = sorted(self.procs, key=lambda p: p.entry.service == "recorder")
-        for group in ([p for p in order if p.entry.service != "recorder"],
-                      [p for p in order if p.entry.service == "recorder"]):
+        """Stop the services in reverse data order, one stage at a time (the simulator first, the
+        recorder last): SIGTERM, wait, SIGKILL what is left; then the router. Idempotent."""
+        ranks = sorted({_STOP_RANK.get(p.entry.service, 4) for p in self.procs})
+        for rank in ranks:
+            group = [p for p in self.procs if _STOP_RANK.get(p.entry.service, 4) == rank]
             for p in group:
                 if p.popen is not None and p.popen.poll() is None:
-                    p.popen.send_signal(signal.SIGINT)
+                    p.popen.send_signal(signal.SIGTERM)
             for p in group:
                 if p.popen is None:
                     continue
@@ -277,7 +326,7 @@ class Launch:
                 except subprocess.TimeoutExpired:
                     p.popen.kill()
                     p.popen.wait()
-                    self.on_event(p.entry.name, "killed", f"no exit {timeout_s:g} s after SIGINT")
+                    self.on_event(p.entry.name, "killed", f"no exit {timeout_s:g} s after SIGTERM")
                 if p.state in ("running", "backoff"):
                     p.state = "stopped"
                     self.on_event(p.entry.name, "stopped", f"code {p.popen.returncode}")
@@ -285,6 +334,41 @@ class Launch:
             self.router.__exit__(None, None, None)
             self.router = None
             self.on_event("router", "stopped", "")
+
+
+class Shutdown(KeyboardInterrupt):
+    """SIGTERM, SIGHUP or SIGINT reached a supervisor (:func:`shutdown_signals`)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextmanager
+def shutdown_signals() -> Iterator[None]:
+    """Within the block (main thread only), the first SIGTERM, SIGHUP or SIGINT raises
+    :class:`Shutdown` (a KeyboardInterrupt, so ``with Launch(...)`` blocks stop their launch in
+    order); later ones are ignored so that the stop is not cut short. Handlers are restored on
+    exit."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def handler(signum, _frame):
+        if not fired:
+            fired.append(signum)
+            raise Shutdown(signum)
+
+    sigs = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
+    previous = {s: signal.signal(s, handler) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 LAUNCH_DIR = Path(__file__).resolve().parent.parent / "launch"

@@ -262,7 +262,7 @@ def run_recorder(path: str | Path, connect_port: int, stop_event=None, **options
     stop_event = stop_event if stop_event is not None else threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGINT, signal.SIGTERM):
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             previous[signum] = signal.signal(signum, lambda *_: stop_event.set())
     try:
         with Recorder(path, connect_port, **options) as recorder:

@@ -15,6 +15,9 @@ Example::
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import threading
 import time
 from types import TracebackType
 
@@ -24,7 +27,36 @@ from catavs.errors import CatavsError
 
 from .config import free_port, loopback, zenoh_config
 
-__all__ = ["RouterProcess", "run_router", "wait_for_router"]
+__all__ = ["RouterProcess", "die_with_parent", "run_router", "wait_for_router"]
+
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(signum: int = signal.SIGTERM) -> None:
+    """Ask Linux to send ``signum`` to the calling process when its parent dies (even by
+    SIGKILL): ``prctl(PR_SET_PDEATHSIG)``. A no-op where prctl is missing. Safe in a
+    ``preexec_fn`` (the setting survives ``exec``). Note: "parent" is the thread that forked."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: int) -> None:
+    """The router child's main: it dies with its parent (PR_SET_PDEATHSIG), stops cleanly on
+    SIGTERM and ignores SIGINT (a terminal's Ctrl-C reaches the whole foreground group: the
+    supervisor stops the services first, the router last)."""
+    die_with_parent(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        return
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGHUP, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    run_router(port, stop, ready_event, config_json5)
 
 
 def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None) -> None:
@@ -65,8 +97,9 @@ class RouterProcess:
     """A router in a spawned child process; a context manager.
 
     ``port`` defaults to a free port; ``endpoint`` is ``tcp/127.0.0.1:<port>``. Entering waits
-    until the router accepts connections (CatavsError after ``timeout_s``); leaving stops it (stop
-    event, then terminate, then kill if it does not exit).
+    until the router accepts connections (CatavsError after ``timeout_s``); leaving stops it
+    (SIGTERM, then SIGKILL if it does not exit; never a wait on a dead process). The child dies
+    with its parent, even when the parent is SIGKILLed.
     """
 
     def __init__(self, port: int | None = None, timeout_s: float = 10.0, config_json5: str | None = None,
@@ -76,9 +109,8 @@ class RouterProcess:
         self._timeout_s = timeout_s
         self._probe = probe_json5
         ctx = multiprocessing.get_context("spawn")
-        self._stop = ctx.Event()
         self._ready = ctx.Event()
-        self.process = ctx.Process(target=run_router, args=(self.port, self._stop, self._ready, config_json5),
+        self.process = ctx.Process(target=_router_child, args=(self.port, self._ready, config_json5, os.getpid()),
                                    name=f"catavs-router-{self.port}", daemon=True)
 
     def __enter__(self) -> RouterProcess:
@@ -105,13 +137,11 @@ class RouterProcess:
         return self.process.pid
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the router child and wait for it; idempotent."""
+        """Stop the router child and wait for it; idempotent. A dead child is only reaped."""
         if self.process.pid is None:
             return
-        self._stop.set()
-        self.process.join(timeout_s)
         if self.process.is_alive():
-            self.process.terminate()
+            self.process.terminate()  # SIGTERM: the child closes its session and exits
             self.process.join(timeout_s)
         if self.process.is_alive():
             self.process.kill()
