@@ -31,6 +31,7 @@ import io
 import json
 import struct
 import warnings
+from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -362,7 +363,8 @@ def _reading_error(path: Path, exc: Exception) -> RecordingError:
     return RecordingError(f"cannot read recording {path}: {type(exc).__name__}: {exc}")
 
 
-def read_run(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RunMessage]:
+def read_run(path: str | Path, topics: Iterable[str] | None = None,
+             bad: Counter | None = None) -> Iterator[RunMessage]:
     """Iterate over the messages of a recording, in file (write) order.
 
     Yields ``RunMessage(topic, schema_name, log_time_ns, data)`` with ``data`` the decoded JSON
@@ -370,14 +372,19 @@ def read_run(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
     not a file, not MCAP: RecordingError); damage found while reading also raises RecordingError.
     An unfinished file is recovered linearly (see the module docstring) with a
     :class:`TruncatedRecordingWarning`.
+
+    ``bad`` (a Counter): a message that is not JSON (``not_json``) or whose channel's message
+    encoding is not JSON (``not_json_encoding``) is skipped and counted there by reason instead
+    of failing the whole file (the readers of :mod:`catavs.runtime`: replay, reprocess, results).
     """
     path = Path(path)
     finished = _check_file(path)
     wanted = None if topics is None else set(topics)
-    return _iter_run(path, finished, wanted)
+    return _iter_run(path, finished, wanted, bad)
 
 
-def _iter_run(path: Path, finished: bool, topics: set[str] | None) -> Iterator[RunMessage]:
+def _iter_run(path: Path, finished: bool, topics: set[str] | None,
+              bad: Counter | None = None) -> Iterator[RunMessage]:
     with open(path, "rb") as f:
         reader = _reader(path, f, finished)
         messages = reader.iter_messages(topics=topics, log_time_order=False)
@@ -392,6 +399,9 @@ def _iter_run(path: Path, finished: bool, topics: set[str] | None) -> Iterator[R
                 return  # the end of the complete prefix of an unfinished file
             except (McapError, ValueError, struct.error) as exc:
                 raise _reading_error(path, exc) from exc
+            if channel.message_encoding != MessageEncoding.JSON and bad is not None:
+                bad["not_json_encoding"] += 1
+                continue
             if channel.message_encoding != MessageEncoding.JSON:
                 raise RecordingError(
                     f"not a catavs recording: {path} topic {channel.topic} has message encoding "
@@ -399,7 +409,10 @@ def _iter_run(path: Path, finished: bool, topics: set[str] | None) -> Iterator[R
                 )
             try:
                 data = json.loads(message.data)
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+                if bad is not None:
+                    bad["not_json"] += 1
+                    continue
                 raise RecordingError(
                     f"{path}: message on {channel.topic} at {message.log_time} ns "
                     f"is not JSON: {exc}"

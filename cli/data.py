@@ -73,12 +73,14 @@ def replay(
                          namespace=namespace, progress=lambda i, n: bar(i, n, i))
     out = {"file": str(file), "sent": rep.total, "topics": dict(rep.sent), "elapsed_s": rep.elapsed_s,
            "recording_span_s": rep.recording_span_s, "skipped_unknown_schema": rep.skipped_unknown_schema,
+           "skipped_bad": dict(rep.skipped_bad),
            "messages_per_s": rep.total / rep.elapsed_s if rep.elapsed_s > 0 else None}
     if as_json:
         print_json(out)
     else:
         stdout.print(f"sent {rep.total} messages in {rep.elapsed_s:.2f} s (recording spans "
-                     f"{rep.recording_span_s:.2f} s)")
+                     f"{rep.recording_span_s:.2f} s)" + (f"; skipped {sum(rep.skipped_bad.values())} damaged "
+                                                        f"({dict(rep.skipped_bad)})" if rep.skipped_bad else ""))
 
 
 class Stage(str, Enum):

@@ -82,7 +82,7 @@ def test_sigterm_of_up_stops_the_robot_first_and_leaves_nothing(tmp_path):
                 assert time.monotonic() < deadline and up.poll() is None, (tmp_path / "up.err").read_text()
                 time.sleep(0.2)  # retry interval of a deadline-bounded wait
         with session:
-            inbox = Inbox(session.declare_subscriber(f"catavs/arm/sim/*", zenoh.handlers.FifoChannel(100_000)),
+            inbox = Inbox(session.declare_subscriber("catavs/arm/sim/*", zenoh.handlers.FifoChannel(100_000)),
                           timeout_s=180)
             inbox.wait_for(_moving)  # the robot moves under the pipeline's commands
             children = _descendants(up.pid)

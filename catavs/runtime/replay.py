@@ -8,6 +8,7 @@ router takes them (BLOCK congestion control: nothing dropped). ``loop`` starts o
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -15,21 +16,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+from pydantic import ValidationError
 
 from catavs.errors import CatavsError, RecordingError
 from catavs.recording import read_run
 from catavs.schemas.runtime import MESSAGE_REGISTRY
 
 from .config import loopback, zenoh_config
-from .wire import encode
+from .wire import _validation_error, encode
 
 __all__ = ["ReplayReport", "recorded_messages", "replay"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
 class ReplayReport:
     sent: Counter = field(default_factory=Counter)  # per topic
     skipped_unknown_schema: int = 0
+    skipped_bad: Counter = field(default_factory=Counter)  # damaged messages, by reason (not_json, invalid, ...)
     elapsed_s: float = 0.0  # publishing (after loading)
     load_s: float = 0.0  # reading and validating the recording
     recording_span_s: float = 0.0
@@ -39,12 +44,29 @@ class ReplayReport:
         return sum(self.sent.values())
 
 
-def recorded_messages(path: str | Path, topics: Iterable[str] | None = None):
+def recorded_messages(path: str | Path, topics: Iterable[str] | None = None, bad: Counter | None = None):
     """``(topic, log_time_ns, message)`` of a recording (messages validated by schema name); a
-    schema catavs does not know yields ``message = None``."""
-    for rm in read_run(path, topics):
+    schema catavs does not know yields ``message = None``. A damaged message (not JSON, or not a
+    valid message of its schema) is skipped and counted in ``bad`` by reason (logged: the first
+    10); without ``bad`` the first one raises RecordingError."""
+    for rm in read_run(path, topics, bad):
         cls = MESSAGE_REGISTRY.get(rm.schema_name)
-        yield rm.topic, rm.log_time_ns, (cls.model_validate(rm.data) if cls is not None else None)
+        if cls is None:
+            yield rm.topic, rm.log_time_ns, None
+            continue
+        try:
+            message = cls.model_validate(rm.data)
+        except ValidationError as exc:
+            err = _validation_error(exc)
+            if bad is None:
+                raise RecordingError(f"{path}: a message on {rm.topic} at {rm.log_time_ns} ns is not a valid "
+                                     f"{rm.schema_name} ({err.detail})") from None
+            bad[err.reason] += 1
+            if sum(bad.values()) <= 10:
+                log.warning("%s: skipped a message on %s at %d ns (%s: %s)", path, rm.topic, rm.log_time_ns,
+                            err.reason, err.detail)
+            continue
+        yield rm.topic, rm.log_time_ns, message
 
 
 def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False,
@@ -56,13 +78,14 @@ def replay(path: str | Path, port: int, *, rate: float = 1.0, loop: bool = False
     if start_offset_s < 0:
         raise CatavsError(f"--start-offset {start_offset_s:g}: must be >= 0")
     t_load = time.monotonic()
-    items = list(recorded_messages(path, topics))
+    bad: Counter = Counter()
+    items = list(recorded_messages(path, topics, bad))
     if not items:
         raise RecordingError(f"{path}: no message to replay" + (" on those topics" if topics else ""))
     t_first = min(t for _, t, _ in items)
     items = [it for it in items if it[1] - t_first >= start_offset_s * 1e9]
     items.sort(key=lambda it: it[1])  # log-time order (stable: write order among equal times)
-    report = ReplayReport(load_s=time.monotonic() - t_load)
+    report = ReplayReport(load_s=time.monotonic() - t_load, skipped_bad=bad)
     if not items:
         return report
     t0 = items[0][1]

@@ -5,12 +5,14 @@ and the feature services' own ``handle`` (the code the running services execute,
 order it was recorded; ``"features"``: the recorded edge sites / dots go through the feature
 service. Each FeatureEstimate produced is compared with the recorded one of the same phase and
 step: identical means equal s, validity and covariance, bit for bit. The stages are deterministic,
-so a recording replays to identical features.
+so a recording replays to identical features. Damaged messages are skipped and counted
+(``skipped_bad``), never fatal to the file.
 """
 
 from __future__ import annotations
 
 import tempfile
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,7 +36,8 @@ def reprocess(path: str | Path, from_stage: str = "tracker",
 
     if from_stage not in ("tracker", "features"):
         raise RecordingError(f"--from {from_stage!r}: use tracker or features")
-    items = list(recorded_messages(path))
+    bad: Counter = Counter()
+    items = list(recorded_messages(path, bad=bad))
     scen = next((m for _, _, m in items if isinstance(m, ScenarioMessage)), None)
     if scen is None:
         raise RecordingError(f"{path}: no scenario message: not a run recording")
@@ -73,4 +76,5 @@ def reprocess(path: str | Path, from_stage: str = "tracker",
             progress(i + 1, len(feed))
     return {"file": str(path), "from": from_stage, "frames": frames, "identical": identical,
             "max_abs_ds": worst, "validity_differs": validity, "not_recorded": missing,
-            "recorded_estimates": len(recorded)}
+            "recorded_estimates": len(recorded), "skipped_bad": sum(bad.values()),
+            "skipped_bad_by_reason": dict(bad)}

@@ -10,6 +10,7 @@ stream); tracking losses = invalid line-frames of the run.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +21,10 @@ from catavs.errors import RecordingError
 from catavs.geometry import pose_error
 from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
 from catavs.pipeline.streams import model_rng
-from catavs.recording import read_run
 from catavs.runner.arm import ArmRunResult
 from catavs.runner.pioneer import PioneerRunResult
 from catavs.scenario import ArmScenario, Scenario
 from catavs.schemas import (
-    MESSAGE_REGISTRY,
     ArmCommandMessage,
     ArmStateMessage,
     FeaturesMessage,
@@ -47,11 +46,18 @@ def _by_step(messages: list, cls) -> dict[int, object]:
 
 def result_from_recording(path: str | Path) -> ArmRunResult | PioneerRunResult:
     """The result of the run recorded in ``path``; RecordingError when it holds no finished run."""
+    from .replay import recorded_messages
+
     msgs: dict[str, list] = {}
-    for rm in read_run(path):
-        cls = MESSAGE_REGISTRY.get(rm.schema_name)
-        if cls is not None:
-            msgs.setdefault(rm.topic, []).append(cls.model_validate(rm.data))
+    bad: Counter = Counter()  # damaged messages are skipped and counted, not fatal to the file
+    for topic, _, message in recorded_messages(path, bad=bad):
+        if message is not None:
+            msgs.setdefault(topic, []).append(message)
+    if bad:
+        import logging
+
+        logging.getLogger(__name__).warning("%s: %d damaged messages skipped (%s)", path, sum(bad.values()),
+                                            ", ".join(f"{k} {v}" for k, v in sorted(bad.items())))
     scen = [m for ms in msgs.values() for m in ms if isinstance(m, ScenarioMessage)]
     if not scen:
         raise RecordingError(f"{path}: no scenario message: not a run recording")

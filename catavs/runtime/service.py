@@ -27,9 +27,9 @@ none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any other validat
 missing fields, wrong sizes, out of range), ``too_deep`` (JSON nested past the recursion limit),
 ``too_large``, ``bad_utf8`` (a lone surrogate in a string), ``decoder_error`` (anything else a
 decoder raised). A receive or liveliness thread that dies anyway makes :func:`run_service` raise
-(the process exits non-zero and its supervisor restarts it): a live token means "processing". An exception in ``handle`` counts as
-``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
-:class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
+(the process exits non-zero and its supervisor restarts it): a live token means "processing".
+An exception in ``handle`` counts as ``handler_error``; the service keeps running. Every
+``status_period_s`` it publishes a :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
 and a last one with state "stopped".
 """
