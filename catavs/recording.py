@@ -195,11 +195,20 @@ class RunRecorder:
             self._closed = True
             return
         self._closed = True
+        assert self._stream is not None
         try:
             self._writer.finish()
-        finally:
-            assert self._stream is not None
+        except OSError as exc:  # disk full, a device that takes nothing: one line
+            _close_quietly(self._stream)
+            raise self._write_error(exc) from None
+        try:
             self._stream.close()
+        except OSError as exc:
+            raise self._write_error(exc) from None
+
+    def _write_error(self, exc: OSError) -> RecordingError:
+        return RecordingError(f"cannot write recording {self.path}: {exc.strerror or exc} (the file holds what "
+                              "was written before: read it, or catavs bag recover it)")
 
     @property
     def counts(self) -> dict[str, int]:
@@ -223,14 +232,19 @@ class RunRecorder:
         publish_time_ns = _check_time_ns(
             "publish_time_ns", log_time_ns if publish_time_ns is None else publish_time_ns
         )
-        channel_id = self._channel_for(writer, topic, type(message))
-        writer.add_message(
-            channel_id=channel_id,
-            log_time=log_time_ns,
-            publish_time=publish_time_ns,
-            data=message.model_dump_json().encode("utf-8"),
-            sequence=self._counts[topic] % 2**32,
-        )
+        try:
+            channel_id = self._channel_for(writer, topic, type(message))
+            writer.add_message(
+                channel_id=channel_id,
+                log_time=log_time_ns,
+                publish_time=publish_time_ns,
+                data=message.model_dump_json().encode("utf-8"),
+                sequence=self._counts[topic] % 2**32,
+            )
+        except OSError as exc:
+            self._closed = True
+            _close_quietly(self._stream)
+            raise self._write_error(exc) from None
         self._counts[topic] += 1
 
     def flush(self) -> None:
@@ -239,7 +253,13 @@ class RunRecorder:
         Everything written before a flush survives a crash (see :func:`read_run`); flushing often
         costs compression ratio.
         """
-        self._open_writer().flush()
+        writer = self._open_writer()
+        try:
+            writer.flush()
+        except OSError as exc:
+            self._closed = True
+            _close_quietly(self._stream)
+            raise self._write_error(exc) from None
 
     def _open_writer(self) -> Writer:
         if self._writer is None or self._closed:
@@ -275,6 +295,14 @@ class RunRecorder:
 
 
 # --- reading --------------------------------------------------------------------------------------
+
+
+def _close_quietly(stream) -> None:
+    """Close a file whose writes already failed (its buffer cannot reach the disk either)."""
+    try:
+        stream.close()
+    except OSError:
+        pass
 
 
 class TruncatedRecordingWarning(UserWarning):

@@ -30,6 +30,9 @@ class RecorderParams(BaseModel):
     chunk_kb: int = Field(1024, gt=0)
     keep_existing: bool = Field(False, description="Never write over an existing file (a restarted recorder "
                                 "writes <stem>.1.mcap, ...).")
+    zid: str | None = Field(None, pattern="^[0-9a-f]{1,32}$", description="Fixed Zenoh id (the launch's router "
+                            "drops, never blocks, what this recorder cannot take).")
+    queue_mb: float = Field(256.0, gt=0, description="The recorder's own queue, in MB (then the oldest is dropped).")
 
 
 def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
@@ -90,6 +93,7 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
         Path(p.out).parent.mkdir(parents=True, exist_ok=True)
         return run_recorder(p.out, port, stop_event, namespace=namespace, key_expr=p.key_expr, name=name or "recorder",
                             split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024,
-                            config=config, keep_existing=p.keep_existing)
+                            config=config, keep_existing=p.keep_existing, zid=p.zid,
+                            queue_bytes=int(p.queue_mb * 1e6))
     service = make_service(kind, params, name)
     return run_service(service, port, stop_event, namespace, config=config)

@@ -14,6 +14,7 @@ Times are integer nanoseconds (``log_time`` of the messages).
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 from collections import defaultdict
@@ -35,11 +36,22 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 
 
 class _WriteThrough:
-    """A binary output file without a user-space buffer (each write is an ``os.write``)."""
+    """A binary output file without a user-space buffer (each write is an ``os.write``);
+    :meth:`sync` makes what was written durable (fsync; a no-op on what cannot sync, e.g. a pipe)."""
 
     def __init__(self, path: Path) -> None:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
+        self._synced = 0
+
+    def sync(self) -> None:
+        if self._pos != self._synced:
+            try:
+                os.fsync(self._fd)
+            except OSError as exc:
+                if exc.errno not in (errno.EINVAL, errno.EROFS):  # a device or pipe that cannot sync
+                    raise
+            self._synced = self._pos
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)
@@ -63,7 +75,12 @@ class McapSink:
     """A chunked MCAP file of already-encoded messages; :meth:`close` finishes it.
 
     ``schema()`` and ``channel()`` register once per distinct argument set and return the id.
-    ``size`` is the number of bytes written to disk so far (finished chunks).
+    ``size`` is the number of bytes written to disk so far (finished chunks); each finished chunk
+    is fsynced (a power loss keeps every chunk written before it). A write that fails (disk full,
+    an unwritable device) raises RecordingError once with one line, sets ``error``, and makes the
+    sink refuse every later write (the same RecordingError) and :meth:`close` only close the
+    file: it stays readable up to its last complete chunk (:func:`catavs.recording.read_run`,
+    :func:`bag_recover`).
     """
 
     def __init__(self, path: str | Path, *, created_by: str, chunk_size: int = 1024 * 1024,
@@ -76,13 +93,26 @@ class McapSink:
         except OSError as exc:
             raise RecordingError(f"cannot create recording {self.path}: {exc.strerror}") from exc
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="", library=f"catavs/{__version__}; {LIBRARY_IDENTIFIER}")
-        self._writer.add_metadata(METADATA_NAME, {**(metadata or {}), "version": __version__,
-                                                  "created_by": created_by})
+        try:
+            self._writer.start(profile="", library=f"catavs/{__version__}; {LIBRARY_IDENTIFIER}")
+            self._writer.add_metadata(METADATA_NAME, {**(metadata or {}), "version": __version__,
+                                                      "created_by": created_by})
+        except OSError as exc:
+            self._stream.close()
+            raise RecordingError(f"cannot write recording {self.path}: {exc.strerror or exc}") from None
         self._schemas: dict[tuple, int] = {}
         self._channels: dict[tuple, int] = {}
         self.counts: dict[str, int] = defaultdict(int)
         self.closed = False
+        self.error: str | None = None
+
+    def _failed(self, exc: OSError) -> RecordingError:
+        self.error = f"cannot write recording {self.path}: {exc.strerror or exc}"
+        return RecordingError(self.error)
+
+    def _guard(self) -> None:
+        if self.error is not None:
+            raise RecordingError(self.error)
 
     @property
     def size(self) -> int:
@@ -91,38 +121,72 @@ class McapSink:
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         key = (name, encoding, data)
         if key not in self._schemas:
-            self._schemas[key] = self._writer.register_schema(name=name, encoding=encoding, data=data)
+            self._guard()
+            try:
+                self._schemas[key] = self._writer.register_schema(name=name, encoding=encoding, data=data)
+            except OSError as exc:
+                raise self._failed(exc) from None
         return self._schemas[key]
 
     def channel(self, topic: str, message_encoding: str, schema_id: int,
                 metadata: Mapping[str, str] | None = None) -> int:
         key = (topic, message_encoding, schema_id, tuple(sorted((metadata or {}).items())))
         if key not in self._channels:
-            self._channels[key] = self._writer.register_channel(
-                topic=topic, message_encoding=message_encoding, schema_id=schema_id,
-                metadata=dict(metadata or {}))
+            self._guard()
+            try:
+                self._channels[key] = self._writer.register_channel(
+                    topic=topic, message_encoding=message_encoding, schema_id=schema_id,
+                    metadata=dict(metadata or {}))
+            except OSError as exc:
+                raise self._failed(exc) from None
         return self._channels[key]
 
     def write(self, channel_id: int, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: int, sequence: int | None = None) -> None:
+        self._guard()
         seq = self.counts[topic] if sequence is None else sequence
-        self._writer.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
-                                 publish_time=publish_time_ns, sequence=seq % 2**32)
+        try:
+            self._writer.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
+                                     publish_time=publish_time_ns, sequence=seq % 2**32)
+            self._stream.sync()  # a chunk was finished: make it durable
+        except OSError as exc:
+            raise self._failed(exc) from None
         self.counts[topic] += 1
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A metadata record (e.g. the recorder's gaps, written before :meth:`close`)."""
+        self._guard()
+        try:
+            self._writer.add_metadata(name, dict(data))
+        except OSError as exc:
+            raise self._failed(exc) from None
 
     def flush(self) -> None:
         """Write the chunk in progress (a smaller chunk; everything so far survives a crash)."""
-        self._writer.flush()
+        self._guard()
+        try:
+            self._writer.flush()
+            self._stream.sync()
+        except OSError as exc:
+            raise self._failed(exc) from None
 
     def close(self) -> None:
-        """Finish the file (summary, indexes, footer) and close it; idempotent."""
+        """Finish the file (summary, indexes, footer) and close it; idempotent. After a failed
+        write only closes it (RecordingError if finishing fails now)."""
         if self.closed:
             return
         self.closed = True
         try:
-            self._writer.finish()
+            if self.error is None:
+                self._writer.finish()
+                self._stream.sync()
+        except OSError as exc:
+            raise self._failed(exc) from None
         finally:
-            self._stream.close()
+            try:
+                self._stream.close()
+            except OSError:
+                pass
 
 
 def _iter_raw(path: Path) -> Iterator[tuple[Schema | None, Channel, Message]]:

@@ -209,6 +209,12 @@ class Launch:
         self.router: RouterProcess | None = None
         self.router_restarts = 0
         self.procs = [_Proc(e, launch.params_of(e), e.restart or launch.restart) for e in launch.services]
+        from .recorder import recorder_zid
+
+        for proc in self.procs:  # recorders get a fixed Zenoh id: the router drops, never blocks, toward them
+            if proc.entry.service == "recorder":
+                proc.params.setdefault("zid", recorder_zid(proc.entry.name, self.port))
+        self.recorder_zids = [p.params["zid"] for p in self.procs if p.entry.service == "recorder"]
 
     def __enter__(self) -> Launch:
         try:
@@ -239,7 +245,8 @@ class Launch:
 
     def _start_router(self) -> None:
         self.router = RouterProcess(self.port, timeout_s=self.launch.router.start_timeout_s,
-                                    config_json5=self.router_json5, probe_json5=self.probe_json5)
+                                    config_json5=self.router_json5, probe_json5=self.probe_json5,
+                                    recorder_zids=self.recorder_zids)
         self.router.__enter__()
         where = f"tcp/127.0.0.1:{self.port}" if self.router_json5 is None else \
             ", ".join(json.loads(self.router_json5)["listen"]["endpoints"])

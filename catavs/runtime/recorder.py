@@ -12,46 +12,83 @@ liveliness) are not matched by ``catavs/**`` and never recorded.
 Images that travel in binary form (:mod:`catavs.runtime.wire`) are written as their JSON, with
 standard base64 ``data``, so Foxglove shows them; replay sends them back in binary form.
 
-Times are integer nanoseconds: ``log_time`` is the receive time, ``time.time_ns()`` (wall clock)
-when the writer thread takes the sample from the FIFO channel; ``publish_time`` is the message's
-``timestamp`` field when it has one (the clock of its producer), else the receive time.
+Times are integer nanoseconds: ``log_time`` is the receive time on a monotonic-derived clock,
+``wall time at the recorder's start + monotonic time elapsed since`` (taken in the Zenoh callback),
+so a step of the wall clock neither reorders nor stretches a recording; the wall clock at the
+start and at the end is kept in the file's ``catavs.recorder`` metadata record. ``publish_time`` is
+the message's ``timestamp`` field when it has one (the clock of its producer), else the receive
+time.
 
-Samples arrive through a FIFO channel handler drained by the recorder's own writer thread; nothing
-is written inside a Zenoh callback. Files are chunked and zstd-compressed and written through to
-the OS chunk by chunk; every ``flush_period_s`` (None: only when a chunk is full) the chunk in
-progress is written too, so a crash loses at most one chunk or one period. Every
-``status_period_s`` a :class:`~catavs.schemas.runtime.ServiceStatus` is published on
+Recording never slows the loop. Samples arrive through a callback that only appends them to the
+recorder's own bounded queue (``fifo_capacity`` messages, ``queue_bytes`` bytes; when full the
+oldest queued sample is dropped) drained by its own writer thread: nothing is written inside a
+Zenoh callback, and a slow disk never blocks a producer. A recorder that does not run at all
+(SIGSTOP, a swapped-out process) cannot drain its socket either: the router then drops what it
+cannot push to the recorder instead of blocking the producers, when the recorder has a fixed
+Zenoh id (``zid``) and the router a QoS rule for it (:func:`recorder_qos_rule`, applied by the
+launch supervisor). Every gap is counted per topic: ``gap:<topic>`` = what the producers say
+they published on that topic (their ServiceStatus counters ``published:<topic>``, which the
+recorder follows on ``catavs/@control/status/*``) minus what was written, and at least what the
+recorder itself dropped (queue full, disk full); exact once the producers stopped (a launch stops
+the recorder last). Gaps are in the status, returned by :func:`run_recorder` (printed at the end
+of ``catavs record``), and in the file's ``catavs.recorder`` metadata record.
+
+Files are chunked and zstd-compressed and written through to the OS chunk by chunk, each chunk
+fsynced; every ``flush_period_s`` (None: only when a chunk is full) the chunk in progress is
+written too, so a crash loses at most one chunk or one period. A write that fails (disk full) is
+logged once, in one line; the file stays readable up to its last complete chunk, the status
+state says ``failed: <why>``, and what arrives after is counted (``lost``, ``gap:<topic>``).
+Every ``status_period_s`` a :class:`~catavs.schemas.runtime.ServiceStatus` is published on
 ``catavs/@control/status/<name>`` (counters ``received``, ``written``, ``unknown_schema``,
-``write_error`` and ``topic:<topic>``). ``topics`` (key expressions) keeps only what matches one. With
-``split_bytes``, files are ``<stem>-000.mcap``, ``<stem>-001.mcap``, ... each started once the
-previous one holds ``split_bytes``. :func:`run_recorder` runs one until SIGINT/SIGTERM.
+``write_error``, ``queue_dropped``, ``lost``, ``topic:<topic>`` and ``gap:<topic>``). ``topics``
+(key expressions) keeps only what matches one. With ``split_bytes``, files are
+``<stem>-000.mcap``, ``<stem>-001.mcap``, ... each started once the previous one holds
+``split_bytes``. :func:`run_recorder` runs one until SIGINT/SIGTERM/SIGHUP; a writer or status
+thread that dies makes it raise.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from types import TracebackType
+from typing import NamedTuple
 
 import zenoh
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
+from catavs.errors import CatavsError, RecordingError
 from catavs.schemas.base import Message
 from catavs.schemas.generate import schema_json
 from catavs.schemas.runtime import MESSAGE_REGISTRY, ServiceStatus
 
 from .bag import McapSink
-from .config import live_key, loopback, status_key, zenoh_config
-from .wire import BINARY, JSON, decode_any, encode, parse_encoding, schema_tag
+from .config import ROOT, live_key, loopback, status_key, zenoh_config
+from .wire import BINARY, JSON, DecodeError, decode, decode_any, encode, parse_encoding, schema_tag
 
-__all__ = ["Recorder", "run_recorder"]
+__all__ = ["Recorder", "recorder_qos_rule", "recorder_zid", "run_recorder"]
 
 log = logging.getLogger(__name__)
+METADATA = "catavs.recorder"
+
+
+def recorder_zid(name: str, port: int) -> str:
+    """A fixed Zenoh id for the recorder ``name`` of the launch on ``port`` (32 hex digits)."""
+    return hashlib.sha256(f"catavs-recorder/{port}/{name}".encode()).hexdigest()[:32].lstrip("0") or "1"
+
+
+def recorder_qos_rule(zids: list[str]) -> dict:
+    """A router ``qos.network`` rule: puts to the sessions ``zids`` (the recorders) are dropped when
+    the link to them is full, instead of blocking the producers (their BLOCK congestion control is
+    overwritten on that egress only)."""
+    return {"id": "catavs_recorders_never_block", "zids": list(zids), "messages": ["put", "delete"],
+            "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}
 
 
 def _publish_time_ns(data: bytes, default: int) -> int:
@@ -59,44 +96,87 @@ def _publish_time_ns(data: bytes, default: int) -> int:
         ts = json.loads(data).get("timestamp")
         t = int(ts["sec"]) * 1_000_000_000 + int(ts["nsec"])
         return t if 0 <= t < 2**64 else default
-    except (ValueError, TypeError, KeyError, AttributeError):
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError):
         return default
+
+
+class _Item(NamedTuple):
+    topic: str
+    encoding: str
+    data: bytes
+    log_time: int
 
 
 class Recorder:
     """Records ``key_expr`` (default ``catavs/**``) from the router at ``tcp/127.0.0.1:<port>``
-    into ``path``; a context manager (``start()`` / ``stop()``). ``counts`` is per topic."""
+    into ``path``; a context manager (``start()`` / ``stop()``). ``counts`` is per topic,
+    :meth:`gaps` the messages missing per topic (module docstring)."""
 
     def __init__(self, path: str | Path, connect_port: int, *, namespace: str | None = None,
                  key_expr: str = "catavs/**", registry: dict[str, type[Message]] = MESSAGE_REGISTRY,
                  chunk_size: int = 1024 * 1024, compression: str = "zstd",
                  split_bytes: int | None = None, status_period_s: float = 1.0,
                  flush_period_s: float | None = 1.0, name: str = "recorder",
-                 fifo_capacity: int = 1024, topics: list[str] | None = None,
-                 config: zenoh.Config | None = None, keep_existing: bool = False) -> None:
+                 fifo_capacity: int = 1024, queue_bytes: int = 256 * 1024 * 1024,
+                 topics: list[str] | None = None, config: zenoh.Config | None = None,
+                 keep_existing: bool = False, zid: str | None = None) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
         self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
         self._config = config if config is not None else zenoh_config("client", connect=[loopback(connect_port)],
                                                                       namespace=namespace)
+        if zid is not None:
+            self._config.insert_json5("id", json.dumps(zid))
         self._keep_existing = keep_existing
         self._sink_args = {"chunk_size": chunk_size, "compression": compression}
-        self._split_bytes, self._capacity = split_bytes, fifo_capacity
+        self._split_bytes, self._capacity, self._queue_bytes = split_bytes, fifo_capacity, queue_bytes
         self._status_period_s, self._flush_period_s = status_period_s, flush_period_s
         self.files: list[Path] = []
         self.counters: Counter[str] = Counter(received=0, written=0, unknown_schema=0)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the sink and ``counters``
         self._stopping = threading.Event()
         self._sink: McapSink | None = None
         self._dirty = False
-        self._session = self._sub = self._token = self._status_pub = None
+        self._session = self._sub = self._status_sub = self._token = self._status_pub = None
         self._channels: dict[tuple[str, str], tuple[int, bool]] = {}
         self._threads: list[threading.Thread] = []
+        # the intake (Zenoh callbacks): its own lock, never held while writing
+        self._qcv = threading.Condition()
+        self._queue: deque[_Item] = deque()
+        self._qsize = 0
+        self._closing = False
+        self._intake: Counter[str] = Counter()  # received, queue_dropped, dropped:<topic>
+        self._published: dict[str, dict[str, int]] = {}  # producer -> {topic: published}
+        self._t0_wall, self._t0_mono = time.time_ns(), time.monotonic_ns()
+        self.error: str | None = None  # why writing stopped (disk full)
+        self.fatal: str | None = None  # a thread that died
 
     @property
     def counts(self) -> dict[str, int]:
         """Messages written so far, per topic (a copy)."""
         with self._lock:
             return {k[6:]: v for k, v in self.counters.items() if k.startswith("topic:")}
+
+    def gaps(self) -> dict[str, int]:
+        """Messages missing per topic: published (the producers' statuses) minus written, and at
+        least what the recorder dropped itself; only topics with a gap."""
+        with self._lock:
+            return self._gaps()
+
+    def _gaps(self) -> dict[str, int]:
+        """:meth:`gaps`; the caller holds the lock."""
+        with self._qcv:
+            published: Counter[str] = Counter()
+            for per_topic in self._published.values():
+                published.update(per_topic)
+            dropped = {k[8:]: v for k, v in self._intake.items() if k.startswith("dropped:")}
+        written = {k[6:]: v for k, v in self.counters.items() if k.startswith("topic:")}
+        lost = {k[5:]: v for k, v in self.counters.items() if k.startswith("lost:")}
+        out = {}
+        for topic in set(published) | set(dropped) | set(lost):
+            n = max(published.get(topic, 0) - written.get(topic, 0), dropped.get(topic, 0) + lost.get(topic, 0))
+            if n > 0:
+                out[topic] = n
+        return dict(sorted(out.items()))
 
     def __enter__(self) -> Recorder:
         self.start()
@@ -112,10 +192,10 @@ class Recorder:
         try:
             self._session = zenoh.open(self._config)
             self._status_pub = self._session.declare_publisher(status_key(self.name))
-            self._sub = self._session.declare_subscriber(self.key_expr,
-                                                         zenoh.handlers.FifoChannel(self._capacity))
-            self._threads = [threading.Thread(target=self._write_loop, name=f"{self.name}-writer"),
-                             threading.Thread(target=self._period_loop, name=f"{self.name}-period")]
+            self._status_sub = self._session.declare_subscriber(f"{ROOT}/@control/status/*", self._on_status)
+            self._sub = self._session.declare_subscriber(self.key_expr, self._on_sample)
+            self._threads = [threading.Thread(target=self._guarded, args=(loop,), name=f"{self.name}-{what}")
+                             for loop, what in ((self._write_loop, "writer"), (self._period_loop, "period"))]
             for thread in self._threads:
                 thread.start()
             self._token = self._session.liveliness().declare_token(live_key(self.name))
@@ -127,24 +207,82 @@ class Recorder:
         """Stop receiving, write what was received, finish the file, close the session; idempotent."""
         if self._session is None:
             if self._sink is not None:
-                self._sink.close()
+                self._close_sink()
             return
         try:
             if self._token is not None:
                 self._token.undeclare()
             if self._sub is not None:
-                self._sub.undeclare()  # the writer drains the channel, then its recv() fails
+                self._sub.undeclare()
+            with self._qcv:
+                self._closing = True
+                self._qcv.notify_all()
             self._stopping.set()
             for thread in self._threads:
                 thread.join()
+            if self._status_sub is not None:
+                self._status_sub.undeclare()
             with self._lock:
-                if self._sink is not None:
-                    self._sink.close()
+                self._close_sink()
             self._publish_status("stopped")
         finally:
             self._session.close()
             self._session = None
 
+    def _guarded(self, target) -> None:
+        try:
+            target()
+        except BaseException as exc:  # noqa: BLE001  (reported: run_recorder raises)
+            self.fatal = f"{threading.current_thread().name} died: {type(exc).__name__}: {exc}"
+            log.error("%s: %s", self.name, self.fatal)
+
+    # --- intake (Zenoh callbacks: append or drop, never block) ------------------------------------
+    def _log_time(self) -> int:
+        return self._t0_wall + (time.monotonic_ns() - self._t0_mono)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._topics is not None and not any(t.intersects(sample.key_expr) for t in self._topics):
+            return  # not asked for (``topics``)
+        item = _Item(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(), self._log_time())
+        with self._qcv:
+            self._intake["received"] += 1
+            if self._closing:
+                self._intake["queue_dropped"] += 1
+                self._intake[f"dropped:{item.topic}"] += 1
+                return
+            self._queue.append(item)
+            self._qsize += len(item.data)
+            while len(self._queue) > self._capacity or (self._qsize > self._queue_bytes and len(self._queue) > 1):
+                old = self._queue.popleft()  # drop policy: the oldest queued sample
+                self._qsize -= len(old.data)
+                self._intake["queue_dropped"] += 1
+                self._intake[f"dropped:{old.topic}"] += 1
+                n = self._intake["queue_dropped"]
+                if n <= 10 or n % 1000 == 0:
+                    log.warning("%s: queue full (%d messages, %d bytes): dropped a message on %s (%d so far)",
+                                self.name, len(self._queue), self._qsize, old.topic, n)
+            self._qcv.notify()
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode(sample.payload.to_bytes(), str(sample.encoding), ServiceStatus)
+        except DecodeError:
+            return
+        if st.name == self.name:
+            return
+        per_topic = {k[10:]: v for k, v in st.counters.items() if k.startswith("published:") and self._wanted(k[10:])}
+        with self._qcv:
+            self._published[st.name] = per_topic
+
+    def _wanted(self, topic: str) -> bool:
+        try:
+            key = zenoh.KeyExpr(topic)
+        except zenoh.ZError:
+            return False
+        return zenoh.KeyExpr(self.key_expr).intersects(key) and (
+            self._topics is None or any(t.intersects(key) for t in self._topics))
+
+    # --- files ------------------------------------------------------------------------------------
     def _free_stem(self) -> None:
         """keep_existing: move ``self.path`` to ``<stem>.<n><suffix>`` until neither it nor its first
         split file exists (a restarted recorder never writes over, or continues, an earlier run)."""
@@ -163,6 +301,31 @@ class Recorder:
         self._sink = McapSink(path, created_by=f"catavs {self.name}", **self._sink_args)
         self._channels = {}
         self.files.append(path)
+
+    def _close_sink(self) -> None:
+        """The gaps and clocks as a metadata record, then finish the file (the caller holds the lock,
+        or no thread runs)."""
+        sink = self._sink
+        if sink is None or sink.closed:
+            return
+        try:
+            if sink.error is None:
+                gaps = self._gaps()
+                sink.add_metadata(METADATA, {
+                    "clock": "log_time = start_wall_ns + monotonic time since the start",
+                    "start_wall_ns": str(self._t0_wall), "end_wall_ns": str(time.time_ns()),
+                    "end_log_time_ns": str(self._log_time()),
+                    "gaps": json.dumps(gaps), "gap_total": str(sum(gaps.values())),
+                    "queue_dropped": str(self._intake["queue_dropped"])})
+            sink.close()
+        except RecordingError as err:
+            self._write_failed(err)
+
+    def _write_failed(self, err: RecordingError) -> None:
+        if self.error is None:
+            self.error = str(err)
+            log.error("%s: %s; recording stopped after %d messages (the file is readable up to its last complete "
+                      "chunk; what arrives now is counted as lost)", self.name, err, self.counters["written"])
 
     def _channel(self, topic: str, encoding: str) -> tuple[int, bool]:
         """(channel id, schema known) for ``topic`` carrying ``encoding`` in the current file."""
@@ -186,25 +349,32 @@ class Recorder:
         return self._sink.channel(topic, message_encoding, schema_id, {"zenoh_encoding": str(encoding)}), False
 
     def _write_loop(self) -> None:
-        handler = self._sub.handler
         while True:
-            try:
-                sample = handler.recv()
-            except zenoh.ZError:  # undeclared and drained
-                return
-            log_time = time.time_ns()
-            if self._topics is not None and not any(t.intersects(sample.key_expr) for t in self._topics):
-                continue  # not asked for (``topics``)
-            topic, data = str(sample.key_expr), sample.payload.to_bytes()
+            with self._qcv:
+                while not self._queue and not self._closing:
+                    self._qcv.wait()
+                if not self._queue:
+                    return  # closing and drained
+                item = self._queue.popleft()
+                self._qsize -= len(item.data)
             with self._lock:
                 self.counters["received"] += 1
+                if self.error is not None:
+                    self.counters["lost"] += 1
+                    self.counters[f"lost:{item.topic}"] += 1
+                    continue
                 try:
-                    self._write(topic, str(sample.encoding), data, log_time)
-                except Exception as exc:  # keep draining: a stuck FIFO would stall the publishers
+                    self._write(item.topic, item.encoding, item.data, item.log_time)
+                except RecordingError as err:  # the disk: nothing more can be written
+                    self._write_failed(err)
+                    self.counters["lost"] += 1
+                    self.counters[f"lost:{item.topic}"] += 1
+                except Exception as exc:  # noqa: BLE001  (one bad message; keep draining)
                     self.counters["write_error"] += 1
+                    self.counters[f"lost:{item.topic}"] += 1
                     if self.counters["write_error"] <= 10:
                         log.error("%s: cannot record a message on %s: %s: %s",
-                                  self.name, topic, type(exc).__name__, exc)
+                                  self.name, item.topic, type(exc).__name__, exc)
 
     def _as_json(self, encoding: str, data: bytes) -> tuple[str, bytes]:
         """A binary image sample (:mod:`.wire`) becomes its JSON (base64 data, as Foxglove reads)."""
@@ -226,7 +396,7 @@ class Recorder:
         self.counters[f"topic:{topic}"] += 1
         self._dirty = True
         if self._split_bytes is not None and self._sink.size >= self._split_bytes:
-            self._sink.close()
+            self._close_sink()
             self._open_file()
 
     def _period_loop(self) -> None:
@@ -239,26 +409,39 @@ class Recorder:
             if flush_every is not None and now - last_flush >= flush_every:
                 last_flush = now
                 with self._lock:
-                    if self._dirty and self._sink is not None:
-                        self._sink.flush()
+                    if self._dirty and self._sink is not None and self.error is None:
+                        try:
+                            self._sink.flush()
+                        except RecordingError as err:
+                            self._write_failed(err)
                         self._dirty = False
             if now - last_status >= status_every:
                 last_status = now
                 self._publish_status("running")
 
+    def status_counters(self) -> dict[str, int]:
+        """Every counter of the status (module docstring)."""
+        gaps = self.gaps()
+        with self._qcv:
+            intake = {"queue_dropped": self._intake["queue_dropped"]}
+        with self._lock:
+            counters = {k: v for k, v in self.counters.items() if not k.startswith("lost:")}
+        return {**counters, **intake, "lost": counters.get("lost", 0), **{f"gap:{t}": n for t, n in gaps.items()}}
+
     def _publish_status(self, state: str) -> None:
         if self._status_pub is None:
             return
-        with self._lock:
-            counters = dict(self.counters)
-        payload, encoding = encode(ServiceStatus(name=self.name, counters=counters, state=state))
+        if self.error is not None:
+            state = f"failed: {self.error}"
+        payload, encoding = encode(ServiceStatus(name=self.name, counters=self.status_counters(), state=state))
         self._status_pub.put(payload, encoding=encoding)
 
 
 def run_recorder(path: str | Path, connect_port: int, stop_event=None, **options) -> dict:
-    """Record until SIGINT/SIGTERM (or ``stop_event``), finish the file; returns ``{files, counts,
-    counters}``. Options are :class:`Recorder`'s. Signal handlers are installed only when called
-    from the main thread, and restored on return."""
+    """Record until SIGINT/SIGTERM/SIGHUP (or ``stop_event``), finish the file; returns ``{files,
+    counts, counters, gaps, error}``. Options are :class:`Recorder`'s. Signal handlers are
+    installed only when called from the main thread, and restored on return. CatavsError when a
+    writer or status thread died."""
     stop_event = stop_event if stop_event is not None else threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -267,9 +450,10 @@ def run_recorder(path: str | Path, connect_port: int, stop_event=None, **options
     try:
         with Recorder(path, connect_port, **options) as recorder:
             while not stop_event.wait(0.5):
-                pass
+                if recorder.fatal is not None:
+                    raise CatavsError(f"recorder {recorder.name}: {recorder.fatal}")
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     return {"files": [str(p) for p in recorder.files], "counts": recorder.counts,
-            "counters": dict(recorder.counters)}
+            "counters": recorder.status_counters(), "gaps": recorder.gaps(), "error": recorder.error}

@@ -14,6 +14,7 @@ Example::
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import signal
@@ -45,7 +46,8 @@ def die_with_parent(signum: int = signal.SIGTERM) -> None:
         pass
 
 
-def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: int) -> None:
+def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: int,
+                  recorder_zids: list[str] | None = None) -> None:
     """The router child's main: it dies with its parent (PR_SET_PDEATHSIG), stops cleanly on
     SIGTERM and ignores SIGINT (a terminal's Ctrl-C reaches the whole foreground group: the
     supervisor stops the services first, the router last)."""
@@ -56,18 +58,25 @@ def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: 
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGHUP, lambda *_: stop.set())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    run_router(port, stop, ready_event, config_json5)
+    run_router(port, stop, ready_event, config_json5, recorder_zids)
 
 
-def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None) -> None:
+def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None,
+               recorder_zids: list[str] | None = None) -> None:
     """Run a router listening on ``tcp/127.0.0.1:<port>`` until ``stop_event`` is set.
 
     ``stop_event`` and ``ready_event`` are ``threading``/``multiprocessing`` events; ``ready_event``
     (optional) is set once the router listens. ``config_json5`` replaces the loopback config (a
     deployment's router: TLS link, users, access control; :mod:`catavs.deploy.zenoh_configs`).
+    ``recorder_zids``: sessions (recorders) to which puts are dropped, never blocked, when their
+    link is full (:func:`catavs.runtime.recorder.recorder_qos_rule`).
     """
     config = zenoh_config("router", listen=[loopback(port)]) if config_json5 is None else \
         zenoh.Config.from_json5(config_json5)
+    if recorder_zids:
+        from .recorder import recorder_qos_rule
+
+        config.insert_json5("qos/network", json.dumps([recorder_qos_rule(recorder_zids)]))
     with zenoh.open(config):
         if ready_event is not None:
             ready_event.set()
@@ -103,14 +112,15 @@ class RouterProcess:
     """
 
     def __init__(self, port: int | None = None, timeout_s: float = 10.0, config_json5: str | None = None,
-                 probe_json5: str | None = None) -> None:
+                 probe_json5: str | None = None, recorder_zids: list[str] | None = None) -> None:
         self.port = free_port() if port is None else int(port)
         self.endpoint = loopback(self.port)
         self._timeout_s = timeout_s
         self._probe = probe_json5
         ctx = multiprocessing.get_context("spawn")
         self._ready = ctx.Event()
-        self.process = ctx.Process(target=_router_child, args=(self.port, self._ready, config_json5, os.getpid()),
+        self.process = ctx.Process(target=_router_child, args=(self.port, self._ready, config_json5, os.getpid(),
+                                                                    recorder_zids),
                                    name=f"catavs-router-{self.port}", daemon=True)
 
     def __enter__(self) -> RouterProcess:
