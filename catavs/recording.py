@@ -358,33 +358,126 @@ def _check_file(path: Path) -> bool:
     return finished
 
 
-def _complete_prefix(f: IO[bytes]) -> int:
-    """Byte length of the longest prefix of an MCAP file that ends at a record boundary."""
+MAX_CHUNK_BYTES = 128 * 1024 * 1024
+"""The largest decompressed chunk a reader accepts (ours are 1 MB; a chunk that claims more, or
+whose compressed frame says it holds more, is refused before anything is decompressed)."""
+
+_CHUNK_HEAD = struct.Struct("<QQQI")  # message start time, end time, uncompressed size, CRC
+
+
+class _Scan(NamedTuple):
+    """What a walk over the top-level records of an MCAP file found."""
+
+    end: int  # end of the last complete record (where a linear read of an unfinished file stops)
+    zero_tail: int  # bytes from ``end`` to the end of the file when they are all zeros (a power loss), else 0
+    chunks: frozenset[int]  # offsets of the chunk records
+
+
+def _all_zero(f: IO[bytes], start: int, size: int, block: int = 1 << 20) -> bool:
+    f.seek(start)
+    while start < size:
+        data = f.read(min(block, size - start))
+        if not data or data.count(0) != len(data):
+            return False
+        start += len(data)
+    return True
+
+
+def _check_chunk(path: Path, f: IO[bytes], offset: int, length: int) -> None:
+    """RecordingError when the chunk record at ``offset`` would decompress to more than
+    :data:`MAX_CHUNK_BYTES` (its own claim, or its compressed frame's)."""
+    head = f.read(_CHUNK_HEAD.size + 4)
+    if len(head) < _CHUNK_HEAD.size + 4:
+        return
+    _, _, claimed, _ = _CHUNK_HEAD.unpack_from(head)
+    (n,) = struct.unpack_from("<I", head, _CHUNK_HEAD.size)
+    where = f"cannot read recording {path}: the chunk at byte {offset}"
+    if claimed > MAX_CHUNK_BYTES:
+        raise RecordingError(f"{where} claims {claimed} bytes uncompressed (more than the {MAX_CHUNK_BYTES >> 20} MB "
+                             "limit): refused, a damaged or hostile file")
+    if n > min(64, length):
+        raise RecordingError(f"{where} names a compression of {n} bytes: a damaged file")
+    compression = f.read(n)
+    records = f.read(8)
+    frame = f.read(32)
+    content = None
+    try:
+        if compression == b"zstd":
+            import zstandard
+
+            content = zstandard.frame_content_size(frame)
+        elif compression == b"lz4":
+            import lz4.frame
+
+            content = lz4.frame.get_frame_info(frame).get("content_size") or None
+            if content is None and len(records) == 8:
+                raise RecordingError(f"{where} is an lz4 frame without a content size: refused (its size is unbounded)")
+    except (ImportError, RuntimeError, ValueError):  # not a frame: the reader's CRC check reports it
+        return
+    except Exception as exc:  # noqa: BLE001  (zstandard.ZstdError and lz4's errors: a damaged frame)
+        if isinstance(exc, RecordingError):
+            raise
+        return
+    if content is not None and content > MAX_CHUNK_BYTES:
+        raise RecordingError(f"{where} decompresses to {content} bytes (more than the {MAX_CHUNK_BYTES >> 20} MB "
+                             "limit): refused, a decompression bomb")
+
+
+def _scan(path: Path, f: IO[bytes]) -> _Scan:
+    """Walk the top-level records: where the complete ones end, whether a zero-filled tail follows
+    (detected in one fast pass, not parsed record by record), and every chunk checked against
+    :data:`MAX_CHUNK_BYTES` (RecordingError) before any is decompressed. A record never claims more
+    than the file holds: one that does ends the walk."""
     size = f.seek(0, io.SEEK_END)
     end = len(_MAGIC)
+    chunks = set()
     while end + _RECORD_HEADER.size <= size:
         f.seek(end)
-        _, length = _RECORD_HEADER.unpack(f.read(_RECORD_HEADER.size))
+        opcode, length = _RECORD_HEADER.unpack(f.read(_RECORD_HEADER.size))
+        if opcode == 0:  # not a record: zeros (a power loss) or garbage
+            break
         record_end = end + _RECORD_HEADER.size + length
         if record_end > size:
             break
+        if opcode == Opcode.CHUNK:
+            _check_chunk(path, f, end, length)
+            chunks.add(end)
         end = record_end
-    return end
+    zero_tail = size - end if size > end and _all_zero(f, end, size) else 0
+    return _Scan(end, zero_tail, frozenset(chunks))
+
+
+def _check_index(path: Path, reader: SeekingReader, scan: _Scan) -> None:
+    """RecordingError when the summary points at a chunk that is not a chunk record of the file."""
+    summary = reader.get_summary()
+    if summary is None:
+        return
+    for index in summary.chunk_indexes:
+        if index.chunk_start_offset not in scan.chunks:
+            raise RecordingError(f"cannot read recording {path}: its index points at a chunk at byte "
+                                 f"{index.chunk_start_offset} that is not one (a damaged or hostile file)")
 
 
 def _reader(path: Path, f: IO[bytes], finished: bool) -> McapReader:
+    scan = _scan(path, f)
+    f.seek(0)
     if finished:
-        return SeekingReader(f, validate_crcs=True)
+        reader = SeekingReader(f, validate_crcs=True)
+        try:
+            _check_index(path, reader, scan)
+        except (McapError, ValueError, struct.error, EndOfFile) as exc:
+            raise _reading_error(path, exc) from exc
+        return reader
+    zeros = f"; it ends with {scan.zero_tail} zero bytes (a power loss?)" if scan.zero_tail else ""
     warnings.warn(
         TruncatedRecordingWarning(
             f"recording {path} was not finished (no footer); reading it linearly, "
-            "the chunk in progress when the writer stopped is lost"
+            f"the chunk in progress when the writer stopped is lost{zeros}"
         ),
         stacklevel=3,
     )
-    limit = _complete_prefix(f)
     f.seek(0)
-    return NonSeekingReader(_Limited(f, limit), validate_crcs=True)
+    return NonSeekingReader(_Limited(f, scan.end), validate_crcs=True)
 
 
 def _reading_error(path: Path, exc: Exception) -> RecordingError:
@@ -425,7 +518,7 @@ def _iter_run(path: Path, finished: bool, topics: set[str] | None,
                 if finished:
                     raise _reading_error(path, EndOfFile("unexpected end of file")) from None
                 return  # the end of the complete prefix of an unfinished file
-            except (McapError, ValueError, struct.error) as exc:
+            except (McapError, ValueError, struct.error, MemoryError) as exc:
                 raise _reading_error(path, exc) from exc
             if channel.message_encoding != MessageEncoding.JSON and bad is not None:
                 bad["not_json_encoding"] += 1

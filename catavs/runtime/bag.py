@@ -28,7 +28,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from catavs import __version__
 from catavs.errors import RecordingError
-from catavs.recording import METADATA_NAME, _check_file, _complete_prefix, _Limited
+from catavs.recording import METADATA_NAME, _check_file, _check_index, _Limited, _scan
 
 __all__ = ["McapSink", "bag_info", "bag_recover"]
 
@@ -195,26 +195,35 @@ def _iter_raw(path: Path) -> Iterator[tuple[Schema | None, Channel, Message]]:
     finished = _check_file(path)
     try:
         with open(path, "rb") as f:
+            scan = _scan(path, f)
+            f.seek(0)
             if finished:
                 reader = SeekingReader(f, validate_crcs=True)
+                _check_index(path, reader, scan)
             else:
-                limit = _complete_prefix(f)
-                f.seek(0)
-                reader = NonSeekingReader(_Limited(f, limit), validate_crcs=True)
+                reader = NonSeekingReader(_Limited(f, scan.end), validate_crcs=True)
             try:
                 yield from reader.iter_messages(log_time_order=False)
             except EndOfFile:
                 if finished:
                     raise RecordingError(f"cannot read recording {path}: unexpected end of file") from None
-    except (McapError, ValueError, struct.error) as exc:
+    except (McapError, ValueError, struct.error, MemoryError) as exc:
         raise RecordingError(f"cannot read recording {path}: {type(exc).__name__}: {exc}") from exc
+
+
+def _zero_tail(path: Path) -> int:
+    with open(path, "rb") as f:
+        return _scan(path, f).zero_tail
 
 
 def bag_info(path: str | Path) -> dict:
     """Summary of a recording: ``{path, finished, messages, start_ns, end_ns, duration_s, topics:
     {topic: {count, schemas, rate_hz}}}``; ``rate_hz`` is count / duration (None if duration is 0).
 
-    Reads every message (unfinished files are read as far as they are complete).
+    Reads every message (unfinished files are read as far as they are complete; ``zero_tail_bytes``
+    says how many zero bytes follow, as a power loss leaves). Hostile files are refused in bounded
+    time and memory (RecordingError): claimed sizes are checked against the file, a chunk that would
+    decompress past :data:`catavs.recording.MAX_CHUNK_BYTES` is never decompressed.
     """
     path = Path(path)
     finished = _check_file(path)
@@ -234,7 +243,8 @@ def bag_info(path: str | Path) -> dict:
         for topic, n in sorted(counts.items())
     }
     return {"path": str(path), "finished": finished, "messages": sum(counts.values()),
-            "start_ns": start, "end_ns": end, "duration_s": duration_s, "topics": topics}
+            "start_ns": start, "end_ns": end, "duration_s": duration_s,
+            "zero_tail_bytes": 0 if finished else _zero_tail(path), "topics": topics}
 
 
 def bag_recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> dict:
