@@ -36,13 +36,22 @@ def sim_time(step: int, dt_s: float) -> Timestamp:
     return Timestamp.from_ns(int(round(step * dt_s * 1e9)))
 
 
-def frame_image(message) -> np.ndarray:
-    """(H, W) uint8 of a RawImage (mono8, bgr8, rgb8) or CompressedImage message."""
+def frame_image(message, max_size_px: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) uint8 of a RawImage (mono8, bgr8, rgb8) or CompressedImage message. ``max_size_px``
+    (width, height): a larger image is refused before decoding
+    (:class:`catavs.image.header.ImageTooLarge`; PNG/JPEG sizes read from their headers)."""
     import cv2
 
+    from catavs.image.header import ImageTooLarge, check_compressed_size
     from catavs.schemas import CompressedImage
 
+    if max_size_px is not None and not isinstance(message, CompressedImage) and (
+            message.width > max_size_px[0] or message.height > max_size_px[1]):
+        raise ImageTooLarge(f"{message.width} x {message.height} px, more than the camera's "
+                            f"{max_size_px[0]} x {max_size_px[1]}")
     if isinstance(message, CompressedImage):
+        if max_size_px is not None:
+            check_compressed_size(message.data, *max_size_px)
         img = cv2.imdecode(np.frombuffer(message.data, np.uint8), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise ValueError(f"the {message.format} image does not decode")

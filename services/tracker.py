@@ -63,7 +63,7 @@ class TrackerService(Service):
         if info is None or info.timestamp != message.timestamp:
             info = FrameInfo(timestamp=message.timestamp, step=self._next_step, phase="run")
         self._next_step = info.step + 1
-        image = self._full_size(frame_image(message))
+        image = self._full_size(frame_image(message, (self.camera.width_px, self.camera.height_px)))
         init = info.step == 0 or not self.stage.initialised
         init_s = np.array(info.init_s).reshape(-1, 2) if info.init_s and init else None
         init_marks = np.array(info.init_marks_px).reshape(-1, 2) if info.init_marks_px and init else None

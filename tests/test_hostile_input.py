@@ -106,3 +106,56 @@ def test_a_dead_receive_thread_takes_the_service_down(monkeypatch):
         stop.set()
         t.join(10)
     assert "receive thread bug" in result.get("error", ""), result
+
+
+def _png_bomb(w: int = 20000, h: int = 20000) -> bytes:
+    """A valid grayscale PNG of w x h zeros: ~0.4 MB on the wire, w * h bytes decoded."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    z = zlib.compressobj(9)
+    rows = bytes(w + 1) * 100  # filter byte 0 + a row of zeros, 100 rows at a time
+    idat = b"".join(z.compress(rows) for _ in range(h // 100)) + z.flush()
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+
+
+def test_image_sizes_are_read_from_headers_as_opencv_writes_them():
+    import cv2
+    import numpy as np
+
+    from catavs.image.header import compressed_size_px
+
+    rng = np.random.default_rng(0)
+    for w, h in [(1, 1), (640, 480), (17, 301), (4000, 3)]:
+        img = rng.integers(0, 255, (h, w), dtype=np.uint8)
+        for ext in (".png", ".jpg"):
+            ok, buf = cv2.imencode(ext, img)
+            assert ok and compressed_size_px(buf.tobytes()) == (w, h), (ext, w, h)
+    assert compressed_size_px(b"BM" + bytes(100)) is None  # BMP: not ours to decode
+
+
+def test_a_png_bomb_is_refused_from_its_header_and_the_loop_goes_on(monkeypatch):
+    import cv2
+    import numpy as np
+
+    from catavs.schemas import CompressedImage
+
+    tracker = make_service("tracker", {"scenario": "arm-eye-in-hand"})
+    decoded = []
+    real = cv2.imdecode
+    monkeypatch.setattr(cv2, "imdecode", lambda *a: (decoded.append(1), real(*a))[1])
+    runner = _Runner(tracker, _Session())
+    key, spec = tracker.inputs[0]
+    bomb = CompressedImage(timestamp=TS, frame_id="camera", format="png", data=_png_bomb())
+    ok, buf = cv2.imencode(".png", np.zeros((480, 640), np.uint8))
+    small = CompressedImage(timestamp=TS, frame_id="camera", format="png", data=buf.tobytes())
+    samples = [_Sample(key, encode(bomb)[0], str(encode(bomb)[1])) for _ in range(3)]
+    samples.append(_Sample(key, encode(small)[0], str(encode(small)[1])))
+    runner.receive(_Handler(samples), _classes(spec))
+    c = runner.counters
+    assert c["dropped.too_large"] == 3
+    assert len(decoded) == 1  # only the camera-sized image was decoded

@@ -175,7 +175,8 @@ class _Runner:
                     outputs = self.service.handle(key, message)
                     self.publish(outputs)
                 except Exception as exc:  # a bug in handle must not stop the service
-                    self.drop(key, "handler_error", f"{type(exc).__name__}: {exc}")
+                    reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
+                    self.drop(key, reason, f"{type(exc).__name__}: {exc}")
                     continue
 
     def guarded(self, target: Callable[..., None], *args) -> None:
