@@ -99,6 +99,8 @@ class _Controller(Service):
         s = np.array(m.s, float).reshape(-1, 2)
         valid = np.array(m.valid, bool)
         if m.phase == "teach":
+            if self.s_star is not None:  # the run started: s* is fixed (a forged or stray teach frame)
+                raise ValueError(f"a teach frame (step {m.step}) after the run started: ignored")
             self._teach.append(s)
             self._teach_ok &= bool(valid.all())
             return [self._status(m, "teach", 0.0, 0.0, False, f"teaching s* ({len(self._teach)} frames)")]

@@ -118,6 +118,7 @@ class SimulatorService(Service):
         self._restored = False  # realtime: restarted mid-run from the state file
         self._pending: tuple[list, float] | None = None  # lockstep: the last view sent, and when
         self.resent = self.duplicates = 0  # lockstep: views re-sent, late duplicate answers ignored
+        self.future_messages = 0  # commands or statuses for a step whose view was not sent yet (refused)
         if params.mode == "lockstep":
             self.tick_period_s = min(1.0, params.resend_after_s / 2)
         if params.mode == "realtime":
@@ -169,6 +170,11 @@ class SimulatorService(Service):
     # --- lock-step ------------------------------------------------------------------------------------
     def handle(self, key: str, message) -> list:
         if self.finished or isinstance(message, FeaturesMessage):
+            return []
+        if message.step > self.step and getattr(message, "phase", "run") == "run":  # its view was not sent: forged
+            self.future_messages += 1
+            log.warning("simulator: ignored a %s for step %d at step %d (from the future; %d so far)",
+                        type(message).__name__, message.step, self.step, self.future_messages)
             return []
         if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
             if self.params.mode == "realtime" and message.hold:  # a stop request: always honoured, at once

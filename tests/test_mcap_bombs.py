@@ -66,8 +66,8 @@ def _footer() -> bytes:
 
 def test_a_chunk_that_claims_2_62_bytes_is_refused(tmp_path):
     path = tmp_path / "claim.mcap"
-    path.write_bytes(MAGIC + _header() + _chunk(2**62, "zstd", b"\x28\xb5\x2f\xfd" + bytes(8)) + _record(0x0F, b"\0" * 4)
-                     + _footer())
+    chunk = _chunk(2**62, "zstd", b"\x28\xb5\x2f\xfd" + bytes(8))
+    path.write_bytes(MAGIC + _header() + chunk + _record(0x0F, b"\0" * 4) + _footer())
     out = _info(path)
     assert "claims 4611686018427387904 bytes" in out["error"] and out["rss_mb"] < RSS_LIMIT_MB, out
     print(f"2**62 claim ({path.stat().st_size} B): refused in {out['s']:.2f} s, peak RSS {out['rss_mb']:.0f} MB")
