@@ -337,9 +337,20 @@ def parse_scenario(data: object, source: str = "scenario") -> ArmScenario | Pion
     if data.get("kind") not in ("arm", "pioneer"):
         raise ScenarioError(f"{source}: kind: must be 'arm' or 'pioneer' (got {data.get('kind')!r})")
     try:
-        return _ScenarioDoc.model_validate({"scenario": data}).scenario
+        sc = _ScenarioDoc.model_validate({"scenario": data}).scenario
     except ValidationError as err:
         raise ScenarioError(_format_validation(source, err)) from None
+    n = len(getattr(sc, "lines", [])) + len(getattr(sc, "line_marks", []))
+    if n > MAX_SCENARIO_LINES:
+        raise ScenarioError(f"{source}: {n} lines: at most {MAX_SCENARIO_LINES} (each line is tracked and "
+                            "rendered every frame)")
+    return sc
+
+
+MAX_SCENARIO_BYTES = 1 << 20
+"""The largest scenario file :func:`load_scenario` reads (built-in ones are ~2 kB)."""
+MAX_SCENARIO_LINES = 64
+"""The most 3-D lines (``lines`` plus ``line_marks``) a scenario may have."""
 
 
 def load_scenario(name_or_path: str) -> ArmScenario | PioneerScenario:
@@ -353,6 +364,9 @@ def load_scenario(name_or_path: str) -> ArmScenario | PioneerScenario:
             raise ScenarioError(f"{name_or_path}: is a directory, not a scenario file")
         if not path.is_file():
             raise ScenarioError(f"{name_or_path}: no such scenario file")
+        if path.stat().st_size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{name_or_path}: {path.stat().st_size} bytes: a scenario file holds at most "
+                                f"{MAX_SCENARIO_BYTES >> 20} MB")
         try:
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError:

@@ -47,7 +47,12 @@ def record(
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     result = run_recorder(path, port, stop, namespace=namespace, topics=topics or None)
-    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics in {path}", err=True)
+    gaps = result.get("gaps") or {}
+    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics in {path}; "
+               + (f"{sum(gaps.values())} missing ({', '.join(f'{t} {n}' for t, n in gaps.items())})" if gaps
+                  else "no gap") + (f"; {result['error']}" if result.get("error") else ""), err=True)
+    if result.get("error"):
+        raise typer.Exit(1)
 
 
 def replay(
