@@ -12,7 +12,8 @@ import pytest
 from catavs.schemas import ControllerStatus, FeatureEstimate, Timestamp, View
 from services.controller import ArmControllerService, ControllerParams
 from services.simulator import SimulatorParams, SimulatorService
-from tests.test_watchdogs import _cmd, _of, _running_sim, clock  # noqa: F401  (the fixture)
+from tests.test_watchdogs import _cmd, _of, _running_sim
+from tests.test_watchdogs import clock as clock  # noqa: PLC0414  (the fixture, re-exported for pytest)
 
 TS = Timestamp.from_ns(0)
 
