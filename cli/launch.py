@@ -26,31 +26,51 @@ def up(
     launch_file: Path = typer.Argument(..., help="Launch file (YAML); built-in ones: catavs/launch/*.yaml."),
     until_end: bool = typer.Option(False, "--until-end", help="Stop when the simulator's run ends."),
     log_dir: Path = typer.Option(None, "--log-dir", help="Write each service's output to DIR/NAME.log."),
+    auth: bool = typer.Option(False, "--auth", help="Authenticated mode: a password per session and access "
+                              "control on the router (docs/security.md)."),
 ) -> None:
-    """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
+    """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C
+    (or SIGTERM, SIGHUP: the robot first, the recorder last).
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
+    import tempfile
+
     from catavs.runtime.launch import Launch, Shutdown, load_launch, shutdown_signals
     from catavs.runtime.run import run_launch
     from catavs.scenario import ArmScenario, load_scenario
 
     launch = load_launch(launch_file)
+    options, probe, secrets_dir = {}, None, None
+    if auth:
+        from catavs.runtime.auth import authenticated_launch
+        from catavs.runtime.config import free_port
+
+        if launch.namespace:
+            raise CatavsError("--auth: the launch may not set a namespace")
+        port = launch.router.port or free_port()
+        launch = launch.model_copy(update={"router": launch.router.model_copy(update={"port": port})})
+        secrets_dir = tempfile.TemporaryDirectory(prefix="catavs-auth-")  # removed at exit
+        options, probe = authenticated_launch(launch, port, secrets_dir.name)
     try:
         with shutdown_signals():
             if until_end:
                 scenario = launch.params.get("scenario", "arm-eye-in-hand")
                 robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
-                run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir)
+                run = run_launch(launch, robot, on_event=_event_printer(), log_dir=log_dir, launch_options=options,
+                                 session_json5=probe)
                 typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
                 raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
-            with Launch(launch, _event_printer(), log_dir=log_dir) as lx:
+            with Launch(launch, _event_printer(), log_dir=log_dir, **options) as lx:
                 typer.echo(f"{len(lx.procs)} services on tcp/127.0.0.1:{lx.port}; Ctrl-C stops them", err=True)
                 while True:
                     lx.poll()
                     time.sleep(0.1)  # supervision period
     except Shutdown as sig:
         typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
+    finally:
+        if secrets_dir is not None:
+            secrets_dir.cleanup()
 
 
 def demo(
