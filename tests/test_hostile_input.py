@@ -159,3 +159,18 @@ def test_a_png_bomb_is_refused_from_its_header_and_the_loop_goes_on(monkeypatch)
     c = runner.counters
     assert c["dropped.too_large"] == 3
     assert len(decoded) == 1  # only the camera-sized image was decoded
+
+
+def test_an_oversized_payload_is_dropped_before_decoding(monkeypatch):
+    from catavs.runtime.service import MAX_JSON_BYTES
+
+    runner = _Runner(make_service("tracker", {"scenario": "arm-eye-in-hand"}), _Session())
+    key, spec = runner.service.inputs[0]
+    decoded = []
+    real = service_mod.decode_any
+    monkeypatch.setattr(service_mod, "decode_any", lambda *a: (decoded.append(1), real(*a))[1])
+    fp, fe = encode(FrameInfo(timestamp=TS, step=0, phase="run"))
+    huge = b'{"a": "' + b"x" * (64 * 1024 * 1024) + b'"}'
+    runner.receive(_Handler([_Sample(key, huge, str(fe)), _Sample(key, fp, str(fe))]), _classes(spec))
+    assert runner.counters["dropped.too_large"] == 1 and len(decoded) == 1
+    assert MAX_JSON_BYTES < len(huge)

@@ -21,7 +21,8 @@ time.
 
 Recording never slows the loop. Samples arrive through a callback that only appends them to the
 recorder's own bounded queue (``fifo_capacity`` messages, ``queue_bytes`` bytes; when full the
-oldest queued sample is dropped) drained by its own writer thread: nothing is written inside a
+oldest queued sample is dropped; a message over ``max_message_bytes``, 64 MB, is dropped as
+``too_large``) drained by its own writer thread: nothing is written inside a
 Zenoh callback, and a slow disk never blocks a producer. A recorder that does not run at all
 (SIGSTOP, a swapped-out process) cannot drain its socket either: the router then drops what it
 cannot push to the recorder instead of blocking the producers, when the recorder has a fixed
@@ -119,7 +120,8 @@ class Recorder:
                  flush_period_s: float | None = 1.0, name: str = "recorder",
                  fifo_capacity: int = 1024, queue_bytes: int = 256 * 1024 * 1024,
                  topics: list[str] | None = None, config: zenoh.Config | None = None,
-                 keep_existing: bool = False, zid: str | None = None) -> None:
+                 keep_existing: bool = False, zid: str | None = None,
+                 max_message_bytes: int = 64 * 1024 * 1024) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
         self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
         self._config = config if config is not None else zenoh_config("client", connect=[loopback(connect_port)],
@@ -127,6 +129,7 @@ class Recorder:
         if zid is not None:
             self._config.insert_json5("id", json.dumps(zid))
         self._keep_existing = keep_existing
+        self._max_message_bytes = max_message_bytes
         self._sink_args = {"chunk_size": chunk_size, "compression": compression}
         self._split_bytes, self._capacity, self._queue_bytes = split_bytes, fifo_capacity, queue_bytes
         self._status_period_s, self._flush_period_s = status_period_s, flush_period_s
@@ -246,6 +249,13 @@ class Recorder:
         item = _Item(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(), self._log_time())
         with self._qcv:
             self._intake["received"] += 1
+            if len(item.data) > self._max_message_bytes:
+                self._intake["too_large"] += 1
+                self._intake[f"dropped:{item.topic}"] += 1
+                if self._intake["too_large"] <= 10:
+                    log.warning("%s: dropped a %d-byte message on %s (more than %d)", self.name, len(item.data),
+                                item.topic, self._max_message_bytes)
+                return
             if self._closing:
                 self._intake["queue_dropped"] += 1
                 self._intake[f"dropped:{item.topic}"] += 1
@@ -423,7 +433,7 @@ class Recorder:
         """Every counter of the status (module docstring)."""
         gaps = self.gaps()
         with self._qcv:
-            intake = {"queue_dropped": self._intake["queue_dropped"]}
+            intake = {"queue_dropped": self._intake["queue_dropped"], "too_large": self._intake["too_large"]}
         with self._lock:
             counters = {k: v for k, v in self.counters.items() if not k.startswith("lost:")}
         return {**counters, **intake, "lost": counters.get("lost", 0), **{f"gap:{t}": n for t, n in gaps.items()}}

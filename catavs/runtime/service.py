@@ -25,9 +25,10 @@ reason, then every 1000th): ``bad_json`` (not JSON/UTF-8), ``bad_binary`` (a bin
 shorter than its header says), ``wrong_schema`` (the encoding names another schema or version, or
 none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any other validation failure:
 missing fields, wrong sizes, out of range), ``too_deep`` (JSON nested past the recursion limit),
-``too_large``, ``bad_utf8`` (a lone surrogate in a string), ``decoder_error`` (anything else a
-decoder raised). A receive or liveliness thread that dies anyway makes :func:`run_service` raise
-(the process exits non-zero and its supervisor restarts it): a live token means "processing".
+``too_large`` (over :func:`payload_limit`, or an image larger than the camera), ``bad_utf8``
+(a lone surrogate in a string), ``decoder_error`` (anything else a decoder raised). A receive
+or liveliness thread that dies anyway makes :func:`run_service` raise (the process exits
+non-zero and its supervisor restarts it): a live token means "processing".
 An exception in ``handle`` counts as ``handler_error``; the service keeps running. Every
 ``status_period_s`` it publishes a :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
@@ -103,6 +104,20 @@ class StepService(Service):
         return list(outputs)
 
 
+MAX_JSON_BYTES = 4 * 1024 * 1024
+MAX_BINARY_BYTES = 64 * 1024 * 1024
+
+
+def payload_limit(cls: type[Message]) -> int:
+    """The largest payload a subscription to ``cls`` decodes (bytes): the class's
+    ``MAX_PAYLOAD_BYTES`` if it sets one, else 64 MB for images (binary form), 4 MB for the rest;
+    a larger sample is dropped as ``too_large`` before decoding."""
+    own = getattr(cls, "MAX_PAYLOAD_BYTES", None)
+    if own is not None:
+        return int(own)
+    return MAX_BINARY_BYTES if getattr(cls, "BINARY_FIELD", None) else MAX_JSON_BYTES
+
+
 def _classes(spec: Any) -> tuple[type[Message], ...]:
     return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
@@ -154,6 +169,7 @@ class _Runner:
             self.publish(outputs)
 
     def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
+        limit = max(payload_limit(c) for c in classes)
         classes = by_schema_tag(classes)
         while True:
             try:
@@ -163,8 +179,12 @@ class _Runner:
             key = str(sample.key_expr)
             with self.lock:
                 self.counters["received"] += 1
+                payload = sample.payload.to_bytes()
+                if len(payload) > limit:
+                    self.drop(key, "too_large", f"{len(payload)} bytes, more than the {limit} this input takes")
+                    continue
                 try:
-                    message = decode_any(sample.payload.to_bytes(), str(sample.encoding), classes)
+                    message = decode_any(payload, str(sample.encoding), classes)
                 except DecodeError as exc:
                     self.drop(key, exc.reason, exc.detail)
                     continue
