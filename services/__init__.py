@@ -30,8 +30,10 @@ class RecorderParams(BaseModel):
     chunk_kb: int = Field(1024, gt=0)
     keep_existing: bool = Field(False, description="Never write over an existing file (a restarted recorder "
                                 "writes <stem>.1.mcap, ...).")
-    zid: str | None = Field(None, pattern="^[0-9a-f]{1,32}$", description="Fixed Zenoh id (the launch's router "
-                            "drops, never blocks, what this recorder cannot take).")
+    zid: str | None = Field(None, pattern="^[0-9a-f]{1,32}$", description="Fixed Zenoh id (set by the launch "
+                            "with never_block).")
+    never_block: bool = Field(False, description="The launch's router drops, never blocks, what this recorder "
+                              "cannot take (real time; gaps counted). Off: lossless (lock-step runs, datasets).")
     queue_mb: float = Field(256.0, gt=0, description="The recorder's own queue, in MB (then the oldest is dropped).")
 
 

@@ -78,7 +78,8 @@ def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> Ho
             params.setdefault("s_star_file", str(run_dir / "s_star.json"))
         elif entry.service == "recorder":
             out = Path(params.get("out", f"{host}.mcap"))
-            params = {**params, "out": str(out if out.is_absolute() else run_dir / out), "keep_existing": True}
+            params = {"never_block": True, **params, "out": str(out if out.is_absolute() else run_dir / out),
+                      "keep_existing": True}
         if entry.service != "simulator":
             params.pop("wait_for", None)
         services.append({"name": entry.name, "service": entry.service, "params": params,

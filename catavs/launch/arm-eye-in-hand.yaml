@@ -3,6 +3,7 @@
 name: arm-eye-in-hand
 router:
   port: 0
+  start_timeout_s: 30.0
 namespace: null
 params:
   scenario: arm-eye-in-hand

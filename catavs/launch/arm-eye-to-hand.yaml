@@ -3,6 +3,7 @@
 name: arm-eye-to-hand
 router:
   port: 0
+  start_timeout_s: 30.0
 namespace: null
 params:
   scenario: arm-eye-to-hand

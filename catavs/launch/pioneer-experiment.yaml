@@ -3,6 +3,7 @@
 name: pioneer-experiment
 router:
   port: 0
+  start_timeout_s: 30.0
 namespace: null
 params:
   scenario: pioneer-experiment

@@ -3,6 +3,7 @@
 name: pioneer-hyper
 router:
   port: 0
+  start_timeout_s: 30.0
 namespace: null
 params:
   scenario: pioneer-hyper

@@ -16,9 +16,11 @@ Each service runs as its own process, ``python -m catavs.cli service KIND --port
 --set key=value ...``, a Zenoh client of the router. The supervisor restarts a service that exits
 (policy ``on-failure``: a non-zero exit; ``always``; ``no``) after a backoff that doubles at each
 restart up to ``backoff_max_s``, at most ``max_restarts`` times, and reports every change of state.
-The router is supervised the same way (the launch's policy): a router that dies is restarted on
-its port, the clients reconnect by themselves and the lock-step loop resumes (the simulator
-re-sends a view nobody answered).
+Recorders with ``never_block`` (deployments: real time) get a fixed Zenoh id and the router a
+rule that drops, never blocks, what they cannot take (gaps counted); other recorders (lock-step
+runs, datasets) are lossless. The router is supervised the same way (the launch's policy): a
+router that dies is restarted on its port, the clients reconnect by themselves and the
+lock-step loop resumes (the simulator re-sends a view nobody answered).
 
 Each child runs in its own process group (a terminal's Ctrl-C reaches only the supervisor, which
 stops them in order) and dies with the supervisor even when it is SIGKILLed
@@ -211,10 +213,10 @@ class Launch:
         self.procs = [_Proc(e, launch.params_of(e), e.restart or launch.restart) for e in launch.services]
         from .recorder import recorder_zid
 
-        for proc in self.procs:  # recorders get a fixed Zenoh id: the router drops, never blocks, toward them
-            if proc.entry.service == "recorder":
+        for proc in self.procs:  # never_block recorders: a fixed Zenoh id, the router drops rather than block
+            if proc.entry.service == "recorder" and proc.params.get("never_block"):
                 proc.params.setdefault("zid", recorder_zid(proc.entry.name, self.port))
-        self.recorder_zids = [p.params["zid"] for p in self.procs if p.entry.service == "recorder"]
+        self.recorder_zids = [p.params["zid"] for p in self.procs if p.params.get("zid")]
 
     def __enter__(self) -> Launch:
         try:

@@ -27,7 +27,8 @@ Zenoh callback, and a slow disk never blocks a producer. A recorder that does no
 (SIGSTOP, a swapped-out process) cannot drain its socket either: the router then drops what it
 cannot push to the recorder instead of blocking the producers, when the recorder has a fixed
 Zenoh id (``zid``) and the router a QoS rule for it (:func:`recorder_qos_rule`, applied by the
-launch supervisor). Every gap is counted per topic: ``gap:<topic>`` = what the producers say
+launch supervisor to recorders with ``never_block``: deployments; lock-step runs and datasets
+keep BLOCK end to end and lose nothing). Every gap is counted per topic: ``gap:<topic>`` = what the producers say
 they published on that topic (their ServiceStatus counters ``published:<topic>``, which the
 recorder follows on ``catavs/@control/status/*``) minus what was written, and at least what the
 recorder itself dropped (queue full, disk full); exact once the producers stopped (a launch stops
