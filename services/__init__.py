@@ -95,7 +95,7 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
         Path(p.out).parent.mkdir(parents=True, exist_ok=True)
         return run_recorder(p.out, port, stop_event, namespace=namespace, key_expr=p.key_expr, name=name or "recorder",
                             split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024,
-                            config=config, keep_existing=p.keep_existing, zid=p.zid,
+                            config=config, keep_existing=p.keep_existing, zid=p.zid, drop_when_full=p.never_block,
                             queue_bytes=int(p.queue_mb * 1e6))
     service = make_service(kind, params, name)
     return run_service(service, port, stop_event, namespace, config=config)

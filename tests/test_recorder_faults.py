@@ -62,7 +62,7 @@ def test_a_frozen_recorder_never_holds_the_producers_and_counts_every_gap(tmp_pa
     port = None
     with RouterProcess(recorder_zids=[recorder_zid("rec", 0)]) as router:
         port = router.port
-        rec = _recorder(port, out, "--set", f"zid={json.dumps(recorder_zid('rec', 0))}")
+        rec = _recorder(port, out, "--set", f"zid={json.dumps(recorder_zid('rec', 0))}", "--set", "never_block=true")
         try:
             with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
                 _wait_alive(session, "rec")

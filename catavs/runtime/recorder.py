@@ -19,17 +19,18 @@ start and at the end is kept in the file's ``catavs.recorder`` metadata record. 
 the message's ``timestamp`` field when it has one (the clock of its producer), else the receive
 time.
 
-Recording never slows the loop. Samples arrive through a callback that only appends them to the
-recorder's own bounded queue (``fifo_capacity`` messages, ``queue_bytes`` bytes; when full the
-oldest queued sample is dropped; a message over ``max_message_bytes``, 64 MB, is dropped as
-``too_large``) drained by its own writer thread: nothing is written inside a
-Zenoh callback, and a slow disk never blocks a producer. A recorder that does not run at all
+Samples arrive through a callback that only appends them to the recorder's own bounded queue
+(``fifo_capacity`` messages, ``queue_bytes`` bytes). When it is full, by default the sender is
+held (lossless, as a FIFO channel: lock-step runs, datasets); with ``drop_when_full`` (real
+time: recording never slows the loop) the oldest queued sample is dropped and counted. A message
+over ``max_message_bytes`` (64 MB) is dropped as ``too_large``. The queue is drained by the
+recorder's own writer thread: nothing is written inside a Zenoh callback. A recorder that does not run at all
 (SIGSTOP, a swapped-out process) cannot drain its socket either: the router then drops what it
 cannot push to the recorder instead of blocking the producers, when the recorder has a fixed
 Zenoh id (``zid``) and the router a QoS rule for it (:func:`recorder_qos_rule`, applied by the
 launch supervisor to recorders with ``never_block``: deployments; lock-step runs and datasets
-keep BLOCK end to end and lose nothing). Every gap is counted per topic: ``gap:<topic>`` = what the producers say
-they published on that topic (their ServiceStatus counters ``published:<topic>``, which the
+keep BLOCK end to end and lose nothing). Every gap is counted per topic: ``gap:<topic>`` = what
+the producers say they published on that topic (their ServiceStatus counters ``published:<topic>``, which the
 recorder follows on ``catavs/@control/status/*``) minus what was written, and at least what the
 recorder itself dropped (queue full, disk full); exact once the producers stopped (a launch stops
 the recorder last). Gaps are in the status, returned by :func:`run_recorder` (printed at the end
@@ -122,7 +123,7 @@ class Recorder:
                  fifo_capacity: int = 1024, queue_bytes: int = 256 * 1024 * 1024,
                  topics: list[str] | None = None, config: zenoh.Config | None = None,
                  keep_existing: bool = False, zid: str | None = None,
-                 max_message_bytes: int = 64 * 1024 * 1024) -> None:
+                 max_message_bytes: int = 64 * 1024 * 1024, drop_when_full: bool = False) -> None:
         self.path, self.name, self.key_expr, self.registry = Path(path), name, key_expr, registry
         self._topics = [zenoh.KeyExpr(t) for t in topics] if topics else None
         self._config = config if config is not None else zenoh_config("client", connect=[loopback(connect_port)],
@@ -131,6 +132,7 @@ class Recorder:
             self._config.insert_json5("id", json.dumps(zid))
         self._keep_existing = keep_existing
         self._max_message_bytes = max_message_bytes
+        self._drop_when_full = drop_when_full
         self._sink_args = {"chunk_size": chunk_size, "compression": compression}
         self._split_bytes, self._capacity, self._queue_bytes = split_bytes, fifo_capacity, queue_bytes
         self._status_period_s, self._flush_period_s = status_period_s, flush_period_s
@@ -261,6 +263,9 @@ class Recorder:
                 self._intake["queue_dropped"] += 1
                 self._intake[f"dropped:{item.topic}"] += 1
                 return
+            while not self._drop_when_full and not self._closing and self._queue and (
+                    len(self._queue) >= self._capacity or self._qsize + len(item.data) > self._queue_bytes):
+                self._qcv.wait(0.1)  # lossless: hold the sender (Zenoh backpressure), as a FIFO channel does
             self._queue.append(item)
             self._qsize += len(item.data)
             while len(self._queue) > self._capacity or (self._qsize > self._queue_bytes and len(self._queue) > 1):
@@ -368,6 +373,7 @@ class Recorder:
                     return  # closing and drained
                 item = self._queue.popleft()
                 self._qsize -= len(item.data)
+                self._qcv.notify_all()  # room for a held sender
             with self._lock:
                 self.counters["received"] += 1
                 if self.error is not None:

@@ -111,7 +111,7 @@ class RouterProcess:
     with its parent, even when the parent is SIGKILLed.
     """
 
-    def __init__(self, port: int | None = None, timeout_s: float = 10.0, config_json5: str | None = None,
+    def __init__(self, port: int | None = None, timeout_s: float = 30.0, config_json5: str | None = None,
                  probe_json5: str | None = None, recorder_zids: list[str] | None = None) -> None:
         self.port = free_port() if port is None else int(port)
         self.endpoint = loopback(self.port)
