@@ -199,7 +199,13 @@ class Recorder:
             self._session = zenoh.open(self._config)
             self._status_pub = self._session.declare_publisher(status_key(self.name))
             self._status_sub = self._session.declare_subscriber(f"{ROOT}/@control/status/*", self._on_status)
-            self._sub = self._session.declare_subscriber(self.key_expr, self._on_sample)
+            self._pump = None
+            if self._drop_when_full:  # a callback that never blocks
+                self._sub = self._session.declare_subscriber(self.key_expr, self._on_sample)
+            else:  # lossless: a FIFO channel, moved into the queue by a thread (Zenoh backpressure when full)
+                self._sub = self._session.declare_subscriber(self.key_expr, zenoh.handlers.FifoChannel(self._capacity))
+                self._pump = threading.Thread(target=self._guarded, args=(self._pump_loop,), name=f"{self.name}-pump")
+                self._pump.start()
             self._threads = [threading.Thread(target=self._guarded, args=(loop,), name=f"{self.name}-{what}")
                              for loop, what in ((self._write_loop, "writer"), (self._period_loop, "period"))]
             for thread in self._threads:
@@ -220,6 +226,8 @@ class Recorder:
                 self._token.undeclare()
             if self._sub is not None:
                 self._sub.undeclare()
+            if getattr(self, "_pump", None) is not None:
+                self._pump.join()  # the channel drained into the queue
             with self._qcv:
                 self._closing = True
                 self._qcv.notify_all()
@@ -278,6 +286,15 @@ class Recorder:
                     log.warning("%s: queue full (%d messages, %d bytes): dropped a message on %s (%d so far)",
                                 self.name, len(self._queue), self._qsize, old.topic, n)
             self._qcv.notify()
+
+    def _pump_loop(self) -> None:
+        handler = self._sub.handler
+        while True:
+            try:
+                sample = handler.recv()
+            except zenoh.ZError:  # undeclared and drained
+                return
+            self._on_sample(sample)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
