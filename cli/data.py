@@ -72,8 +72,12 @@ def record(
     if timer is not None:
         timer.cancel()
     files = result.get("files") or [str(path)]
-    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics; wrote "
-               f"{', '.join(files)}", err=True)
+    gaps = result.get("gaps") or {}
+    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics; wrote {', '.join(files)}; "
+               + (f"{sum(gaps.values())} missing ({', '.join(f'{t} {n}' for t, n in gaps.items())})" if gaps
+                  else "no gap") + (f"; {result['error']}" if result.get("error") else ""), err=True)
+    if result.get("error"):
+        raise typer.Exit(1)
 
 
 def replay(
@@ -113,12 +117,14 @@ def replay(
                              control=control)
     out = {"file": str(file), "sent": rep.total, "topics": dict(rep.sent), "elapsed_s": rep.elapsed_s,
            "recording_span_s": rep.recording_span_s, "skipped_unknown_schema": rep.skipped_unknown_schema,
+           "skipped_bad": dict(rep.skipped_bad),
            "messages_per_s": rep.total / rep.elapsed_s if rep.elapsed_s > 0 else None}
     if as_json:
         print_json(out)
     else:
         stdout.print(f"sent {rep.total} messages in {rep.elapsed_s:.2f} s (recording spans "
-                     f"{rep.recording_span_s:.2f} s)")
+                     f"{rep.recording_span_s:.2f} s)" + (f"; skipped {sum(rep.skipped_bad.values())} damaged "
+                                                        f"({dict(rep.skipped_bad)})" if rep.skipped_bad else ""))
 
 
 class Stage(str, Enum):

@@ -98,7 +98,8 @@ def launch_params(launch) -> dict:
     return {e.name: parse_params(e.service, launch.params_of(e)).model_dump(mode="json") for e in launch.services}
 
 
-def _run(launch, label: str, budget: int | None, log_dir: Path | None, enabled: bool = True, during=None):
+def _run(launch, label: str, budget: int | None, log_dir: Path | None, enabled: bool = True, during=None,
+         **run_options):
     """Run ``launch`` to its end with phases and progress on stderr, registered in the run registry;
     ``during(lx, step)`` (e.g. a live viewer's) is called beside the progress's own."""
     from catavs.cli.ports import Registered
@@ -113,7 +114,8 @@ def _run(launch, label: str, budget: int | None, log_dir: Path | None, enabled: 
             if during is not None:
                 during(lx, step)
 
-        run = run_launch(launch, robot, on_event=rp.event, log_dir=log_dir, progress=rp.step, during=both)
+        run = run_launch(launch, robot, on_event=rp.event, log_dir=log_dir, progress=rp.step, during=both,
+                         **run_options)
         rp.done(f"services stopped; run {run.end.status if run.end else 'did not end'}"
                 f"{f' after {run.end.steps} steps' if run.end else ''}")
     return run, rp
@@ -135,57 +137,78 @@ def up(
                                  "(default: runs/<launch name>-logs)."),
     as_json: bool = typer.Option(False, "--json", help="With --until-end: one JSON object at the end."),
     view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
+    auth: bool = typer.Option(False, "--auth", help="Authenticated mode: a password per session and access "
+                              "control on the router (docs/security.md)."),
 ) -> None:
-    """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C.
+    """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C
+    (or SIGTERM, SIGHUP: the robot first, the recorder last).
 
     Its router goes in the run registry: `catavs topic list`, `echo`, `hz`, `status`, `record`
     and `param` find it without --port.
 
     Example: catavs up catavs/launch/arm-eye-in-hand.yaml --until-end
     """
+    import tempfile
+
     from catavs.cli.view import live_view
-    from catavs.runtime.launch import Launch, load_launch
+    from catavs.runtime.launch import Launch, Shutdown, load_launch, shutdown_signals
     from catavs.scenario import load_scenario
 
     launch = _with_port(apply_launch_args(load_launch(launch_file), args, str(launch_file)))
     where = f"tcp/127.0.0.1:{launch.router.port}"
     log_dir = log_dir if log_dir is not None else Path("runs") / f"{launch.name}-logs"
     sc = load_scenario(launch.params.get("scenario", "arm-eye-in-hand")) if view else None
-    if until_end:
-        with live_view(view, namespace=launch.namespace, scenario=sc) as viewer:
-            run, rp = _run(launch, launch.name, None, log_dir, enabled=not as_json,
-                           during=viewer.during if viewer is not None else None)
-        summary = {"launch": str(launch_file), "router": where, "status": run.end.status if run.end else None,
-                   "converged": bool(run.end is not None and run.end.converged),
-                   "steps": run.end.steps if run.end else None, "services": sorted(run.statuses)}
-        recs = [p for p in _recordings(launch) if p.is_file()]
-        if recs:
-            from catavs.runtime.results import result_from_recording
+    options, probe, secrets_dir = {}, None, None
+    if auth:
+        from catavs.runtime.auth import authenticated_launch
 
-            rp.say(f"reading the recording {recs[0]}")
-            summary.update(result_from_recording(recs[0]).summary())
-            summary["recording"] = [f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in recs]
-            summary["messages_lost_by_recorder"] = sum(_lost(run).values())
-        summary["logs"] = f"{log_dir}/"
-        summary["phases_s"] = rp.phases
-        if as_json:
-            print_json(summary)
-        else:
-            print_summary(f"catavs up {launch_file}", summary)
-        raise typer.Exit(0 if summary["converged"] else 1)
-    from catavs.cli.ports import Registered
-
+        if launch.namespace:
+            raise CatavsError("--auth: the launch may not set a namespace")
+        secrets_dir = tempfile.TemporaryDirectory(prefix="catavs-auth-")  # removed at exit
+        options, probe = authenticated_launch(launch, launch.router.port, secrets_dir.name)
     try:
-        with Registered(launch.router.port, launch.name, launch.namespace, launch_params(launch)), \
-                Launch(launch, _event_printer(), log_dir=log_dir) as lx, \
-                live_view(view, lx.port, namespace=launch.namespace, scenario=sc):
-            typer.echo(f"{len(lx.procs)} services on {where}, logs in {log_dir}/; look with `catavs topic list` "
-                       f"or `catavs status` (or --port {lx.port}); Ctrl-C stops them", err=True)
-            while True:
-                lx.poll()
-                time.sleep(0.1)  # supervision period
+        with shutdown_signals():
+            if until_end:
+                with live_view(view, namespace=launch.namespace, scenario=sc) as viewer:
+                    run, rp = _run(launch, launch.name, None, log_dir, enabled=not as_json,
+                                   during=viewer.during if viewer is not None else None,
+                                   launch_options=options, session_json5=probe)
+                summary = {"launch": str(launch_file), "router": where,
+                           "status": run.end.status if run.end else None,
+                           "converged": bool(run.end is not None and run.end.converged),
+                           "steps": run.end.steps if run.end else None, "services": sorted(run.statuses)}
+                recs = [p for p in _recordings(launch) if p.is_file()]
+                if recs:
+                    from catavs.runtime.results import result_from_recording
+
+                    rp.say(f"reading the recording {recs[0]}")
+                    summary.update(result_from_recording(recs[0]).summary())
+                    summary["recording"] = [f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in recs]
+                    summary["messages_lost_by_recorder"] = sum(_lost(run).values())
+                summary["logs"] = f"{log_dir}/"
+                summary["phases_s"] = rp.phases
+                if as_json:
+                    print_json(summary)
+                else:
+                    print_summary(f"catavs up {launch_file}", summary)
+                raise typer.Exit(0 if summary["converged"] else 1)
+            from catavs.cli.ports import Registered
+
+            with Registered(launch.router.port, launch.name, launch.namespace, launch_params(launch)), \
+                    Launch(launch, _event_printer(), log_dir=log_dir, **options) as lx, \
+                    live_view(view, lx.port, namespace=launch.namespace, scenario=sc):
+                typer.echo(f"{len(lx.procs)} services on {where}, logs in {log_dir}/; look with `catavs topic list` "
+                           f"or `catavs status` (or --port {lx.port}); Ctrl-C stops them", err=True)
+                while True:
+                    lx.poll()
+                    time.sleep(0.1)  # supervision period
+    except Shutdown as sig:
+        typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
     except KeyboardInterrupt:
         typer.echo("stopping", err=True)
+    finally:
+        if secrets_dir is not None:
+            secrets_dir.cleanup()
 
 
 def _recorder_view(launch):

@@ -32,6 +32,11 @@ class RecorderParams(BaseModel):
                                 "writes <stem>.1.mcap, ...).")
     view: bool = Field(False, description="Also write the viewer's transforms, scene, image annotations and "
                        "calibration (catavs/<robot>/view/...).")
+    zid: str | None = Field(None, pattern="^[0-9a-f]{1,32}$", description="Fixed Zenoh id (set by the launch "
+                            "with never_block).")
+    never_block: bool = Field(False, description="The launch's router drops, never blocks, what this recorder "
+                              "cannot take (real time; gaps counted). Off: lossless (lock-step runs, datasets).")
+    queue_mb: float = Field(256.0, gt=0, description="The recorder's own queue, in MB (then the oldest is dropped).")
 
 
 def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
@@ -96,14 +101,15 @@ def run_named_service(kind: str, params: dict, port: int, namespace: str | None 
 
     stop_event = stop_event if stop_event is not None else threading.Event()
     if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGINT, signal.SIGTERM):
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(signum, lambda *_: stop_event.set())
     if kind == "recorder":
         p = parse_params(kind, params)
         Path(p.out).parent.mkdir(parents=True, exist_ok=True)
         return run_recorder(p.out, port, stop_event, namespace=namespace, key_expr=p.key_expr, name=name or "recorder",
                             split_bytes=int(p.split_mb * 1e6) if p.split_mb else None, chunk_size=p.chunk_kb * 1024,
-                            config=config, keep_existing=p.keep_existing, view=p.view)
+                            config=config, keep_existing=p.keep_existing, view=p.view, zid=p.zid,
+                            drop_when_full=p.never_block, queue_bytes=int(p.queue_mb * 1e6))
     service = make_service(kind, params, name)
     for obj in (service, getattr(service, "driver", None)):  # ROS 2 sessions default to the catavs router
         if hasattr(obj, "router_port"):

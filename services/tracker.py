@@ -90,7 +90,7 @@ class TrackerService(Service):
         self._next_step = info.step + 1
         start, self._start = self._start, None
         offer = start if start is not None and start is not info and start.phase == info.phase else info
-        image = self._full_size(frame_image(message))
+        image = self._full_size(frame_image(message, (self.camera.width_px, self.camera.height_px)))
         init = info.step == 0 or not self.stage.initialised or offer is not info  # (its image was skipped)
         init_s = np.array(offer.init_s).reshape(-1, 2) if offer.init_s and init else None
         init_marks = np.array(offer.init_marks_px).reshape(-1, 2) if offer.init_marks_px and init else None

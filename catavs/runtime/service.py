@@ -24,9 +24,13 @@ A sample that does not decode is dropped, counted by reason and logged (one line
 reason, then every 1000th): ``bad_json`` (not JSON/UTF-8), ``bad_binary`` (a binary payload
 shorter than its header says), ``wrong_schema`` (the encoding names another schema or version, or
 none), ``extra_field``, ``not_finite`` (NaN/inf), ``invalid`` (any other validation failure:
-missing fields, wrong sizes, out of range). An exception in ``handle`` counts as
-``handler_error``; the service keeps running. Every ``status_period_s`` it publishes a
-:class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
+missing fields, wrong sizes, out of range), ``too_deep`` (JSON nested past the recursion limit),
+``too_large`` (over :func:`payload_limit`, or an image larger than the camera), ``bad_utf8``
+(a lone surrogate in a string), ``decoder_error`` (anything else a decoder raised). A receive
+or liveliness thread that dies anyway makes :func:`run_service` raise (the process exits
+non-zero and its supervisor restarts it): a live token means "processing".
+An exception in ``handle`` counts as ``handler_error``; the service keeps running. Every
+``status_period_s`` it publishes a :class:`~catavs.schemas.runtime.ServiceStatus` (counters ``received``, ``published``,
 ``published:<key>``, ``dropped`` and ``dropped.<reason>``) on ``catavs/@control/status/<name>``,
 and a last one with state "stopped", with the figures of ``Service.figures()`` (e.g. the driver's
 frame-to-command latency, the tracker's kernel compile time).
@@ -126,6 +130,20 @@ class StepService(Service):
         return list(outputs)
 
 
+MAX_JSON_BYTES = 4 * 1024 * 1024
+MAX_BINARY_BYTES = 64 * 1024 * 1024
+
+
+def payload_limit(cls: type[Message]) -> int:
+    """The largest payload a subscription to ``cls`` decodes (bytes): the class's
+    ``MAX_PAYLOAD_BYTES`` if it sets one, else 64 MB for images (binary form), 4 MB for the rest;
+    a larger sample is dropped as ``too_large`` before decoding."""
+    own = getattr(cls, "MAX_PAYLOAD_BYTES", None)
+    if own is not None:
+        return int(own)
+    return MAX_BINARY_BYTES if getattr(cls, "BINARY_FIELD", None) else MAX_JSON_BYTES
+
+
 def _classes(spec: Any) -> tuple[type[Message], ...]:
     return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
@@ -142,6 +160,7 @@ class _Runner:
             self.publisher(key)
         self.status_pub = session.declare_publisher(status_key(service.name))
         self._shm = None  # the shared-memory pool, made on the first large binary output (False: unavailable)
+        self.fatal: str | None = None  # why a receive or liveliness thread died (see guarded)
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
@@ -197,6 +216,7 @@ class _Runner:
             self.publish(outputs)
 
     def receive(self, handler, classes: tuple[type[Message], ...]) -> None:
+        limit = max(payload_limit(c) for c in classes)
         classes = by_schema_tag(classes)
         newest, backlog = set(self.service.newest_only), []
         while True:
@@ -222,17 +242,36 @@ class _Runner:
                     continue
             with self.lock:
                 self.counters["received"] += 1
+                payload = sample.payload.to_bytes()
+                if len(payload) > limit:
+                    self.drop(key, "too_large", f"{len(payload)} bytes, more than the {limit} this input takes")
+                    continue
                 try:
-                    message = decode_any(sample.payload.to_bytes(), str(sample.encoding), classes)
+                    message = decode_any(payload, str(sample.encoding), classes)
                 except DecodeError as exc:
                     self.drop(key, exc.reason, exc.detail)
                     continue
+                except Exception as exc:  # noqa: BLE001  (a decoder must never kill the receive thread)
+                    self.drop(key, "decoder_error", f"{type(exc).__name__}: {exc}")
+                    continue
                 try:
                     outputs = self.service.handle(key, message)
+                    self.publish(outputs)
                 except Exception as exc:  # a bug in handle must not stop the service
-                    self.drop(key, "handler_error", f"{type(exc).__name__}: {exc}")
+                    reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
+                    self.drop(key, reason, f"{type(exc).__name__}: {exc}")
                     continue
-                self.publish(outputs)
+
+    def guarded(self, target: Callable[..., None], *args) -> None:
+        """Run a receive or liveliness thread's ``target``; if it dies (anything it raises), record
+        why in ``fatal``: :func:`run_service` then stops with an error, so the process exits non-zero
+        and its supervisor restarts it (a live token over a dead thread would say "running" while
+        nothing is processed)."""
+        try:
+            target(*args)
+        except BaseException as exc:  # noqa: BLE001  (reported to the main thread, which raises)
+            self.fatal = f"{threading.current_thread().name} died: {type(exc).__name__}: {exc}"
+            log.error("%s: %s", self.service.name, self.fatal)
 
     def liveliness(self, handler) -> None:
         while True:
@@ -291,14 +330,16 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
         runner = _Runner(service, session)
         subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
                 for key, _ in service.inputs]
-        threads = [threading.Thread(target=runner.receive, args=(sub.handler, _classes(spec)), daemon=True,
+        threads = [threading.Thread(target=runner.guarded, args=(runner.receive, sub.handler, _classes(spec)),
+                                    daemon=True,
                                     name=f"{service.name}-recv-{i}")
                    for i, (sub, (_, spec)) in enumerate(zip(subs, service.inputs, strict=True))]
         if service.watch:
             live_sub = session.liveliness().declare_subscriber(f"{ROOT}/@live/*", zenoh.handlers.FifoChannel(64),
                                                               history=True)
             subs.append(live_sub)
-            threads.append(threading.Thread(target=runner.liveliness, args=(live_sub.handler,), daemon=True,
+            threads.append(threading.Thread(target=runner.guarded, args=(runner.liveliness, live_sub.handler),
+                                            daemon=True,
                                             name=f"{service.name}-live"))
         for thread in threads:
             thread.start()
@@ -312,6 +353,8 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
             period = service.tick_period_s
             next_status = time.monotonic() + status_period_s
             while not stop_event.is_set() and not service.done:
+                if runner.fatal is not None:
+                    raise CatavsError(f"service {service.name}: {runner.fatal}")
                 now = time.monotonic()
                 if period is not None:
                     runner.call(service.tick, "tick")
