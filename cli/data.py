@@ -73,7 +73,8 @@ def record(
         timer.cancel()
     files = result.get("files") or [str(path)]
     gaps = result.get("gaps") or {}
-    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics; wrote {', '.join(files)}; "
+    typer.echo(f"{sum(result['counts'].values())} messages on {len(result['counts'])} topics; "
+               f"wrote {', '.join(files)}; "
                + (f"{sum(gaps.values())} missing ({', '.join(f'{t} {n}' for t, n in gaps.items())})" if gaps
                   else "no gap") + (f"; {result['error']}" if result.get("error") else ""), err=True)
     if result.get("error"):

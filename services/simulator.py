@@ -372,16 +372,18 @@ class SimulatorService(Service):
 
     def on_stop(self) -> list:
         """realtime: the driver's last act, before anything else stops: zero velocity applied and
-        Watchdog "stopped" (reason "shutdown")."""
-        if self.params.mode != "realtime" or self.finished:
-            return []
-        age = None if self._last_cmd_time is None else time.monotonic() - self._last_cmd_time
-        out = self._watch("stopped", "shutdown", age)
-        if self._held is not None:
-            self._held = self._zero(self._held)
-            out += self._apply(self._held)
-        self.command = None
-        self._persist()
+        Watchdog "stopped" (reason "shutdown"); then, in every mode, the driver stopped and closed."""
+        out = []
+        if self.params.mode == "realtime" and not self.finished:
+            age = None if self._last_cmd_time is None else time.monotonic() - self._last_cmd_time
+            out = self._watch("stopped", "shutdown", age)
+            if self._held is not None:
+                self._held = self._zero(self._held)
+                out += self._apply(self._held)
+            self.command = None
+            self._persist()
+        self.driver.stop()
+        self.driver.close()
         return out
 
     def _resend(self) -> list:
@@ -461,11 +463,6 @@ class SimulatorService(Service):
             out += [(self.keys.frame, FrameInfo(timestamp=Timestamp.from_ns(stamp_ns), step=self.step, phase="run")),
                     (self.keys.image, image)]
         return out
-
-    def on_stop(self) -> list:
-        self.driver.stop()
-        self.driver.close()
-        return []
 
     # --- the driver's state on disk (realtime restarts) ---------------------------------------------
     def _persist(self) -> None:
