@@ -79,7 +79,7 @@ def test_up_auth_runs_the_pipeline_under_access_control(tmp_path):
     path.write_text(yaml.safe_dump(data))
     proc = subprocess.run([sys.executable, "-m", "catavs.cli", "up", str(path), "--auth", "--until-end", "--log-dir",
                            str(tmp_path / "logs")], capture_output=True, text=True, timeout=600)
-    assert "run ended: step limit reached" in proc.stderr, proc.stderr  # every service's traffic passed the ACL
+    assert "run step limit reached after 3 steps" in proc.stderr, proc.stderr  # every service's traffic passed the ACL
     from catavs.recording import read_run
 
     assert sum(1 for m in read_run(tmp_path / "run.mcap") if m.topic == KEYS.controller_status) >= 3

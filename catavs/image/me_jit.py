@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from catavs.camera import CentralCamera
+from catavs.image import me_core
 from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, TUKEY_C
 from catavs.lines import DEGENERATE_NZ
 
@@ -122,7 +123,10 @@ def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, c
 
 def sample_arcs(camera: CentralCamera, a: np.ndarray, b: np.ndarray, arcs: np.ndarray, step_px: float,
                 dense: int = 128):
-    """:func:`catavs.image.me_core.sample_arcs`, compiled."""
+    """:func:`catavs.image.me_core.sample_arcs`, compiled (a camera with lens distortion: the numpy
+    reference, which distorts the projected points; the kernel knows the undistorted model only)."""
+    if camera.has_distortion:
+        return me_core.sample_arcs(camera, a, b, arcs, step_px, dense)
     if a.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.zeros(0), np.zeros(0)
     return _sample_arcs(np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
@@ -304,7 +308,10 @@ def _lift_with_gradient(P, n, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim):
 
 
 def lift_with_gradient(camera: CentralCamera, P: np.ndarray, n: np.ndarray):
-    """:func:`catavs.image.me_core.lift_with_gradient`, compiled."""
+    """:func:`catavs.image.me_core.lift_with_gradient`, compiled (a camera with lens distortion: the
+    numpy reference, which undistorts the sites before lifting)."""
+    if camera.has_distortion:
+        return me_core.lift_with_gradient(camera, P, n)
     Ki = camera.K_inv
     return _lift_with_gradient(np.ascontiguousarray(P, float), np.ascontiguousarray(n, float), Ki[0, 0], Ki[0, 1],
                                Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit))
