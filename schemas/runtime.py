@@ -137,13 +137,17 @@ class CameraInfo(CatavsMessage):
 
     SCHEMA_NAME = "catavs.CameraInfo"
 
-    xi: float = Field(ge=0.0, le=1.0, description="Mirror parameter xi of the unified model.")
+    xi: float = Field(ge=0.0, description="Mirror parameter xi of the unified model (above 1 for some calibrated "
+                      "cameras, see catavs.camera).")
     K: tuple[float, ...] = Field(min_length=9, max_length=9,
                                  description="3x3 collineation K = Kc M, row-major, pixels.")
     width: UInt32 = Field(gt=0, description="Image width, px.")
     height: UInt32 = Field(gt=0, description="Image height, px.")
     max_view_angle_deg: float = Field(gt=0.0, le=180.0,
                                       description="Largest angle between a ray and the mirror axis.")
+    distortion: tuple[float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0), description="Radial-tangential lens distortion (k1, k2, p1, p2) on the normalised plane, "
+        "as OpenCV omnidir and Kalibr omni-radtan apply it; zeros: none.")
 
 
 class ServiceStatus(CatavsMessage):

@@ -46,7 +46,8 @@ class CameraParams(ServiceParams):
 
 def camera_info(camera) -> CameraInfo:
     return CameraInfo(xi=camera.xi, K=camera.K.reshape(-1).tolist(), width=camera.width_px,
-                      height=camera.height_px, max_view_angle_deg=float(np.degrees(camera.max_view_angle_rad)))
+                      height=camera.height_px, max_view_angle_deg=float(np.degrees(camera.max_view_angle_rad)),
+                      distortion=tuple(float(d) for d in camera.distortion))
 
 
 class CameraService(Service):

@@ -166,3 +166,22 @@ def test_features_from_images_of_a_distorted_camera(me_model):
     print(me_model, errors)
     assert errors["distorted"] < 2 * errors["none"] + 1e-3, errors
     assert errors["ignored"] > 20 * errors["distorted"], errors
+
+
+def test_camera_info_carries_a_calibrated_camera():
+    """A calibrated camera (xi > 1, distortion, skew) crosses the wire as catavs.CameraInfo and the
+    viewer's camera built from it projects as the original does."""
+    from catavs.schemas import CameraInfo
+    from catavs.services.camera import camera_info
+    from catavs.view.scene import SceneBuilder
+
+    cam = CentralCamera(1.05, np.array([[300.0, 0.4, 512], [0, -298.0, 384], [0, 0, 1]]), width_px=1024,
+                        height_px=768, distortion=(-0.05, 0.01, 1e-3, -5e-4))
+    info = CameraInfo.model_validate_json(camera_info(cam).model_dump_json())
+    assert info.xi == cam.xi and info.distortion == cam.distortion
+    builder = SceneBuilder("arm")
+    builder.feed("camera/info", info)
+    X = directions(np.random.default_rng(3), 80.0, 200)
+    uv, vis = cam.project(X)
+    uv2, vis2 = builder._camera.project(X)
+    assert np.array_equal(vis, vis2) and np.allclose(uv[vis], uv2[vis], atol=1e-9)

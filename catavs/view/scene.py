@@ -246,7 +246,8 @@ class SceneBuilder:
         self._info = msg
         K = np.array(msg.K, dtype=float).reshape(3, 3)
         self._camera = CentralCamera(xi=msg.xi, K=K, width_px=msg.width, height_px=msg.height,
-                                     max_view_angle_rad=float(np.radians(msg.max_view_angle_deg)))
+                                     max_view_angle_rad=float(np.radians(msg.max_view_angle_deg)),
+                                     distortion=tuple(msg.distortion))
         return [(self.topics.calibration, self.calibration(Timestamp(sec=0, nsec=0)))]
 
     @property
