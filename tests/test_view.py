@@ -172,8 +172,10 @@ WANTED = {"catavs/arm/camera/image", "catavs/arm/sim/pose", "catavs/arm/controll
 PROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
 
-async def foxglove_client(ws_port: int, deadline_s: float, stop: threading.Event) -> tuple[dict, dict]:
-    """Connect, subscribe to the WANTED channels as they are advertised, collect decoded messages."""
+async def foxglove_client(ws_port: int, deadline_s: float, stop: threading.Event,
+                          subscribe: threading.Event | None = None) -> tuple[dict, dict]:
+    """Connect, subscribe to the WANTED channels advertised (once ``subscribe`` is set, if given),
+    collect decoded messages."""
     import websockets
 
     channels, received = {}, {}
@@ -185,6 +187,15 @@ async def foxglove_client(ws_port: int, deadline_s: float, stop: threading.Event
         subs: dict[int, int] = {}
         end = time.monotonic() + deadline_s
         while time.monotonic() < end and not (stop.is_set() and all(received.get(t) for t in WANTED)):
+            if subscribe is None or subscribe.is_set():
+                new = []
+                for ch in channels.values():
+                    if ch["topic"] in WANTED and ch["id"] not in subs.values():
+                        sub_id = len(subs) + 1
+                        subs[sub_id] = ch["id"]
+                        new.append({"id": sub_id, "channelId": ch["id"]})
+                if new:
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
             except asyncio.TimeoutError:
@@ -192,15 +203,8 @@ async def foxglove_client(ws_port: int, deadline_s: float, stop: threading.Event
             if isinstance(frame, str):
                 op = json.loads(frame)
                 if op["op"] == "advertise":
-                    new = []
                     for ch in op["channels"]:
                         channels[ch["id"]] = ch
-                        if ch["topic"] in WANTED and ch["id"] not in subs.values():
-                            sub_id = len(subs) + 1
-                            subs[sub_id] = ch["id"]
-                            new.append({"id": sub_id, "channelId": ch["id"]})
-                    if new:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
                 elif op["op"] == "status" and "unknown channel" in op.get("message", ""):
                     # foxglove-sdk 0.30 can advertise a channel created while a client connects
                     # before it accepts subscriptions to it: subscribe again
@@ -231,18 +235,27 @@ def test_websocket_client_during_a_replay(tmp_path):
         try:
             line = view.stderr.readline()
             assert "live view on ws://127.0.0.1:" in line, line
-            stop = threading.Event()
+            stop, subscribe = threading.Event(), threading.Event()
             result: dict = {}
 
             def client() -> None:
-                result["out"] = asyncio.run(foxglove_client(ws_port, 90.0, stop))
+                result["out"] = asyncio.run(foxglove_client(ws_port, 90.0, stop, subscribe))
 
             thread = threading.Thread(target=client)
             thread.start()
-            time.sleep(0.5)  # the client's connection (no message is lost to the test: the replay lasts ~4 s)
+            time.sleep(0.5)  # the client's connection
+            # A first pass makes the viewer create and advertise every channel; the client subscribes
+            # after it (foxglove-sdk 0.30 may refuse a subscription to a channel while it is being
+            # advertised), and the next pass delivers; the client ends once every wanted channel has.
+            replay(DATASET, router.port, rate=0)
+            time.sleep(1.0)
+            subscribe.set()
             replay(DATASET, router.port, rate=1.0)
-            replay(DATASET, router.port, rate=1.0)  # a second pass: the client subscribed to all by then
             stop.set()
+            for _ in range(3):  # more passes only while a wanted channel has delivered nothing yet
+                if not thread.is_alive():
+                    break
+                replay(DATASET, router.port, rate=1.0)
             thread.join(timeout=120)
         finally:
             view.terminate()
