@@ -50,7 +50,7 @@ def test_the_ros2_example_checks_once_its_certificates_are_made(tmp_path):
     shutil.copy(EXAMPLE, path)
     bad = _catavs("deploy", "check", str(path))
     assert bad.returncode == 2 and "ca.pem: missing" in bad.stderr and "Traceback" not in bad.stderr
-    assert _catavs("certs", "make", str(path)).returncode == 0
+    assert _catavs("certs", "make", str(path), "--out", str(tmp_path / "certs")).returncode == 0
     good = _catavs("deploy", "check", str(path))
     assert good.returncode == 0, good.stderr
     assert "ok (5 services on 2 hosts" in good.stdout
