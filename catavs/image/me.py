@@ -172,6 +172,7 @@ class MultiLineTracker:
     def __init__(self, camera_est: CentralCamera, config: MEConfig = MEConfig()):
         self.camera, self.config, self._kern = camera_est, config, mask_kernel(config.mask, config.mask_width_px)
         self._k = me_jit if config.kernels == "compiled" else me_core  # the kernels (module doc)
+        self._plan = me_jit.SearchPlan(self._kern, config.tangent_offsets_px) if config.kernels == "compiled" else None
         self._set(np.zeros((0, 3)))
 
     def _set(self, n: np.ndarray) -> None:
@@ -244,6 +245,8 @@ class MultiLineTracker:
             raise ShapeError(f"image: expected a (H, W) uint8 array, got {image.shape} {image.dtype}")
         if cfg.model == "pixel-conic":
             return self._track_conic(image)
+        if self._plan is not None and not cam.has_distortion:
+            return self._track_fused(image)
         P, Nr, line, psi, speed = self._flat
         off, resp = self._k.search_sites(image, P, Nr, np.where(self.lost, cfg.init_range_px, cfg.range_px)[line],
                                          self._kern, cfg.tangent_offsets_px)
@@ -276,6 +279,26 @@ class MultiLineTracker:
                            self.status, count, F.sum(axis=1), n_in,
                            np.where(ok, np.sum(inl * R, axis=1) / np.maximum(n_in, 1), np.nan),
                            np.where(ok, rms, np.nan), [Pf[i][inl[i]] for i in range(k)])
+
+    def _track_fused(self, image: np.ndarray) -> TrackResult:
+        """:meth:`track` (sphere model, compiled kernels, undistorted camera) in two fused compiled
+        calls (:func:`catavs.image.me_jit.track_sphere_frame`, :func:`~catavs.image.me_jit.update_sphere_state`)
+        instead of ~60 numpy operations between the kernels: the same steps and arithmetic."""
+        cfg, cam, k = self.config, self.camera, self.n.shape[0]
+        ranges = np.where(self.lost, cfg.init_range_px, cfg.range_px)[self._flat[2]]
+        D, count, Pf, F, n, cov, inl, rms, ok = me_jit.track_sphere_frame(
+            image, self._plan, self._flat, ranges, k, cam, self.ref, self.n, self.a, self.b, cfg.threshold,
+            cfg.likelihood_ratio, cfg.irls_iter, cfg.min_scale_px)
+        ref = self.lost if cfg.fit == "batched" else np.ones(k, bool)
+        if ref.any():  # (re)initialisation: the reference fit (robust start, no prediction needed)
+            n[ref], cov[ref], inl[ref], rms[ref], ok[ref] = fit_each(Pf[ref], F[ref], cam)
+        (self.n, self.a, self.b, self.arcs, self.ref, ok, status, n_out, s, cov_s, n_found, n_in, mean_resp,
+         rms_px) = me_jit.update_sphere_state(D, F, n, cov, inl, rms, ok, self.n, self.a, self.lost, cfg.min_sites,
+                                              cfg.max_rms_px, cfg.margin_steps * cfg.sample_step_px)
+        self.status, self.lost = STATUS[status], ~ok
+        self._resample()
+        return TrackResult(s, cov_s, ok, n_out, self.status, count, n_found, n_in, mean_resp, rms_px,
+                           [Pf[i][inl[i]] for i in range(k)])
 
     def _track_conic(self, image: np.ndarray) -> TrackResult:
         """:meth:`track` in the calibration-free mode (module doc): pixel conics, s from the inliers."""

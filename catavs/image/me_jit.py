@@ -457,4 +457,146 @@ def warm_up() -> float:
     fit_batched(X, g, ok, n, np.stack([a, b], axis=2))
     inlier_arcs(psi[None], speed[None], ok, 20.0)
     scatter_sites(p, np.zeros(line.size), nr, np.zeros(line.size), np.ones(line.size, bool), psi, speed, line, 1)
+    for mask in ("ridge", "edge"):  # the fused frame of the sphere model (MultiLineTracker.track)
+        D, _, _, F, nf, cov, inl, rms, okf = track_sphere_frame(
+            image, SearchPlan(mask_kernel(mask, 4.0), (-2.0, 0.0, 2.0)), (p, nr, line, psi, speed),
+            np.full(line.size, 4), 1, cam, np.zeros(1), n, a, b, 20.0, 0.3, 2, 0.1)
+        update_sphere_state(D, F, nf, cov, inl, rms, okf, n, a, np.ones(1, bool), 8, 3.0, 20.0)
     return time.perf_counter() - t0
+
+
+# --- one frame of the sphere model, fused (MultiLineTracker.track's compiled path) ----------------------
+@njit(cache=True)
+def _measure_fit(P, Nr, line, psi, speed, k, r0, r1, two, ranges, rmax, H, ref, thr, lr, n0, a, b,
+                 ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim, iterations, min_scale_px, tukey_c, mad,
+                 min_eig, nz_min):
+    off, resp = _detect(r0, r1, two, ranges, rmax, H)
+    N = line.shape[0]
+    found = np.empty(N, np.bool_)
+    for q in range(N):
+        found[q] = resp[q] >= thr and resp[q] >= lr * ref[line[q]]
+    D, count = _scatter_sites(P, off, Nr, resp, found, psi, speed, line, k)
+    m = D.shape[1]
+    Pf = np.empty((k, m, 2))
+    for i in range(k):
+        for j in range(m):
+            Pf[i, j, 0], Pf[i, j, 1] = D[i, j, 0], D[i, j, 1]
+    X, g, F = _lift_with_gradient(Pf, n0, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim)
+    for i in range(k):
+        for j in range(m):
+            F[i, j] = F[i, j] and D[i, j, 3] > 0
+    ab = np.empty((k, 3, 2))
+    for i in range(k):
+        for r in range(3):
+            ab[i, r, 0], ab[i, r, 1] = a[i, r], b[i, r]
+    n, cov, inl, rms, ok = _fit_batched(X, g, F, n0, ab, iterations, min_scale_px, tukey_c, mad, min_eig, nz_min)
+    return D, count, Pf, F, n, cov, inl, rms, ok
+
+
+@njit(cache=True)
+def _update(D, F, n, cov, inl, rms, ok, n_prev, a_prev, lost_prev, min_sites, max_rms, margin_px, nz_tol):
+    k, m = inl.shape
+    n_new, a_new, b_new = np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3))
+    n_out, s_out, cov_out = np.empty((k, 3)), np.empty((k, 2)), np.empty((k, 2, 2))
+    status, n_found, n_in = np.empty(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
+    ref, mean_resp, rms_out = np.empty(k), np.empty(k), np.empty(k)
+    okf = np.empty(k, np.bool_)
+    psi, speed, inl2 = np.empty((k, m)), np.empty((k, m)), np.empty((k, m), np.bool_)
+    buf, R = np.empty(m), np.empty(m)
+    for i in range(k):
+        if n[i, 0] * n_prev[i, 0] + n[i, 1] * n_prev[i, 1] + n[i, 2] * n_prev[i, 2] < 0:  # continuity of n
+            for r in range(3):
+                n[i, r] = -n[i, r]
+        sr = 0.0
+        for j in range(m):
+            n_in[i] += inl[i, j]
+            n_found[i] += F[i, j]
+            sr += inl[i, j] * D[i, j, 2]
+        o = ok[i] and n_in[i] >= min_sites and rms[i] <= max_rms
+        okf[i] = o
+        status[i] = o * (1 + lost_prev[i])
+        for r in range(3):
+            n_new[i, r] = n[i, r] if o else n_prev[i, r]
+        d = n_new[i, 0] * a_prev[i, 0] + n_new[i, 1] * a_prev[i, 1] + n_new[i, 2] * a_prev[i, 2]
+        a0, a1, a2 = a_prev[i, 0] - n_new[i, 0] * d, a_prev[i, 1] - n_new[i, 1] * d, a_prev[i, 2] - n_new[i, 2] * d
+        nrm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        a0, a1, a2 = a0 / nrm, a1 / nrm, a2 / nrm
+        a_new[i, 0], a_new[i, 1], a_new[i, 2] = a0, a1, a2
+        u0, u1, u2 = n_new[i, 0], n_new[i, 1], n_new[i, 2]
+        b_new[i, 0], b_new[i, 1], b_new[i, 2] = u1 * a2 - u2 * a1, u2 * a0 - u0 * a2, u0 * a1 - u1 * a0
+        for j in range(m):
+            psi[i, j], speed[i, j] = D[i, j, 4], D[i, j, 5]
+            inl2[i, j] = inl[i, j] or not o
+            R[j] = D[i, j, 2]
+        ref[i] = _masked_median(R, inl[i], buf) if o else 0.0
+        sgn = -1.0 if n[i, 2] < 0 else 1.0
+        for r in range(3):
+            n_out[i, r] = sgn * n[i, r] if o else np.nan
+        if o and abs(n_out[i, 2]) > nz_tol:
+            s_out[i, 0], s_out[i, 1] = n_out[i, 0] / n_out[i, 2], n_out[i, 1] / n_out[i, 2]
+        else:
+            s_out[i, 0], s_out[i, 1] = np.nan, np.nan
+        for r in range(2):
+            for q in range(2):
+                cov_out[i, r, q] = cov[i, r, q] if o else np.nan
+        mean_resp[i] = sr / max(n_in[i], 1) if o else np.nan
+        rms_out[i] = rms[i] if o else np.nan
+    arcs = _inlier_arcs(psi, speed, inl2, margin_px)
+    for i in range(k):
+        if not okf[i]:
+            arcs[i, 0], arcs[i, 1] = 0.0, TWO_PI
+    return (n_new, a_new, b_new, arcs, ref, okf, status, n_out, s_out, cov_out, n_found, n_in, mean_resp, rms_out)
+
+
+class SearchPlan:
+    """What :func:`search_sites` recomputes every frame, prepared once per tracker: the masks scaled
+    by 1 / T and the sampling offsets along the normal for each search half-range."""
+
+    def __init__(self, kern: np.ndarray, tangent_offsets_px):
+        self.H = kern.shape[1] // 2
+        self.t = np.asarray(tangent_offsets_px, dtype=np.float32)
+        self.kks = [kk[None, :] / self.t.size for kk in kern]
+        self._j: dict[int, np.ndarray] = {}
+
+    def j(self, rmax: int) -> np.ndarray:
+        hit = self._j.get(rmax)
+        if hit is None:
+            hit = self._j[rmax] = np.arange(-(rmax + self.H), rmax + self.H + 1, dtype=np.float32)
+        return hit
+
+
+def track_sphere_frame(image: np.ndarray, plan: SearchPlan, flat: tuple, ranges: np.ndarray, k: int,
+                       camera: CentralCamera, ref: np.ndarray, n0: np.ndarray, a: np.ndarray, b: np.ndarray,
+                       threshold: float, likelihood_ratio: float, iterations: int, min_scale_px: float):
+    """The search (:func:`search_sites`), likelihood test, scatter (:func:`scatter_sites`), lifting
+    (:func:`lift_with_gradient`) and batched fit (:func:`fit_batched`) of one frame of the sphere
+    model in two compiled calls around OpenCV's ``remap``/``filter2D`` (the same arithmetic as those
+    kernels, hence as the reference). Undistorted cameras only. Returns (D (k, m, 6), count (k,),
+    Pf (k, m, 2) px, F (k, m), n (k, 3), cov (k, 2, 2), inl (k, m), rms (k,) px, ok (k,))."""
+    P, Nr, line, psi, speed = flat
+    N = line.shape[0]
+    rmax = int(ranges.max(initial=0))
+    H = plan.H
+    if N:
+        mx, my = _maps(P, Nr, plan.j(rmax), plan.t)
+        vals = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        prof = _profiles(vals, N, plan.t.size)
+        resp = [cv2.filter2D(prof, -1, kk, anchor=(H, 0)) for kk in plan.kks]
+    else:
+        resp = [np.zeros((0, 2 * (rmax + H) + 1), np.float32)]
+    Ki = camera.K_inv
+    return _measure_fit(P, Nr, line, psi, speed, k, resp[0], resp[-1], len(resp) == 2, ranges, rmax, H, ref,
+                        float(threshold), float(likelihood_ratio), n0, a, b, Ki[0, 0], Ki[0, 1], Ki[0, 2], Ki[1, 0],
+                        Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit), int(iterations),
+                        float(min_scale_px), TUKEY_C, MAD_TO_SIGMA, MIN_EIG_RATIO, DEGENERATE_NZ)
+
+
+def update_sphere_state(D, F, n, cov, inl, rms, ok, n_prev, a_prev, lost_prev, min_sites: int, max_rms_px: float,
+                        margin_px: float):
+    """The end of :meth:`catavs.image.me.MultiLineTracker.track` (sphere model), compiled: continuity
+    of n, the validity tests, the minimal rotation of (a, b), the inlier arcs (:func:`inlier_arcs`),
+    the median responses and the reported s (eq. (6)), n, cov, counts, mean responses and rms.
+    Returns (n, a, b, arcs, ref, ok, status index, n_out, s, cov_s, n_found, n_inliers,
+    mean_response, rms_px)."""
+    return _update(D, F, n, cov, inl, rms, ok, n_prev, a_prev, lost_prev, int(min_sites), float(max_rms_px),
+                   float(margin_px), DEGENERATE_NZ)

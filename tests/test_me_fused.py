@@ -1,0 +1,105 @@
+"""The fused compiled frame of the sphere model (MultiLineTracker._track_fused: me_jit.track_sphere_frame
+and update_sphere_state) against the numpy reference, every field of every frame to 1e-9: VGA,
+four lines, clean and blurred/noisy frames, ridge and edge masks, the batched and the robust fit,
+and a motion that loses lines (re-initialisation) and gets them back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from catavs.camera import CentralCamera
+from catavs.features import features_from_normal
+from catavs.geometry import pose_from_translation_rotvec
+from catavs.image import me_jit
+from catavs.image.bench import _camera, _scene
+from catavs.image.me import MEConfig, MultiLineTracker
+from catavs.image.render import RenderOptions, render
+
+TOL = 1e-9
+
+
+def _close(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(np.nan_to_num(a), np.nan_to_num(b), rtol=0, atol=TOL)
+
+
+def _frames(seed: int, opts: RenderOptions, camera: CentralCamera, jump: bool):
+    rng = np.random.default_rng(seed)
+    scene, lines = _scene(4, rng)
+    out = []
+    for i in range(14):
+        step = 0.03 if (jump and 5 <= i < 8) else 0.003  # a fast move for three frames: lines are lost
+        T = pose_from_translation_rotvec(np.array([step * i, 0.5 * step * i, 0.0]), np.array([0.0, 0.0, step * i]))
+        out.append(render(scene, camera, T, opts, rng).image)
+    return out, features_from_normal(lines.n)[0]
+
+
+def _run(frames, s0, camera, cfg):
+    tracker = MultiLineTracker(camera, cfg)
+    res = [tracker.init_from_features(frames[0], s0)]
+    res += [tracker.track(f) for f in frames[1:]]
+    return res, tracker
+
+
+CASES = [
+    (0, RenderOptions(), MEConfig(), False),
+    (1, RenderOptions(0.8, 3.0), MEConfig(), True),
+    (2, RenderOptions(0.8, 6.0), MEConfig(mask="edge", threshold=10.0), False),
+    (3, RenderOptions(0.8, 3.0), MEConfig(fit="robust"), True),
+]
+
+
+@pytest.mark.parametrize("seed, opts, cfg, jump", CASES)
+def test_fused_frames_match_the_numpy_reference(seed, opts, cfg, jump, monkeypatch):
+    camera = _camera(640, 480)
+    frames, s0 = _frames(seed, opts, camera, jump)
+    calls = []
+    fused = MultiLineTracker._track_fused
+    monkeypatch.setattr(MultiLineTracker, "_track_fused", lambda self, im: calls.append(1) or fused(self, im))
+    jit, tj = _run(frames, s0, camera, cfg)
+    assert len(calls) == len(frames) + cfg.init_refine  # the compiled config takes the fused path
+    ref, tr = _run(frames, s0, camera, MEConfig(**{**cfg.__dict__, "kernels": "numpy"}))
+    assert len(calls) == len(frames) + cfg.init_refine  # the reference does not
+    statuses = set()
+    for a, b in zip(ref, jit, strict=True):
+        np.testing.assert_array_equal(a.valid, b.valid)
+        np.testing.assert_array_equal(a.status, b.status)
+        for f in ("n_searched", "n_found", "n_inliers"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        for f in ("s", "cov_s", "n", "mean_response", "rms_px"):
+            _close(getattr(a, f), getattr(b, f))
+        for p, q in zip(a.sites, b.sites, strict=True):
+            _close(p, q)
+        statuses |= set(a.status)
+    for f in ("n", "a", "b", "arcs", "ref", "lost"):  # the state carried to the next frame
+        _close(getattr(tr, f), getattr(tj, f))
+    for p, q in zip(tr.sites, tj.sites, strict=True):
+        _close(p, q)
+    assert "tracked" in statuses
+    if jump:  # the degenerate branch: lost lines, re-initialised from their last good normal
+        assert "lost" in statuses or "recovered" in statuses
+
+
+def test_a_distorted_camera_takes_the_generic_path(monkeypatch):
+    """Lens distortion: the fused kernels know the undistorted model only; the generic compiled
+    path (numpy sampling/lifting there) is used, and still equals the reference."""
+    base = _camera(640, 480)
+    camera = CentralCamera(base.xi, base.K, 640, 480, base.max_view_angle_rad, (-0.05, 0.01, 0.0, 0.0))
+    frames, s0 = _frames(4, RenderOptions(0.8, 3.0), camera, False)
+    monkeypatch.setattr(MultiLineTracker, "_track_fused", lambda self, im: pytest.fail("fused path taken"))
+    jit, _ = _run(frames, s0, camera, MEConfig())
+    ref, _ = _run(frames, s0, camera, MEConfig(kernels="numpy"))
+    assert any(r.valid.any() for r in jit)
+    for a, b in zip(ref, jit, strict=True):
+        np.testing.assert_array_equal(a.valid, b.valid)
+        _close(a.s, b.s)
+
+
+def test_an_empty_tracker_and_warm_up():
+    assert me_jit.warm_up() >= 0.0
+    tracker = MultiLineTracker(_camera(640, 480))
+    res = tracker.track(np.zeros((480, 640), np.uint8))
+    assert res.s.shape == (0, 2) and res.valid.shape == (0,)
