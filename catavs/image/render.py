@@ -15,6 +15,7 @@ Ground truth comes with each frame: the true s of every strip's line and the tru
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -30,6 +31,8 @@ from catavs.lines import PluckerLine
 #: Samples along each strip (angles on the half great circle of its line).
 STRIP_SAMPLES = 160
 _SHIFT = 4  # fillPoly fixed-point bits: 1/16 px
+_UNIFORM = np.linspace(-1.0, 1.0, STRIP_SAMPLES)[None, :]  # samples over a strip's extent (x extent)
+_NEAR = np.tan(np.linspace(-1.45, 1.45, STRIP_SAMPLES))[None, :]  # and near its closest point (x distance)
 
 
 @dataclass(frozen=True)
@@ -105,30 +108,64 @@ def _mask_u8(camera: CentralCamera) -> np.ndarray | None:
                            float(camera.max_view_angle_rad), camera.distortion)
 
 
+class _StripArrays:
+    """What :func:`_strip_polygons` and :func:`render` derive from a scene's strips alone (scene
+    frame), computed once per scene (scenes are frozen): the lines stacked, the closest points
+    ``p0_o = h (u x n)``, the extents, half widths, surface normals and the lines as one PluckerLine."""
+
+    def __init__(self, strips: tuple[Strip, ...]):
+        self.n_o = np.stack([st.line.n for st in strips])
+        self.u_o = np.stack([st.line.u for st in strips])
+        self.h_o = np.array([float(st.line.h) for st in strips])
+        self.p0_o = self.h_o[:, None] * cross3(self.u_o, self.n_o)
+        self.ext = np.array([st.extent_m for st in strips])
+        self.half_w = (0.5 * np.array([st.width_m for st in strips]))[:, None, None]
+        self.surface = [None if st.surface_normal is None else np.asarray(st.surface_normal, float) for st in strips]
+        self.lines = PluckerLine(self.n_o, self.u_o, self.h_o)
+
+
+_STRIPS: dict[int, tuple[tuple, _StripArrays]] = {}  # id(strips) -> (strips, arrays)
+_SCRATCH = threading.local()  # per-thread noise buffers (render may run in several threads)
+
+
+def _strip_arrays(strips: tuple[Strip, ...]) -> _StripArrays:
+    hit = _STRIPS.get(id(strips))
+    if hit is not None and hit[0] is strips:
+        return hit[1]
+    arrays = _StripArrays(strips)
+    if len(_STRIPS) > 64:
+        _STRIPS.clear()
+    _STRIPS[id(strips)] = (strips, arrays)
+    return arrays
+
+
+def _noise_f32(shape: tuple[int, int]) -> np.ndarray:
+    buf = getattr(_SCRATCH, "noise", None)
+    if buf is None or buf.shape != shape:
+        buf = _SCRATCH.noise = np.empty(shape, np.float32)
+    return buf
+
+
 def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray) -> list[list[np.ndarray]]:
     """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples."""
     k = len(strips)
     R, t = T_cs[:3, :3], T_cs[:3, 3]
-    n_o = np.stack([st.line.n for st in strips])
-    u_o = np.stack([st.line.u for st in strips])
-    h_o = np.array([float(st.line.h) for st in strips])
-    p0_o = h_o[:, None] * cross3(u_o, n_o)
-    u = u_o @ R.T
-    p0 = p0_o @ R.T + t
+    sa = _strip_arrays(strips)
+    u = sa.u_o @ R.T
+    p0 = sa.p0_o @ R.T + t
     normals = np.stack([
-        p0[i] / np.linalg.norm(p0[i]) if st.surface_normal is None else R @ np.asarray(st.surface_normal, float)
-        for i, st in enumerate(strips)])
+        p0[i] / np.linalg.norm(p0[i]) if sn is None else R @ sn for i, sn in enumerate(sa.surface)])
     b = cross3(u, normals)
     b /= np.linalg.norm(b, axis=1, keepdims=True)
-    ext = np.array([st.extent_m for st in strips])
+    ext = sa.ext
     # uniform samples over the extent, plus samples dense near the point closest to the camera
     c = -np.sum(p0 * u, axis=1)  # abscissa of the closest point to the camera centre
     h = np.linalg.norm(p0 + c[:, None] * u, axis=1)
-    uni = np.linspace(-1.0, 1.0, STRIP_SAMPLES)[None, :] * ext[:, None]
-    near = c[:, None] + h[:, None] * np.tan(np.linspace(-1.45, 1.45, STRIP_SAMPLES))[None, :]
+    uni = _UNIFORM * ext[:, None]
+    near = c[:, None] + h[:, None] * _NEAR
     tt = np.sort(np.concatenate([uni, np.clip(near, -ext[:, None], ext[:, None])], axis=1), axis=1)
     centre = p0[:, None, :] + tt[..., None] * u[:, None, :]
-    half = (0.5 * np.array([st.width_m for st in strips]))[:, None, None] * b[:, None, :]
+    half = sa.half_w * b[:, None, :]
     uv, vis = camera.project(np.stack([centre + half, centre - half]))
     lim = 4.0 * max(camera.width_px, camera.height_px)
     ok = vis[0] & vis[1] & (np.abs(uv).max(axis=(0, 3)) < lim)
@@ -202,18 +239,19 @@ def render(
     if options.noise_sigma > 0:
         # OpenCV's generator (fast), seeded from rng so that frames are reproducible
         rng = rng or np.random.default_rng(0)
+        # drawn as float32 and rounded (cvRound, half to even: np.rint), the very integers cv2.randn
+        # draws into int16 (same generator stream, same scaling), ~5x faster; adding those integers
+        # in float and saturating to uint8 gives the pixels of cv2.add(img, int16 noise)
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        noise = np.empty(img.shape, np.int16)
+        noise = _noise_f32(img.shape)
         cv2.randn(noise, 0.0, float(options.noise_sigma))
+        np.rint(noise, out=noise)
         img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
     mask = _mask_u8(camera)
     if mask is not None:
         img = cv2.bitwise_and(img, mask)
     if scene.strips:
-        lines_c = PluckerLine(
-            np.stack([s.line.n for s in scene.strips]), np.stack([s.line.u for s in scene.strips]),
-            np.array([float(s.line.h) for s in scene.strips]),
-        ).transformed(T)
+        lines_c = _strip_arrays(scene.strips).lines.transformed(T)
         s_true, _ = features_from_normal(lines_c.n)
     else:
         s_true = np.zeros((0, 2))

@@ -1,0 +1,57 @@
+"""The renderer's speed-ups keep its pixels: the noise drawn by cv2.randn into a reused float32
+buffer and rounded gives the very frame the int16 draw gave (same generator stream and rounding),
+and the per-scene arrays cached by the renderer follow the scene."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from catavs.geometry import pose_from_translation_rotvec
+from catavs.image import render as rn
+from catavs.image.bench import _camera, _scene
+
+
+def _int16_noise_frame(scene, camera, T, opts, seed):
+    """The frame as the renderer made it before: clean render, blur, cv2.randn into int16, cv2.add
+    (a camera that sees every pixel: no mask)."""
+    assert rn._mask_u8(camera) is None
+    raw = rn.render(scene, camera, T, rn.RenderOptions(), None).image
+    if opts.blur_sigma_px > 0:
+        raw = cv2.GaussianBlur(raw, (0, 0), opts.blur_sigma_px)
+    cv2.setRNGSeed(int(np.random.default_rng(seed).integers(0, 2**31 - 1)))
+    noise = np.empty(raw.shape, np.int16)
+    cv2.randn(noise, 0.0, float(opts.noise_sigma))
+    return cv2.add(raw, noise, dtype=cv2.CV_8U)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("opts", [rn.RenderOptions(0.0, 3.0), rn.RenderOptions(0.8, 3.0), rn.RenderOptions(1.2, 9.0)])
+def test_noise_is_the_int16_draw(seed, opts):
+    rng = np.random.default_rng(seed)
+    camera = _camera(640, 480)
+    scene, _ = _scene(1 + seed, rng)
+    for i in range(3):
+        T = pose_from_translation_rotvec(np.array([0.01 * i, 0.0, 0.0]), np.array([0.0, 0.0, 0.05 * i]))
+        got = rn.render(scene, camera, T, opts, np.random.default_rng(seed * 10 + i)).image
+        want = _int16_noise_frame(scene, camera, T, opts, seed * 10 + i)
+        assert np.array_equal(got, want)
+        assert (got != rn.render(scene, camera, T, rn.RenderOptions(opts.blur_sigma_px, 0.0), None).image).any()
+
+
+def test_cached_strip_arrays_follow_the_scene():
+    rng = np.random.default_rng(7)
+    camera = _camera(640, 480)
+    T = np.eye(4)
+    a, _ = _scene(3, rng)
+    b, _ = _scene(3, rng)
+    fa, fb = rn.render(a, camera, T), rn.render(b, camera, T)
+    assert not np.array_equal(fa.image, fb.image) and not np.allclose(fa.s_true, fb.s_true)
+    for _ in range(3):  # alternating scenes: each render matches its own scene's first one
+        assert np.array_equal(rn.render(a, camera, T).image, fa.image)
+        np.testing.assert_array_equal(rn.render(b, camera, T).s_true, fb.s_true)
+    c = rn.Scene(strips=tuple(rn.Strip(s.line, 0.05, s.extent_m, 120, (0.0, 0.0, 1.0)) for s in a.strips))
+    fc = rn.render(c, camera, T)  # same lines, other widths, intensity and surface: other pixels
+    assert not np.array_equal(fc.image, fa.image)
+    np.testing.assert_array_equal(fc.s_true, fa.s_true)
