@@ -55,3 +55,26 @@ def test_cached_strip_arrays_follow_the_scene():
     fc = rn.render(c, camera, T)  # same lines, other widths, intensity and surface: other pixels
     assert not np.array_equal(fc.image, fa.image)
     np.testing.assert_array_equal(fc.s_true, fa.s_true)
+
+
+def test_bank_noise_is_opt_in_gaussian_and_reproducible():
+    camera = _camera(640, 480)
+    scene = rn.Scene(background=128)  # no strips: the frame is the noise (no saturation at 128 +- 40)
+    T = np.eye(4)
+    assert rn.RenderOptions().noise_rng == "randn"
+    with pytest.raises(ValueError, match="noise_rng"):
+        rn.RenderOptions(0.0, 3.0, "fast")
+    frames = []
+    for sigma in (3.0, 8.0):
+        opts = rn.RenderOptions(0.0, sigma, "bank")
+        a = rn.render(scene, camera, T, opts, np.random.default_rng(1)).image
+        b = rn.render(scene, camera, T, opts, np.random.default_rng(1)).image
+        c = rn.render(scene, camera, T, opts, np.random.default_rng(2)).image
+        assert np.array_equal(a, b) and not np.array_equal(a, c)  # reproducible from the rng, and moving
+        d = a.astype(float) - 128.0
+        assert abs(d.mean()) < 0.05 and abs(d.std() - sigma) < 0.02 * sigma
+        assert np.array_equal(d, np.rint(d))
+        fresh = rn.render(scene, camera, T, rn.RenderOptions(0.0, sigma), np.random.default_rng(1)).image
+        assert not np.array_equal(a, fresh)  # other pixels than the default: hence opt-in
+        frames.append(a)
+    assert not np.array_equal(frames[0], frames[1])

@@ -75,7 +75,9 @@ def bench_tracker(frames: int = 60, seed: int = 0, accuracy_trials: int = 20) ->
     scene, lines = _scene(4, rng)
     fr, render_clean = _frames(scene, cam, frames, RenderOptions(), rng)
     _, render_noisy = _frames(scene, cam, frames, RenderOptions(0.8, 3.0), rng)
+    _, render_bank = _frames(scene, cam, frames, RenderOptions(0.8, 3.0, "bank"), np.random.default_rng(seed + 1))
     out["vga_4_lines"] = {"render_ms": render_clean, "render_blur_noise_ms": render_noisy,
+                          "render_blur_noise_bank_ms": render_bank,  # opt-in noise (RenderOptions)
                           "sphere": _track(fr, cam, lines, "sphere"),
                           "pixel_conic": _track(fr, cam, lines, "pixel-conic"),
                           "sphere_numpy_reference": _track(fr, cam, lines, "sphere", "numpy"),

@@ -64,10 +64,23 @@ class Scene:
 
 @dataclass(frozen=True)
 class RenderOptions:
-    """Blur (Gaussian sigma, px; 0 = none) and additive Gaussian sensor noise (grey levels)."""
+    """Blur (Gaussian sigma, px; 0 = none) and additive Gaussian sensor noise (grey levels).
+
+    noise_rng: "randn" (default: every frame's noise drawn afresh by ``cv2.randn``, seeded from the
+    render's rng: the frames every built-in scenario and dataset was made with) or "bank" (opt-in,
+    faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
+    image size and sigma, and each frame adds a window of it at an offset drawn from the rng, as
+    ViSP's anchor benchmark does; each pixel's noise is N(0, sigma) rounded, but successive frames'
+    noise are shifted windows of one bank, not independent draws).
+    """
 
     blur_sigma_px: float = 0.0
     noise_sigma: float = 0.0
+    noise_rng: str = "randn"
+
+    def __post_init__(self) -> None:
+        if self.noise_rng not in ("randn", "bank"):
+            raise ValueError(f"noise_rng must be 'randn' or 'bank' (got {self.noise_rng!r})")
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +150,15 @@ def _strip_arrays(strips: tuple[Strip, ...]) -> _StripArrays:
         _STRIPS.clear()
     _STRIPS[id(strips)] = (strips, arrays)
     return arrays
+
+
+@lru_cache(maxsize=4)
+def _noise_bank(n: int, sigma: float) -> np.ndarray:
+    """2n + 7 rounded N(0, sigma) values, float32 (RenderOptions noise_rng "bank"); a fixed seed."""
+    bank = np.empty(2 * n + 7, np.float32)
+    cv2.setRNGSeed(0x5EED)
+    cv2.randn(bank, 0.0, float(sigma))
+    return np.rint(bank, out=bank)
 
 
 def _noise_f32(shape: tuple[int, int]) -> np.ndarray:
@@ -242,10 +264,15 @@ def render(
         # drawn as float32 and rounded (cvRound, half to even: np.rint), the very integers cv2.randn
         # draws into int16 (same generator stream, same scaling), ~5x faster; adding those integers
         # in float and saturating to uint8 gives the pixels of cv2.add(img, int16 noise)
-        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        noise = _noise_f32(img.shape)
-        cv2.randn(noise, 0.0, float(options.noise_sigma))
-        np.rint(noise, out=noise)
+        if options.noise_rng == "bank":  # opt-in: a window of a pre-drawn bank (RenderOptions)
+            n = img.size
+            off = int(rng.integers(0, n + 8))
+            noise = _noise_bank(n, float(options.noise_sigma))[off:off + n].reshape(img.shape)
+        else:
+            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+            noise = _noise_f32(img.shape)
+            cv2.randn(noise, 0.0, float(options.noise_sigma))
+            np.rint(noise, out=noise)
         img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
     mask = _mask_u8(camera)
     if mask is not None:
