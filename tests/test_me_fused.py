@@ -1,7 +1,8 @@
 """The fused compiled frame of the sphere model (MultiLineTracker._track_fused: me_jit.track_sphere_frame
 and update_sphere_state) against the numpy reference, every field of every frame to 1e-9: VGA,
 four lines, clean and blurred/noisy frames, ridge and edge masks, the batched and the robust fit,
-and a motion that loses lines (re-initialisation) and gets them back."""
+a motion that loses lines (re-initialisation) and gets them back, and cameras with lens
+distortion (compiled in the sampling and the lifting)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.geometry import pose_from_translation_rotvec
-from catavs.image import me_jit
+from catavs.image import me_core, me_jit
 from catavs.image.bench import _camera, _scene
 from catavs.image.me import MEConfig, MultiLineTracker
 from catavs.image.render import RenderOptions, render
@@ -83,19 +84,59 @@ def test_fused_frames_match_the_numpy_reference(seed, opts, cfg, jump, monkeypat
         assert "lost" in statuses or "recovered" in statuses
 
 
-def test_a_distorted_camera_takes_the_generic_path(monkeypatch):
-    """Lens distortion: the fused kernels know the undistorted model only; the generic compiled
-    path (numpy sampling/lifting there) is used, and still equals the reference."""
+def _distorted(xi=1.0, dist=(-0.05, 0.01, 0.002, -0.001)):
     base = _camera(640, 480)
-    camera = CentralCamera(base.xi, base.K, 640, 480, base.max_view_angle_rad, (-0.05, 0.01, 0.0, 0.0))
-    frames, s0 = _frames(4, RenderOptions(0.8, 3.0), camera, False)
-    monkeypatch.setattr(MultiLineTracker, "_track_fused", lambda self, im: pytest.fail("fused path taken"))
+    return CentralCamera(xi, base.K, 640, 480, base.max_view_angle_rad, dist)
+
+
+@pytest.mark.parametrize("dist", [(-0.05, 0.01, 0.002, -0.001), (0.08, 0.0, 0.0, 0.0), (-0.2, 0.05, 0.0, 0.0)])
+def test_distorted_sampling_and_lifting_match_the_reference(dist):
+    """Lens distortion inside the compiled kernels: the projection (distorted where invertible,
+    r^2 < r2_max) and the lifting (Newton undistortion as CentralCamera.undistort, its failures
+    marked not ok, the gradient through the inverse Jacobian), to 1e-9, on random planes and on
+    sites far outside the image (beyond r_max: no preimage) and NaN sites."""
+    rng = np.random.default_rng(11)
+    for xi in (1.0, 0.8):
+        cam = _distorted(xi, dist)
+        n = rng.normal(size=(5, 3))
+        n[:, 2] = np.abs(n[:, 2]) + 0.2
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        a, b = me_core.plane_basis(n)
+        arcs = np.tile([[0.0, 2 * np.pi]], (5, 1))
+        ref = me_core.sample_arcs(cam, a, b, arcs, 10.0, 1024)
+        jit = me_jit.sample_arcs(cam, a, b, arcs, 10.0, 1024)
+        for x, y in zip(ref, jit, strict=True):
+            _close(x, y)
+        assert ref[0].shape[0] > 50
+        P = rng.uniform(-400, 1100, (5, 40, 2))  # inside and far outside the image
+        P[0, :3] = np.nan
+        X, g, ok = me_core.lift_with_gradient(cam, P, n)
+        Xj, gj, okj = me_jit.lift_with_gradient(cam, P, n)
+        np.testing.assert_array_equal(ok, okj)
+        assert ok.any() and not ok.all()  # both branches: undistorted, and no preimage / NaN
+        _close(np.where(ok[..., None], X, 0.0), np.where(okj[..., None], Xj, 0.0))
+        _close(np.where(ok, g, 0.0), np.where(okj, gj, 0.0))
+
+
+def test_a_distorted_camera_takes_the_fused_path(monkeypatch):
+    """Lens distortion: the fused frame (distortion compiled in its sampling and lifting) equals
+    the numpy reference."""
+    camera = _distorted()
+    frames, s0 = _frames(4, RenderOptions(0.8, 3.0), camera, True)
+    calls = []
+    fused = MultiLineTracker._track_fused
+    monkeypatch.setattr(MultiLineTracker, "_track_fused", lambda self, im: calls.append(1) or fused(self, im))
     jit, _ = _run(frames, s0, camera, MEConfig())
+    assert calls
     ref, _ = _run(frames, s0, camera, MEConfig(kernels="numpy"))
     assert any(r.valid.any() for r in jit)
     for a, b in zip(ref, jit, strict=True):
         np.testing.assert_array_equal(a.valid, b.valid)
+        np.testing.assert_array_equal(a.n_inliers, b.n_inliers)
         _close(a.s, b.s)
+        _close(a.cov_s, b.cov_s)
+        for p, q in zip(a.sites, b.sites, strict=True):
+            _close(p, q)
 
 
 def test_an_empty_tracker_and_warm_up():

@@ -245,7 +245,7 @@ class MultiLineTracker:
             raise ShapeError(f"image: expected a (H, W) uint8 array, got {image.shape} {image.dtype}")
         if cfg.model == "pixel-conic":
             return self._track_conic(image)
-        if self._plan is not None and not cam.has_distortion:
+        if self._plan is not None:
             return self._track_fused(image)
         P, Nr, line, psi, speed = self._flat
         off, resp = self._k.search_sites(image, P, Nr, np.where(self.lost, cfg.init_range_px, cfg.range_px)[line],
@@ -281,9 +281,10 @@ class MultiLineTracker:
                            np.where(ok, rms, np.nan), [Pf[i][inl[i]] for i in range(k)])
 
     def _track_fused(self, image: np.ndarray) -> TrackResult:
-        """:meth:`track` (sphere model, compiled kernels, undistorted camera) in two fused compiled
-        calls (:func:`catavs.image.me_jit.track_sphere_frame`, :func:`~catavs.image.me_jit.update_sphere_state`)
-        instead of ~60 numpy operations between the kernels: the same steps and arithmetic."""
+        """:meth:`track` (sphere model, compiled kernels, with or without lens distortion) in two fused
+        compiled calls (:func:`catavs.image.me_jit.track_sphere_frame`,
+        :func:`~catavs.image.me_jit.update_sphere_state`) instead of ~60 numpy operations between the
+        kernels: the same steps and arithmetic."""
         cfg, cam, k = self.config, self.camera, self.n.shape[0]
         ranges = np.where(self.lost, cfg.init_range_px, cfg.range_px)[self._flat[2]]
         D, count, Pf, F, n, cov, inl, rms, ok = me_jit.track_sphere_frame(

@@ -28,8 +28,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from catavs.camera import CentralCamera
-from catavs.image import me_core
+from catavs.camera import UNDISTORT_MAX_ITER, UNDISTORT_TOL, CentralCamera
 from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, TUKEY_C
 from catavs.lines import DEGENERATE_NZ
 
@@ -47,15 +46,75 @@ def _cam_args(camera: CentralCamera) -> tuple:
     K = camera.K
     args = (float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 0]), float(K[1, 1]), float(K[1, 2]),
             float(camera.xi), float(camera.cos_view_limit), float(camera.width_px), float(camera.height_px))
+    args = args + _dist_args(camera)
     if len(_CAMERAS) > 64:
         _CAMERAS.clear()
     _CAMERAS[id(camera)] = (camera, args)
     return args
 
 
+def _dist_args(camera: CentralCamera) -> tuple:
+    """(has distortion, k1, k2, p1, p2, r2_max) of the radial-tangential lens model (catavs.camera)."""
+    k1, k2, p1, p2 = (float(x) for x in camera.distortion)
+    return (bool(camera.has_distortion), k1, k2, p1, p2, float(camera.r2_max))
+
+
+# --- lens distortion (catavs.camera.CentralCamera.distort / distortion_jacobian / undistort) ---------------
+@njit(cache=True, error_model="numpy")
+def _distort(x, y, k1, k2, p1, p2):
+    r2 = x * x + y * y
+    f = 1.0 + r2 * (k1 + k2 * r2)
+    return (x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * f + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+
+
+@njit(cache=True, error_model="numpy")
+def _distortion_jacobian(x, y, k1, k2, p1, p2):
+    r2 = x * x + y * y
+    f = 1.0 + r2 * (k1 + k2 * r2)
+    g = k1 + 2.0 * k2 * r2
+    off = 2.0 * x * y * g + 2.0 * p1 * x + 2.0 * p2 * y
+    return (f + 2.0 * x * x * g + 2.0 * p1 * y + 6.0 * p2 * x, off, off,
+            f + 2.0 * y * y * g + 6.0 * p1 * y + 2.0 * p2 * x)
+
+
+@njit(cache=True, error_model="numpy")
+def _newton_step(x, y, tx, ty, k1, k2, p1, p2):
+    j00, j01, j10, j11 = _distortion_jacobian(x, y, k1, k2, p1, p2)
+    dx, dy = _distort(x, y, k1, k2, p1, p2)
+    b0, b1 = dx - tx, dy - ty
+    det = j00 * j11 - j01 * j10
+    return (j11 * b0 - j01 * b1) / det, (j00 * b1 - j10 * b0) / det  # catavs.camera._solve2
+
+
+@njit(cache=True, error_model="numpy")
+def _undistort(xd, yd, k1, k2, p1, p2, r2_max, max_iter, tol):
+    """One point of CentralCamera.undistort(strict=False): (x, y, ok); (0, 0, False) where it fails."""
+    if not (math.isfinite(xd) and math.isfinite(yd)):
+        return 0.0, 0.0, False
+    r_lim = math.sqrt(r2_max) * (1.0 - 1e-9) if math.isfinite(r2_max) else np.inf
+    x, y = xd, yd
+    for _ in range(max_iter):
+        s0, s1 = _newton_step(x, y, xd, yd, k1, k2, p1, p2)
+        s0 = s0 if math.isfinite(s0) else 0.0
+        s1 = s1 if math.isfinite(s1) else 0.0
+        x, y = x - s0, y - s1
+        if math.isfinite(r_lim):  # keep the iterate inside the invertible region
+            r = math.sqrt(x * x + y * y)
+            if r > r_lim:
+                fac = r_lim / max(r, 1e-300)
+                x, y = x * fac, y * fac
+        if s0 * s0 + s1 * s1 < 1e-30:
+            break
+    e0, e1 = _newton_step(x, y, xd, yd, k1, k2, p1, p2)
+    ok = math.sqrt(e0 * e0 + e1 * e1) <= tol and x * x + y * y < r2_max
+    return (x, y, True) if ok else (0.0, 0.0, False)
+
+
 # --- resampling -------------------------------------------------------------------------------------
 @njit(cache=True)
-def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, cos_lim, width, height):
+def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, cos_lim, width, height,
+                 has_d, d_k1, d_k2, d_p1, d_p2, r2_max):
     k = a.shape[0]
     half_u, half_v = 0.5 * (width - 1.0), 0.5 * (height - 1.0)
     uv = np.empty((k, dense, 2))
@@ -74,6 +133,11 @@ def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, c
             vis = Z > cos_lim + 1e-12
             den = Z + xi if vis else 1.0
             x, y = X0 / den, X1 / den
+            if has_d:  # me_core.project_in_image: distorted where invertible
+                vis = vis and x * x + y * y < r2_max
+                if not vis:
+                    x, y = 0.0, 0.0
+                x, y = _distort(x, y, d_k1, d_k2, d_p1, d_p2)
             if k01 == 0.0:
                 u, v = x * k00 + k02, y * k11 + k12
             else:
@@ -123,10 +187,7 @@ def _sample_arcs(a, b, arcs, step_px, dense, k00, k01, k02, k10, k11, k12, xi, c
 
 def sample_arcs(camera: CentralCamera, a: np.ndarray, b: np.ndarray, arcs: np.ndarray, step_px: float,
                 dense: int = 128):
-    """:func:`catavs.image.me_core.sample_arcs`, compiled (a camera with lens distortion: the numpy
-    reference, which distorts the projected points; the kernel knows the undistorted model only)."""
-    if camera.has_distortion:
-        return me_core.sample_arcs(camera, a, b, arcs, step_px, dense)
+    """:func:`catavs.image.me_core.sample_arcs`, compiled (lens distortion included)."""
     if a.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.zeros(0), np.zeros(0)
     return _sample_arcs(np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
@@ -288,33 +349,40 @@ def search_sites(image: np.ndarray, sites: np.ndarray, normals: np.ndarray, rang
 
 # --- lifting and the robust fit ---------------------------------------------------------------------------
 @njit(cache=True)
-def _lift_with_gradient(P, n, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim):
+def _lift_with_gradient(P, n, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim, has_d, d_k1, d_k2, d_p1, d_p2,
+                        r2_max, max_iter, tol):
     k, m = P.shape[0], P.shape[1]
     X, g, ok = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m), np.bool_)
     for i in range(k):
         for j in range(m):
             x = P[i, j, 0] * ki00 + P[i, j, 1] * ki01 + ki02
             y = P[i, j, 0] * ki10 + P[i, j, 1] * ki11 + ki12
+            undist = True
+            if has_d:  # sites undistorted before lifting
+                x, y, undist = _undistort(x, y, d_k1, d_k2, d_p1, d_p2, r2_max, max_iter, tol)
             r2 = x * x + y * y
             q = math.sqrt(1.0 + (1.0 - xi * xi) * r2)
             eta = (xi + q) / (1.0 + r2)
             X[i, j, 0], X[i, j, 1], X[i, j, 2] = eta * x, eta * y, eta - xi
             dot = ((1.0 - xi * xi) / q - 2.0 * eta) / (1.0 + r2) * ((x * n[i, 0] + y * n[i, 1]) + n[i, 2])
             t0, t1 = eta * n[i, 0] + dot * x, eta * n[i, 1] + dot * y
+            if has_d:  # chain rule through the undistortion: (d xy_d / d xy)^-1
+                j00, j01, j10, j11 = _distortion_jacobian(x, y, d_k1, d_k2, d_p1, d_p2)
+                det = j00 * j11 - j01 * j10
+                t0, t1 = (t0 * j11 - t1 * j10) / det, (-t0 * j01 + t1 * j00) / det
             gu, gv = t0 * ki00 + t1 * ki10, t0 * ki01 + t1 * ki11
             g[i, j] = max(math.sqrt(gu * gu + gv * gv), 1e-300)
-            ok[i, j] = X[i, j, 2] > cos_lim + 1e-12
+            ok[i, j] = X[i, j, 2] > cos_lim + 1e-12 and undist
     return X, g, ok
 
 
 def lift_with_gradient(camera: CentralCamera, P: np.ndarray, n: np.ndarray):
-    """:func:`catavs.image.me_core.lift_with_gradient`, compiled (a camera with lens distortion: the
-    numpy reference, which undistorts the sites before lifting)."""
-    if camera.has_distortion:
-        return me_core.lift_with_gradient(camera, P, n)
+    """:func:`catavs.image.me_core.lift_with_gradient`, compiled (lens distortion included: the
+    sites undistorted by the same Newton iterations as :meth:`CentralCamera.undistort`)."""
     Ki = camera.K_inv
     return _lift_with_gradient(np.ascontiguousarray(P, float), np.ascontiguousarray(n, float), Ki[0, 0], Ki[0, 1],
-                               Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit))
+                               Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit),
+                               *_dist_args(camera), UNDISTORT_MAX_ITER, UNDISTORT_TOL)
 
 
 @njit(cache=True)
@@ -468,8 +536,8 @@ def warm_up() -> float:
 # --- one frame of the sphere model, fused (MultiLineTracker.track's compiled path) ----------------------
 @njit(cache=True)
 def _measure_fit(P, Nr, line, psi, speed, k, r0, r1, two, ranges, rmax, H, ref, thr, lr, n0, a, b,
-                 ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim, iterations, min_scale_px, tukey_c, mad,
-                 min_eig, nz_min):
+                 ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim, has_d, d_k1, d_k2, d_p1, d_p2, r2_max, max_iter,
+                 tol, iterations, min_scale_px, tukey_c, mad, min_eig, nz_min):
     off, resp = _detect(r0, r1, two, ranges, rmax, H)
     N = line.shape[0]
     found = np.empty(N, np.bool_)
@@ -481,7 +549,8 @@ def _measure_fit(P, Nr, line, psi, speed, k, r0, r1, two, ranges, rmax, H, ref, 
     for i in range(k):
         for j in range(m):
             Pf[i, j, 0], Pf[i, j, 1] = D[i, j, 0], D[i, j, 1]
-    X, g, F = _lift_with_gradient(Pf, n0, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim)
+    X, g, F = _lift_with_gradient(Pf, n0, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim, has_d, d_k1, d_k2, d_p1,
+                                  d_p2, r2_max, max_iter, tol)
     for i in range(k):
         for j in range(m):
             F[i, j] = F[i, j] and D[i, j, 3] > 0
@@ -571,7 +640,7 @@ def track_sphere_frame(image: np.ndarray, plan: SearchPlan, flat: tuple, ranges:
     """The search (:func:`search_sites`), likelihood test, scatter (:func:`scatter_sites`), lifting
     (:func:`lift_with_gradient`) and batched fit (:func:`fit_batched`) of one frame of the sphere
     model in two compiled calls around OpenCV's ``remap``/``filter2D`` (the same arithmetic as those
-    kernels, hence as the reference). Undistorted cameras only. Returns (D (k, m, 6), count (k,),
+    kernels, hence as the reference), lens distortion included. Returns (D (k, m, 6), count (k,),
     Pf (k, m, 2) px, F (k, m), n (k, 3), cov (k, 2, 2), inl (k, m), rms (k,) px, ok (k,))."""
     P, Nr, line, psi, speed = flat
     N = line.shape[0]
@@ -587,7 +656,8 @@ def track_sphere_frame(image: np.ndarray, plan: SearchPlan, flat: tuple, ranges:
     Ki = camera.K_inv
     return _measure_fit(P, Nr, line, psi, speed, k, resp[0], resp[-1], len(resp) == 2, ranges, rmax, H, ref,
                         float(threshold), float(likelihood_ratio), n0, a, b, Ki[0, 0], Ki[0, 1], Ki[0, 2], Ki[1, 0],
-                        Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit), int(iterations),
+                        Ki[1, 1], Ki[1, 2], float(camera.xi), float(camera.cos_view_limit), *_dist_args(camera),
+                        UNDISTORT_MAX_ITER, UNDISTORT_TOL, int(iterations),
                         float(min_scale_px), TUKEY_C, MAD_TO_SIGMA, MIN_EIG_RATIO, DEGENERATE_NZ)
 
 
