@@ -46,6 +46,8 @@ from catavs.features import features_from_normal, interaction_matrix, interactio
 
 #: The feature sets a scenario's ``control.features`` may name.
 FEATURE_SETS = ("paper", "sphere")
+#: Every feature set the batched study (:mod:`catavs.study`) knows: the two above and ``invariant``.
+STUDY_FEATURE_SETS = ("paper", "sphere", "invariant")
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -128,6 +130,76 @@ def model_lines_sphere(n: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, n_mo
     return interaction_matrix_sphere(n, u, h_est)
 
 
+# ------------------------------------------------------------------ rotation-invariant set
+def line_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays (i, j) of the k (k - 1) / 2 pairs i < j, in row-major order."""
+    i, j = np.triu_indices(int(k), 1)
+    return i, j
+
+
+def invariant_features(n: np.ndarray) -> np.ndarray:
+    """The ``invariant`` set's translation features (..., P): ``s_ij = n_i . n_j`` for every
+    pair i < j of the k oriented unit normals n (..., k, 3), P = k (k - 1) / 2.
+
+    Invariant to any rotation of the camera (``n -> R^T n`` for every line), so they depend on
+    its position only: the idea of Tahri, Mezouar, Chaumette & Corke (T-RO 2010, rotation
+    invariants on the sphere of the unified model, there from points) applied to the lines'
+    interpretation planes. Defined wherever the normals are (n_z = 0 included)."""
+    n = np.asarray(n, dtype=float)
+    if n.ndim < 2 or n.shape[-1] != 3:
+        raise ShapeError(f"n {n.shape}: expected (..., k, 3)")
+    i, j = line_pairs(n.shape[-2])
+    return np.einsum("...pi,...pi->...p", n[..., i, :], n[..., j, :])
+
+
+def interaction_matrix_invariant(n: np.ndarray, u: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """``L_I`` (..., P, 6) of the pair products ``s_ij = n_i . n_j`` (:func:`invariant_features`)
+    from eq. (12) for each normal: ``d/dt (n_i . n_j) = n_j . n_i' + n_i . n_j'`` with
+    ``n' = (v . n / h)(u x n) - w x n``. The rotation terms cancel
+    (``n_j . (w x n_i) + n_i . (w x n_j) = 0``), so
+
+    ``L_I[ij] = ( ((u_i x n_i) . n_j / h_i) n_i^T + ((u_j x n_j) . n_i / h_j) n_j^T ,  0 )``.
+
+    Parameters: n, u (..., k, 3) consistent pairs (``h n = P x u``), h (..., k) > 0 (m).
+    Degenerate: a pair with parallel planes (n_i = +-n_j, e.g. parallel lines coplanar with the
+    centre) has a zero row; three lines whose planes share an axis leave the rows rank-deficient
+    (the controller's pseudo-inverse then requires rank 3 of the stacked rows)."""
+    n = np.asarray(n, dtype=float)
+    u = np.asarray(u, dtype=float)
+    h = np.asarray(h, dtype=float)
+    if n.shape[-1:] != (3,) or u.shape != n.shape or h.shape != n.shape[:-1]:
+        raise ShapeError(f"n {n.shape}, u {u.shape}, h {h.shape}: expected (..., k, 3), (..., k, 3), (..., k)")
+    i, j = line_pairs(n.shape[-2])
+    p = np.cross(u, n) / h[..., None]  # (..., k, 3): (u x n) / h
+    ni, nj = n[..., i, :], n[..., j, :]
+    ci = np.einsum("...pi,...pi->...p", p[..., i, :], nj)
+    cj = np.einsum("...pi,...pi->...p", p[..., j, :], ni)
+    L = np.zeros(n.shape[:-2] + (i.size, 6))
+    L[..., :3] = ci[..., None] * ni + cj[..., None] * nj
+    return L
+
+
+def rotation_from_normals(n: np.ndarray, n_star: np.ndarray) -> np.ndarray:
+    """The rotation (..., 3, 3) that best maps the measured normals n (..., k, 3) onto the desired
+    ones n* (Wahba's problem, ``argmin_R sum |n*_i - R n_i|^2``, SVD solution with the
+    determinant fixed to +1). At the desired position ``n_i = R_c^T n*_i`` for a camera turned by
+    R_c (its orientation in the desired frame), so this is R_c exactly there and an estimate of it
+    elsewhere; the ``invariant`` set's rotation control is ``w = -lambda theta u`` of it.
+    Degenerate: fewer than two non-parallel normals leave R undetermined about their axis (the SVD
+    still returns a rotation; the stacked translation rows need k >= 3 anyway)."""
+    n = np.asarray(n, dtype=float)
+    n_star = np.asarray(n_star, dtype=float)
+    if n.shape != n_star.shape or n.shape[-1] != 3 or n.ndim < 2:
+        raise ShapeError(f"n {n.shape} and n_star {n_star.shape}: expected the same (..., k, 3)")
+    B = np.einsum("...ki,...kj->...ij", n_star, n)
+    U, _, Vt = np.linalg.svd(B)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    D = np.ones(B.shape[:-1])
+    D[..., 2] = d
+    return (U * D[..., None, :]) @ Vt
+
+
 @dataclass(frozen=True)
 class FeatureSet:
     """A feature set: ``name``, ``dim`` features per line."""
@@ -163,6 +235,8 @@ def feature_set(name: str) -> FeatureSet:
     raise ScenarioError(f"control.features: unknown feature set {name!r} (use one of {', '.join(FEATURE_SETS)})")
 
 
-__all__ = ["FEATURE_SETS", "FeatureSet", "feature_set", "interaction_matrix_sphere", "model_lines_sphere",
+__all__ = ["FEATURE_SETS", "STUDY_FEATURE_SETS", "interaction_matrix_invariant", "invariant_features",
+           "line_pairs", "rotation_from_normals", "FeatureSet", "feature_set", "interaction_matrix_sphere",
+           "model_lines_sphere",
            "sphere_error",
            "orient_normals", "oriented_directions"]

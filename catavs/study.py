@@ -73,9 +73,17 @@ from pathlib import Path
 import numpy as np
 
 from catavs.errors import CatavsError, ScenarioError
-from catavs.feature_sets import model_lines_sphere, oriented_directions, sphere_error
+from catavs.feature_sets import (
+    STUDY_FEATURE_SETS,
+    interaction_matrix_invariant,
+    invariant_features,
+    model_lines_sphere,
+    oriented_directions,
+    rotation_from_normals,
+    sphere_error,
+)
 from catavs.features import stack_rows
-from catavs.geometry import pose, pose_error, se3_exp, so3_exp
+from catavs.geometry import pose, pose_error, se3_exp, so3_exp, so3_log
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
 from catavs.runner.arm import build_lines, model_lines
 from catavs.scenario import ArmScenario
@@ -207,6 +215,7 @@ class StudyResult:
     lost_step: np.ndarray  # (R,) int, -1 if not lost
     lost_reason: np.ndarray  # (R,) int, key of LOST_REASONS, 0 if not lost
     starts_across: np.ndarray | None = None  # (R,) bool: some line's n_z starts with the sign opposite to n_z*
+    starts_behind_line: np.ndarray | None = None  # (R,) bool: the camera starts beyond some line seen from the goal
     feature_set: str = "paper"
     n_bins: int = 5
     extra: dict = field(default_factory=dict)
@@ -286,6 +295,10 @@ class StudyResult:
         lost_fraction = {cat: float(np.count_nonzero(np.isin(self.lost_reason, codes)) / R) if codes else 0.0
                          for cat, codes in LOST_CATEGORIES.items()}
         across = self.starts_across if self.starts_across is not None else np.zeros(R, bool)
+        behind = self.starts_behind_line if self.starts_behind_line is not None else np.zeros(R, bool)
+
+        def among(mask: np.ndarray, outcome: np.ndarray) -> float:
+            return float(np.count_nonzero(mask & outcome) / max(np.count_nonzero(mask), 1))
         return {
             "scenario": self.scenario,
             **self.settings,
@@ -296,6 +309,9 @@ class StudyResult:
             "starts_across_fraction": float(np.count_nonzero(across) / R),
             "converged_starting_across_fraction": float(np.count_nonzero(across & ok)
                                                         / max(np.count_nonzero(across), 1)),
+            "starts_behind_line_fraction": float(np.count_nonzero(behind) / R),
+            "converged_starting_behind_line_fraction": among(behind, ok),
+            "converged_elsewhere_fraction": among(~behind, ok),
             "converged": int(np.count_nonzero(ok)),
             "local_minima": int(np.count_nonzero(self.local_minimum)),
             "lost": int(np.count_nonzero(self.lost)),
@@ -342,20 +358,46 @@ def _models(s_star_k: np.ndarray, u_hat: np.ndarray, h_hat: np.ndarray, u_ref: n
     return _pinv(stack_rows(model_lines(s_star_k, u_hat, h_hat, u_ref)))  # (R, 2k, 6)
 
 
-def _pinv(L: np.ndarray):
-    """Per-run pseudo-inverses (R, 6, m) of stacked models L (R, m, 6) (SVD; rank 6 required),
-    rank ok (R,), condition number (R,)."""
+def _pinv(L: np.ndarray, rank: int = 6):
+    """Per-run pseudo-inverses (R, c, m) of stacked models L (R, m, c) (SVD; full column rank
+    ``rank`` = c required), rank ok (R,), condition number (R,)."""
     finite = np.isfinite(L).all(axis=(1, 2))
     L = np.where(finite[:, None, None], L, 0.0)
     U, sv, Vt = np.linalg.svd(L, full_matrices=False)
     top = np.maximum(sv[:, :1], 1e-300)
-    ok = finite & (np.sum(sv > RANK_TOL * top, axis=1) == 6)
+    ok = finite & (np.sum(sv > RANK_TOL * top, axis=1) == rank)
     safe = np.where(ok[:, None], sv, 1.0)
     L_pinv = (np.swapaxes(Vt, -1, -2) / safe[:, None, :]) @ np.swapaxes(U, -1, -2)
     L_pinv = np.where(ok[:, None, None], L_pinv, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
     return L_pinv, ok, cond
+
+
+def _invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, interaction: str,
+                    LI_star: np.ndarray, LI_star_pinv: np.ndarray, model: tuple | None):
+    """The ``invariant`` set's task (R, 6) before the gain, and rank ok (R,).
+
+    Rotation (decoupled): ``R_hat`` = :func:`catavs.feature_sets.rotation_from_normals` (n -> n*),
+    the camera's orientation in the desired frame estimated from the normals alone, and
+    ``w = theta u(R_hat)`` (so ``-lambda`` of it turns the camera back along the geodesic).
+    Translation from the rotation invariants ``e_inv = s_I - s_I*`` (R, P), with L_I (P x 3,
+    :func:`catavs.feature_sets.interaction_matrix_invariant`): ``desired``: ``R_hat^T L_I*^+ e``
+    (L_I* gives the velocity in the desired frame's axes; R_hat^T brings it to the camera's),
+    ``current``: ``L_I^+ e`` at the measured normals with the model lines ``model = (u_c, n_c,
+    h_c)`` moved to the current pose, ``mean``: ``(0.5 (L_I + L_I* R_hat))^+ e``."""
+    R_hat = rotation_from_normals(n_hat, n_star)
+    ok = np.ones(n_hat.shape[0], bool)
+    if interaction == "desired":
+        v = np.einsum("rji,rj->ri", R_hat, np.einsum("rij,rj->ri", LI_star_pinv, e_inv))
+    else:
+        u_c, n_c, h_c = model
+        u_or = oriented_directions(n_hat, u_c, n_c, u_c)
+        L_cur = interaction_matrix_invariant(n_hat, u_or, h_c)[..., :3]
+        L_use = L_cur if interaction == "current" else 0.5 * (L_cur + LI_star @ R_hat)
+        pinv, ok, _ = _pinv(L_use, rank=3)
+        v = np.einsum("rij,rj->ri", pinv, e_inv)
+    return np.concatenate([v, so3_log(R_hat)], axis=1), ok
 
 
 def simulate_runs(
@@ -413,7 +455,8 @@ def simulate_runs(
     if not np.all(np.abs(canon.n[:, 2]) > LOST_NZ):
         raise ScenarioError(f"{scenario.name}: a line is degenerate (|n_z| < {LOST_NZ}) at the desired pose")
     M = np.linalg.inv(K) @ K_hat  # (R, 3, 3): normalised(true) <- normalised(estimated)
-    sphere = feature_set == "sphere"
+    invariant = feature_set == "invariant"
+    sphere = feature_set in ("sphere", "invariant")  # both measure the unit normals
     if sphere:
         M_inv = np.linalg.inv(M)
         n_ref0 = np.broadcast_to(canon.n, (R, k, 3))
@@ -423,13 +466,19 @@ def simulate_runs(
         L_pinv, model_ok, cond = _pinv(stack_rows(model_lines_sphere(
             n_star_hat, u_hat, h_hat, canon.n, canon.u)))
         s_star = n_star_hat.reshape(R, 3 * k)
+        if invariant:
+            LI_star = interaction_matrix_invariant(
+                n_star_hat, oriented_directions(n_star_hat, u_hat, canon.n, canon.u), h_hat)[..., :3]
+            LI_star_pinv, model_ok, cond = _pinv(LI_star, rank=3)
+            sI_star = invariant_features(n_star_hat)
     elif feature_set == "paper":
         L_pinv, model_ok, cond = _models(np.where(valid_star[..., None], s_star_k, 0.0), u_hat, h_hat,
                                          canon.u)
         s_star = np.where(valid_star[..., None], s_star_k, 0.0).reshape(R, 2 * k)
     else:
-        raise CatavsError(f"unknown feature set {feature_set!r} (use paper or sphere)")
+        raise CatavsError(f"unknown feature set {feature_set!r} (use one of {', '.join(STUDY_FEATURE_SETS)})")
     dim = 3 if sphere else 2
+    P = k * (k - 1) // 2 if invariant else 0
     if interaction not in ("desired", "current", "mean"):
         raise CatavsError(f"interaction {interaction!r}: the batched study implements desired, current, mean")
     L_star_full = None
@@ -457,7 +506,7 @@ def simulate_runs(
     lost_step[lost_reason > 0] = 0
     active = lost_reason == 0
     err_hist = np.full((R, steps + 1), np.nan)
-    e = np.zeros((R, dim * k))
+    e = np.zeros((R, P + dim * k))
     nz_prev = None
     n_hat_prev = None
     starts_across = np.zeros(R, bool)
@@ -515,7 +564,10 @@ def simulate_runs(
             else:
                 safe = np.where(np.abs(a5) > 0, a5, 1.0)
                 s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
-        if sphere:
+        if invariant:
+            e[:, :P] = invariant_features(n_hat) - sI_star
+            e[:, P:] = sphere_error(n_hat, s_star.reshape(R, k, 3)).reshape(R, 3 * k)
+        elif sphere:
             e[:] = sphere_error(n_hat, s_star.reshape(R, k, 3)).reshape(R, 3 * k)
         else:
             np.subtract(s, s_star, out=e)
@@ -534,6 +586,7 @@ def simulate_runs(
         err_hist[:, step] = np.where(active, err, np.nan)
         if step == steps:
             break
+        model_now = None
         if interaction != "desired":
             Rm_ = T[:, :3, :3]
             tt = T[:, None, :3, 3]
@@ -541,6 +594,8 @@ def simulate_runs(
             m_c_model = np.einsum("rji,rkj->rki", Rm_, m_m - np.cross(tt, u_m))
             h_c = np.linalg.norm(m_c_model, axis=-1)
             n_c = m_c_model / np.maximum(h_c, 1e-300)[..., None]
+            model_now = (u_c, n_c, h_c)
+        if interaction != "desired" and not invariant:
             if sphere:
                 L_cur = stack_rows(model_lines_sphere(np.where(active[:, None, None], n_hat, n_c), u_c, h_c,
                                                       n_c, u_c))
@@ -560,7 +615,19 @@ def simulate_runs(
                 lost_reason[newly] = 4
                 active &= ~newly
                 e[~active] = 0.0
-        task = np.einsum("rij,rj->ri", L_pinv, e)
+        if invariant:
+            task, ok_now = _invariant_task(np.where(active[:, None, None], n_hat, s_star.reshape(R, k, 3)),
+                                           s_star.reshape(R, k, 3), e[:, :P], interaction, LI_star,
+                                           LI_star_pinv, model_now)
+            newly = active & ~ok_now
+            if newly.any():
+                lost_step[newly] = step
+                lost_reason[newly] = 4
+                active &= ~newly
+                e[~active] = 0.0
+            task[~active] = 0.0
+        else:
+            task = np.einsum("rij,rj->ri", L_pinv, e)
         lam = gain(np.max(np.abs(task), axis=1))
         twist = task * (-lam)[:, None]
         nv = np.sqrt(np.einsum("ri,ri->r", twist[:, :3], twist[:, :3]))
@@ -576,7 +643,12 @@ def simulate_runs(
             progress(step + 1, value)
 
     # --- outcome
-    task = np.einsum("rij,rj->ri", L_pinv, e)
+    if invariant:
+        task = _invariant_task(np.where(active[:, None, None], n_hat, s_star.reshape(R, k, 3)),
+                               s_star.reshape(R, k, 3), e[:, :P], "desired", LI_star, LI_star_pinv, None)[0]
+        task[~active] = 0.0
+    else:
+        task = np.einsum("rij,rj->ri", L_pinv, e)
     final_task = np.sqrt(np.einsum("ri,ri->r", task, task))
     final_err = err_hist[:, steps].copy()
     was_lost = lost_reason > 0
@@ -730,8 +802,8 @@ def run_convergence_study(
                     h_error)
     if workers < 1:
         raise CatavsError(f"workers must be >= 1 (got {workers})")
-    if feature_set not in ("paper", "sphere"):
-        raise CatavsError(f"unknown feature set {feature_set!r} (use paper or sphere)")
+    if feature_set not in STUDY_FEATURE_SETS:
+        raise CatavsError(f"unknown feature set {feature_set!r} (use one of {', '.join(STUDY_FEATURE_SETS)})")
     starts = list(range(0, samples, chunk))
     total = len(starts) * steps
     lock = threading.Lock()
@@ -786,7 +858,20 @@ def run_convergence_study(
         window_rotation_deg=wr, converged=converged,
         local_minimum=local_minimum, lost=lost, lost_step=out["lost_step"],
         lost_reason=out["lost_reason"], starts_across=out["starts_across"], feature_set=feature_set,
+        starts_behind_line=starts_behind_line(scenario, drawn["T_initial"]),
     )
+
+
+def starts_behind_line(scenario: ArmScenario, T_initial: np.ndarray) -> np.ndarray:
+    """(R,) bool: the initial camera centre c lies beyond some line as seen from the goal,
+    ``c . (u x n*) > h*`` for a line of the desired pose (n*, u, h*), i.e. ``m(c) . n* < 0`` with
+    ``m(c) = (P - c) x u`` its moment seen from c: that line's interpretation plane has turned by
+    more than 90 degrees from the goal's, whatever the camera's rotation, and the camera must go
+    around the line (a straight path passes it within the plane through the line). Measured: this
+    is what bounds the ``sphere`` and ``invariant`` sets (see docs/features.md)."""
+    lines_o = build_lines(scenario).canonical()
+    c = np.asarray(T_initial, dtype=float)[:, :3, 3]
+    return np.any(c @ np.cross(lines_o.u, lines_o.n).T > lines_o.h, axis=1)
 
 
 # ---------------------------------------------------------------------------------- reporting
@@ -889,6 +974,7 @@ __all__ = [
     "features_from_pixel_conics_batch",
     "run_convergence_study",
     "simulate_runs",
+    "starts_behind_line",
     "study_table",
     "write_study_plot",
 ]

@@ -23,7 +23,8 @@ def convergence(
     direction_error: float = typer.Option(0.2, "--direction-error", help="Line-direction error amplitude."),
     h_error: float = typer.Option(0.3, "--h-error", help="Relative error on line distances h."),
     feature_set: str = typer.Option("paper", "--feature-set",
-                                    help="Comma-separated feature sets, side by side on the same draws: paper,sphere."),
+                                    help="Comma-separated feature sets, side by side on the same draws: "
+                                    "paper,sphere,invariant."),
     interaction: str = typer.Option("desired", "--interaction",
                                     help="Comma-separated: where L_hat is taken (desired, current, mean)."),
     plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here; with several "
@@ -39,9 +40,12 @@ def convergence(
     from catavs.study import run_convergence_study, study_table, write_study_plot
 
     sets = [f.strip() for f in feature_set.split(",") if f.strip()]
-    bad = [f for f in sets if f not in ("paper", "sphere")]
+    from catavs.feature_sets import STUDY_FEATURE_SETS
+
+    bad = [f for f in sets if f not in STUDY_FEATURE_SETS]
     if not sets or bad:
-        raise CatavsError(f"--feature-set: unknown feature set {', '.join(bad) or '(none)'} (use paper, sphere)")
+        raise CatavsError(f"--feature-set: unknown feature set {', '.join(bad) or '(none)'} "
+                          f"(use {', '.join(STUDY_FEATURE_SETS)})")
     models = [m.strip() for m in interaction.split(",") if m.strip()]
     bad = [m for m in models if m not in ("desired", "current", "mean")]
     if not models or bad:
@@ -82,14 +86,16 @@ def convergence(
         stdout.print(table)
     side = Table(title=f"side by side: {sc.name}, {samples} runs, {steps} steps, seed {seed}")
     for col in ("feature set (/ model)", "converged", "lost: degenerate", "out of view", "joint limit", "diverged",
-                "local minimum", "unfinished", "start across n_z = 0"):
+                "local minimum", "unfinished", "start across n_z = 0", "start behind a line",
+                "converged (others)"):
         side.add_column(col)
     for fs, result in results.items():
         sm = result.summary()
         lf = sm["lost_fraction"]
         side.add_row(fs, f"{sm['converged_fraction']:.1%}", f"{lf['degenerate']:.1%}", f"{lf['out_of_view']:.1%}",
                      f"{lf['joint_limit']:.1%}", f"{lf['diverged']:.1%}", f"{sm['local_minimum_fraction']:.1%}",
-                     f"{sm['unfinished_fraction']:.1%}", f"{sm['starts_across_fraction']:.1%}")
+                     f"{sm['unfinished_fraction']:.1%}", f"{sm['starts_across_fraction']:.1%}",
+                     f"{sm['starts_behind_line_fraction']:.1%}", f"{sm['converged_elsewhere_fraction']:.1%}")
     stdout.print(side)
 
 
