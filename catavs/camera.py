@@ -95,6 +95,21 @@ def intrinsic_matrix(
     return Kc @ M
 
 
+def lift_normalized(xy: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalised image points xy (..., 2) lifted to the unit sphere (eq. (4)'s inverse):
+    ``eta = (xi + sqrt(1 + (1 - xi^2) r^2)) / (r^2 + 1)``, ``X_s = (eta x, eta y, eta - xi)``.
+
+    Returns (X_s (..., 3), ok (...,)): not ok where r^2 is not finite or the square root's argument
+    is negative (outside an elliptical mirror's image); X_s is then meaningless (the field of view is
+    the caller's test, :meth:`CentralCamera.lift`)."""
+    xy = np.asarray(xy, dtype=float)
+    r2 = np.sum(xy * xy, axis=-1)
+    disc = 1.0 + (1.0 - xi**2) * r2
+    ok = np.isfinite(r2) & (disc >= 0)
+    eta = (xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
+    return np.concatenate([eta[..., None] * xy, (eta - xi)[..., None]], axis=-1), ok
+
+
 @dataclass(frozen=True)
 class CentralCamera:
     """A calibrated central camera: xi, the 3x3 collineation ``K`` (pixels), image size.
@@ -323,11 +338,7 @@ class CentralCamera:
         xy = self.pixels_to_normalized(uv_px)
         if self.has_distortion:
             xy = self.undistort(xy, strict=strict)[0]
-        r2 = np.sum(xy * xy, axis=-1)
-        disc = 1.0 + (1.0 - self.xi**2) * r2
-        ok = np.isfinite(r2) & (disc >= 0)
-        eta = (self.xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
-        Xs = np.concatenate([eta[..., None] * xy, (eta - self.xi)[..., None]], axis=-1)
+        Xs, ok = lift_normalized(xy, self.xi)
         valid = ok & (Xs[..., 2] > self.cos_view_limit + 1e-12)
         return np.where(valid[..., None], Xs, np.nan), valid
 

@@ -154,3 +154,23 @@ def features_from_pixel_conic(Omega_px: np.ndarray, K_est: np.ndarray) -> tuple[
     if not np.isfinite(On).all() or abs(a5) <= 1e-12 * np.linalg.norm(On):
         return np.full(2, np.nan), False
     return np.array([On[0, 2] / a5, On[1, 2] / a5]), True
+
+
+def features_from_pixel_conics(Omega_px: np.ndarray, K_est: np.ndarray, tol: float = 1e-12
+                               ) -> tuple[np.ndarray, np.ndarray]:
+    """Batched :func:`features_from_pixel_conic`: R runs of k conics each (eq. (5)).
+
+    Parameters: Omega_px (R, k, 3, 3) pixel conics (any scale); K_est (R, 3, 3) the intrinsics each
+    run reads them with. ``On = K_est^T Omega_px K_est`` and ``s = (A3 / A5, A4 / A5)``.
+    Returns: (s (R, k, 2), valid (R, k)); not valid (s NaN) where ``|A5| <= tol |On|`` (n_z = 0
+    through K_est) or On is not finite."""
+    Omega_px = np.asarray(Omega_px, dtype=float)
+    K_est = np.asarray(K_est, dtype=float)
+    if Omega_px.ndim != 4 or Omega_px.shape[-2:] != (3, 3) or K_est.shape != (Omega_px.shape[0], 3, 3):
+        raise ShapeError(f"Omega_px {Omega_px.shape} and K_est {K_est.shape}: expected (R, k, 3, 3), (R, 3, 3)")
+    On = np.einsum("rji,rkjl,rlm->rkim", K_est, Omega_px, K_est, optimize=True)
+    a5 = On[..., 2, 2]
+    valid = np.isfinite(On).all(axis=(-2, -1)) & (np.abs(a5) > tol * np.linalg.norm(On, axis=(-2, -1)))
+    safe = np.where(valid, a5, 1.0)
+    s = np.stack([On[..., 0, 2] / safe, On[..., 1, 2] / safe], axis=-1)
+    return np.where(valid[..., None], s, np.nan), valid

@@ -72,6 +72,9 @@ from pathlib import Path
 
 import numpy as np
 
+from catavs.camera import lift_normalized
+from catavs.conics import features_from_pixel_conics
+from catavs.control.gains import gain_from_spec
 from catavs.errors import CatavsError, ScenarioError
 from catavs.feature_sets import (
     STUDY_FEATURE_SETS,
@@ -137,22 +140,14 @@ ProgressFn = Callable[[int, int, float], None]
 def features_from_pixel_conics_batch(
     Omega_px: np.ndarray, K_hat: np.ndarray, tol: float = 1e-12
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Batched :func:`catavs.conics.features_from_pixel_conic`.
+    """Batched :func:`catavs.conics.features_from_pixel_conic` (now
+    :func:`catavs.conics.features_from_pixel_conics`; kept under this name).
 
     Parameters: Omega_px (R, k, 3, 3) pixel conics (any scale); K_hat (R, 3, 3) estimated
     intrinsics. ``On = K_hat^T Omega_px K_hat`` and ``s = (A3 / A5, A4 / A5)``.
     Returns: (s (R, k, 2), valid (R, k)); not valid (s NaN) where ``|A5| <= tol |On|``.
     """
-    Omega_px = np.asarray(Omega_px, dtype=float)
-    K_hat = np.asarray(K_hat, dtype=float)
-    if Omega_px.ndim != 4 or Omega_px.shape[-2:] != (3, 3) or K_hat.shape != (Omega_px.shape[0], 3, 3):
-        raise CatavsError(f"Omega_px {Omega_px.shape} and K_hat {K_hat.shape}: expected (R, k, 3, 3), (R, 3, 3)")
-    On = np.einsum("rji,rkjl,rlm->rkim", K_hat, Omega_px, K_hat, optimize=True)
-    a5 = On[..., 2, 2]
-    valid = np.isfinite(On).all(axis=(-2, -1)) & (np.abs(a5) > tol * np.linalg.norm(On, axis=(-2, -1)))
-    safe = np.where(valid, a5, 1.0)
-    s = np.stack([On[..., 0, 2] / safe, On[..., 1, 2] / safe], axis=-1)
-    return np.where(valid[..., None], s, np.nan), valid
+    return features_from_pixel_conics(Omega_px, K_hat, tol)
 
 
 def _features_through_mapping(n: np.ndarray, xi: float, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -343,14 +338,9 @@ def _check(scenario) -> ArmScenario:
 
 
 def _gain_fn(spec) -> Callable[[np.ndarray], np.ndarray]:
-    """The scenario's gain as a function of the per-run max |task| (R,) -> (R,)."""
-    if spec.kind == "constant":
-        value = float(spec.value)
-        return lambda x: np.full(x.shape, value)
-    a = spec.at_zero - spec.at_infinity
-    if a <= 0:
-        return lambda x: np.full(x.shape, float(spec.at_infinity))
-    return lambda x: a * np.exp(-spec.slope_at_zero * x / a) + spec.at_infinity
+    """The scenario's gain (:func:`catavs.control.gains.gain_from_spec`) evaluated per run on the
+    max |task| (R,) -> (R,) (:meth:`~catavs.control.gains.AdaptiveGain.values`)."""
+    return gain_from_spec(spec).values
 
 
 def _models(s_star_k: np.ndarray, u_hat: np.ndarray, h_hat: np.ndarray, u_ref: np.ndarray):
@@ -684,7 +674,8 @@ def sphere_normals_batch(n: np.ndarray, u: np.ndarray, M_inv: np.ndarray, xi: fl
     orientation reference (the previous step's normals). :data:`SPHERE_POINTS` directions
     ``cos(phi) (u x n) + sin(phi) u`` (phi evenly in (-90, 90) deg) are projected with the true
     camera, mapped through M_inv, lifted with xi (:meth:`catavs.camera.CentralCamera.lift`'s
-    formula) and the plane through the centre fitted (smallest eigenvector of ``sum X X^T`` over
+    formula, :func:`catavs.camera.lift_normalized`) and the plane through the centre fitted
+    (smallest eigenvector of ``sum X X^T`` over
     the seen points). Exact (n itself) when ``K_hat = K``. Returns (n_hat (R, k, 3) oriented like
     n_ref, seen (R, k): at least 3 points seen).
     """
@@ -697,12 +688,8 @@ def sphere_normals_batch(n: np.ndarray, u: np.ndarray, M_inv: np.ndarray, xi: fl
         mx, my = X[..., 0] / den, X[..., 1] / den
         mh = (np.einsum("rij,rkmj->rkmi", M_inv[..., :2], np.stack([mx, my], axis=-1))
               + M_inv[:, None, None, :, 2])
-        x, y = mh[..., 0] / mh[..., 2], mh[..., 1] / mh[..., 2]
-        r2 = x * x + y * y
-        disc = 1.0 + (1.0 - xi * xi) * r2
-        ok = vis & np.isfinite(r2) & (disc >= 0)
-        eta = (xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
-        Xh = np.stack([eta * x, eta * y, eta - xi], axis=-1)
+        Xh, ok = lift_normalized(mh[..., :2] / mh[..., 2:], xi)
+        ok &= vis
     Xh = np.where(ok[..., None], Xh, 0.0)
     S = np.einsum("rkmi,rkmj->rkij", Xh, Xh)
     seen = np.count_nonzero(ok, axis=-1) >= 3

@@ -16,6 +16,10 @@ class ConstantGain:
     def __call__(self, error_inf_norm: float) -> float:
         return self.value
 
+    def values(self, error_inf_norm: np.ndarray) -> np.ndarray:
+        """Batched: lambda for each of many errors (...,) -> (...,)."""
+        return np.full(np.shape(error_inf_norm), float(self.value))
+
 
 @dataclass(frozen=True)
 class AdaptiveGain:
@@ -34,6 +38,14 @@ class AdaptiveGain:
         if a <= 0:
             return self.at_infinity
         return float(a * np.exp(-self.slope_at_zero * error_inf_norm / a) + self.at_infinity)
+
+    def values(self, error_inf_norm: np.ndarray) -> np.ndarray:
+        """Batched: lambda for each of many errors (...,) -> (...,), the same formula as a call."""
+        x = np.asarray(error_inf_norm, dtype=float)
+        a = self.at_zero - self.at_infinity
+        if a <= 0:
+            return np.full(x.shape, float(self.at_infinity))
+        return a * np.exp(-self.slope_at_zero * x / a) + self.at_infinity
 
 
 def gain_from_spec(spec) -> ConstantGain | AdaptiveGain:
