@@ -148,6 +148,113 @@ class DepthEstimator:
         self.updates += 1
 
 
+def _skew(a: np.ndarray) -> np.ndarray:
+    """[a]x (k, 3, 3) of vectors a (k, 3)."""
+    z = np.zeros(a.shape[:-1])
+    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1), np.stack([a[..., 2], z, -a[..., 0]], -1),
+                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
+
+
+@dataclass
+class StateDepthEstimator(DepthEstimator):
+    """EKF on the state ``x = (n, rho)`` per line (4 per line, lines independent): a filter on n's
+    dynamics rather than on its finite differences.
+
+    Why: :class:`DepthEstimator` treats each step's difference ``n_1 - n_0`` as an independent
+    measurement, but consecutive differences share a normal, so their noise is correlated (their
+    sum telescopes to ``n_N - n_0``, noise ``sqrt(2) sigma_n``, not ``sqrt(2 N) sigma_n``): it
+    under-weights the data against the initial guess, and with noisy normals (sampled, image)
+    ends biased towards that guess by the prior's share of the information. Here each measured
+    normal is one measurement of the state, with independent noise sigma_n per component.
+
+    Model (eq. (12) and the moment's motion, as the module docstring): ``n' = rho (v . n)(u x n)
+    - w x n``, ``rho' = rho^2 v . (u x n)``, integrated over the step with the midpoint rule
+    (RK2), Jacobian ``F = I + dt A`` at the midpoint, ``A = [[rho ((u x n) v^T + (v . n)[u]x)
+    - [w]x, (v . n)(u x n)], [rho^2 (v x u)^T, 2 rho v . (u x n)]]``; measurement ``n_meas = n +
+    noise`` (H = [I 0], R = sigma_n^2 I), then n renormalised. The first normal of a line (or the
+    first after it was not valid) initialises its n with covariance sigma_n^2 I; rho starts at
+    ``1 / h0`` with relative sigma ``rel_sigma0``. Same interface as :class:`DepthEstimator`
+    (``step(n0, n1, u, twist, dt)``: n0 is used only to initialise). Process noise: ``q`` on rho,
+    ``(sigma_n^2 / 100) dt`` on n (unmodelled motion). ``information()``: the accumulated
+    ``|(v . n)(u x n)|^2 dt^2 / sigma_n^2``."""
+
+    n_state: np.ndarray = field(init=False)
+    S: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        k = self.rho.size
+        self.n_state = np.full((k, 3), np.nan)
+        self.S = np.zeros((k, 4, 4))
+        self.S[:, 3, 3] = self.P
+
+    def _f(self, n: np.ndarray, rho: np.ndarray, u: np.ndarray, v: np.ndarray, w: np.ndarray):
+        p = np.cross(u, n)
+        vn = n @ v
+        return rho[:, None] * vn[:, None] * p - np.cross(w, n), rho**2 * (p @ v)
+
+    def step(self, n0: np.ndarray, n1: np.ndarray, u: np.ndarray, twist_vw: np.ndarray, dt_s: float,
+             valid: np.ndarray | None = None) -> None:
+        n0, n1, u = (np.asarray(a, dtype=float) for a in (n0, n1, u))
+        tw = np.asarray(twist_vw, dtype=float)
+        if n0.shape != n1.shape or n0.shape != u.shape or n0.shape != (self.rho.size, 3) or tw.shape != (6,):
+            raise ShapeError(f"n0 {n0.shape}, n1 {n1.shape}, u {u.shape}: expected ({self.rho.size}, 3); "
+                             f"twist {tw.shape}: (6,)")
+        ok = np.ones(self.rho.shape, bool) if valid is None else np.asarray(valid, bool).copy()
+        ok &= np.isfinite(n1).all(axis=1) & np.isfinite(u).all(axis=1)
+        fresh = ok & ~np.isfinite(self.n_state).all(axis=1)
+        start = np.where(np.isfinite(n0).all(axis=1, keepdims=True), n0, n1)
+        self.n_state = np.where(fresh[:, None], start, self.n_state)
+        self.S[fresh, :3, :3] = self.sigma_n**2 * np.eye(3)
+        self.S[fresh, :3, 3] = self.S[fresh, 3, :3] = 0.0
+        v, w = tw[:3], tw[3:]
+        rho_before, S_before, n_before = self.rho.copy(), self.S.copy(), self.n_state.copy()
+        n = np.where(ok[:, None], self.n_state, [0.0, 0.0, 1.0])
+        uu = np.where(ok[:, None], u, [1.0, 0.0, 0.0])
+        uu = _unit(uu - np.sum(uu * n, axis=-1, keepdims=True) * n)
+        # predict (RK2 midpoint) and the Jacobian at the midpoint
+        dn, dr = self._f(n, self.rho, uu, v, w)
+        n_mid, rho_mid = n + 0.5 * dt_s * dn, self.rho + 0.5 * dt_s * dr
+        dn, dr = self._f(n_mid, rho_mid, uu, v, w)
+        n_pred, rho_pred = n + dt_s * dn, self.rho + dt_s * dr
+        p, vn = np.cross(uu, n_mid), n_mid @ v
+        A = np.zeros((n.shape[0], 4, 4))
+        A[:, :3, :3] = rho_mid[:, None, None] * (p[:, :, None] * v[None, None, :] + vn[:, None, None] * _skew(uu)) \
+            - _skew(np.broadcast_to(w, n.shape))
+        A[:, :3, 3] = vn[:, None] * p
+        A[:, 3, :3] = rho_mid[:, None] ** 2 * np.cross(v, uu)
+        A[:, 3, 3] = 2.0 * rho_mid * (p @ v)
+        F = np.eye(4) + dt_s * A
+        Q = np.zeros((4, 4))
+        Q[:3, :3] = (self.sigma_n**2 / 100.0) * dt_s * np.eye(3)
+        Q[3, 3] = self.q * dt_s
+        S = F @ self.S @ np.swapaxes(F, -1, -2) + Q
+        # update with the measured normal (oriented like the prediction)
+        meas = np.where((np.sum(n1 * n_pred, axis=1) < 0)[:, None], -n1, n1)
+        meas = np.where(ok[:, None], meas, n_pred)
+        Sn = S[:, :3, :3] + self.sigma_n**2 * np.eye(3)
+        G = np.linalg.solve(Sn, S[:, :3, :])  # (k, 3, 4): Sn^-1 H S
+        gain = np.swapaxes(G, -1, -2)  # K = S H^T Sn^-1 (S, Sn symmetric)
+        innov = meas - n_pred
+        x = np.concatenate([n_pred, rho_pred[:, None]], axis=1) + np.einsum("kij,kj->ki", gain, innov)
+        S_new = S - gain @ S[:, :3, :]
+        S_new = 0.5 * (S_new + np.swapaxes(S_new, -1, -2))
+        self.n_state = np.where(ok[:, None], _unit(x[:, :3]), n_before)
+        self.rho = np.where(ok, x[:, 3], rho_before)
+        self.S = np.where(ok[:, None, None], S_new, S_before)
+        self.S[~ok, 3, 3] += self.q * dt_s
+        self.n_state[~ok] = np.nan  # re-initialised from the next valid normal
+        self.info = self.info + np.where(ok, np.sum((vn[:, None] * p) ** 2, axis=1) * dt_s**2 / self.sigma_n**2, 0.0)
+        lo, hi = RHO_CLAMP
+        rho0 = 1.0 / self.h0
+        self.rho = np.clip(self.rho, lo * rho0, hi * rho0)
+        bad = ~np.isfinite(self.rho) | ~np.isfinite(self.S).all(axis=(1, 2))
+        self.rho = np.where(bad, rho_before, self.rho)
+        self.S[bad] = S_before[bad]
+        self.P = self.S[:, 3, 3].copy()
+        self.updates += 1
+
+
 def depth_topic(robot: str) -> str:
     """The topic of the online depth estimates (``catavs.DepthEstimate``) of ``robot`` ("arm" or
     "pioneer"): published by the Pioneer's controller service, written by ``catavs sim --out``."""
@@ -165,4 +272,5 @@ def horizontal_line_direction(n: np.ndarray) -> np.ndarray:
         return u / np.linalg.norm(u, axis=-1, keepdims=True)
 
 
-__all__ = ["DepthEstimator", "depth_measurement", "depth_topic", "horizontal_line_direction", "RHO_CLAMP"]
+__all__ = ["DepthEstimator", "StateDepthEstimator", "depth_measurement", "depth_topic", "horizontal_line_direction",
+           "RHO_CLAMP"]

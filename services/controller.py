@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import Field
 
 from catavs.control.pioneer import PioneerState, pioneer_control_step
-from catavs.depth import DepthEstimator, depth_topic, horizontal_line_direction
+from catavs.depth import StateDepthEstimator, depth_topic, horizontal_line_direction
 from catavs.errors import ScenarioError
 from catavs.features import normal_from_features
 from catavs.measurement import FeatureMeasurer, FeatureMode
@@ -225,7 +225,7 @@ def _pioneer_depth_step(depth, n_prev, n_now, twist_prev, h_guess: float, sigma_
     Returns (estimator, height m, its sigma m)."""
     lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
     if depth is None:
-        depth = DepthEstimator(np.array([h_guess / lateral]), sigma_n=sigma_n, q=1e-8)
+        depth = StateDepthEstimator(np.array([h_guess / lateral]), sigma_n=sigma_n, q=1e-8)
     elif n_prev is not None and twist_prev is not None:
         depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
     return depth, float(depth.h_hat[0]) * lateral, float(depth.h_sigma[0]) * lateral

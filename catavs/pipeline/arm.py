@@ -23,7 +23,7 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
-from catavs.depth import DepthEstimator
+from catavs.depth import StateDepthEstimator
 from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
 from catavs.feature_sets import feature_set, model_lines_sphere, orient_normals, oriented_directions, sphere_error
 from catavs.features import (
@@ -399,10 +399,11 @@ class ArmController:
     def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine) -> np.ndarray:
         """The online depth estimates (k,) m for this step: the filter started at the first step
         from ``control.h_guess_factor`` times the true h, then updated with the motion of the
-        oriented normals under the previous command (:class:`catavs.depth.DepthEstimator`)."""
+        oriented normals under the previous command (:class:`catavs.depth.StateDepthEstimator`)."""
         if self.depth is None:
-            self.depth = DepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
-                                        sigma_n=self._depth_noise, q=1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
+            self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
+                                             sigma_n=self._depth_noise,
+                                             q=1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
         elif self._n_prev is not None and self._twist_prev is not None:
             u = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
             self.depth.step(self._n_prev, n_k, u, self._twist_prev, self.task.scenario.control.dt_s)

@@ -19,7 +19,7 @@ from catavs.control.pioneer import (
     pioneer_control_step,
     predicted_steady_state_lateral_error,
 )
-from catavs.depth import DepthEstimator, horizontal_line_direction
+from catavs.depth import StateDepthEstimator, horizontal_line_direction
 from catavs.errors import GeometryError, ScenarioError
 from catavs.features import normal_from_features
 from catavs.geometry import pose_inverse
@@ -194,8 +194,8 @@ def simulate_pioneer(
             n_now = normal_from_features(s_k)
             lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
             if depth is None:
-                depth = DepthEstimator(np.array([c.h_hat_m / lateral]), sigma_n=_PIONEER_DEPTH_NOISE[mode.value],
-                                       q=1e-8)
+                depth = StateDepthEstimator(np.array([c.h_hat_m / lateral]),
+                                            sigma_n=_PIONEER_DEPTH_NOISE[mode.value], q=1e-8)
             elif n_prev is not None:
                 depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
             n_prev = n_now
