@@ -312,7 +312,7 @@ class ArmController:
         self._below = 0
         self._n_prev: np.ndarray | None = None  # last oriented normals (k, 3)
         self._twist_prev: np.ndarray | None = None  # last commanded camera twist (6,)
-        self.depth: DepthEstimator | None = None
+        self.depth: StateDepthEstimator | None = None
         self._depth_noise = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}[mode]
 
     def camera_twist(self, twist_vw: np.ndarray) -> np.ndarray:
