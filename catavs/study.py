@@ -34,7 +34,10 @@ evaluated per run) and its velocity saturation (the whole twist scaled, as
 ``T <- T se3_exp(dt tau)``. The scenario's robot (UR10 or free flyer) and ``control.interaction``
 are ignored: the camera flies freely; the model is the one :func:`run_convergence_study`'s
 ``interaction`` names (``desired`` by default, ``current`` or ``mean``), and the features those of
-its ``feature_set`` (``paper`` by default, or ``sphere``: :mod:`catavs.feature_sets`).
+its ``feature_set`` (``paper`` by default, ``sphere``, or ``invariant``: :mod:`catavs.feature_sets`;
+``invariant`` is the study's third set: translation from the rotation-invariant pair products
+``n_i . n_j``, rotation decoupled, ``w = -lambda theta u(R_hat)`` with R_hat fitted to the normals,
+:func:`_invariant_task`).
 
 Only **eye-in-hand** scenarios are supported; an eye-to-hand scenario raises :class:`CatavsError`.
 
@@ -54,6 +57,8 @@ Outcome of a run after ``steps`` steps:
   opposite to the goal's (a ``paper`` run must then cross the singularity to converge).
   A lost run is frozen (no more motion) at the pose where that was detected; its final feature
   error is the last valid one (NaN if lost at step 0);
+* ``starts_behind_line`` (reported, not an outcome): the camera starts beyond some line as seen
+  from the goal (:func:`starts_behind_line`), what bounds the ``sphere`` and ``invariant`` sets;
 * ``local_minimum``: not lost, ``|s - s*|`` stalled (its relative change over the last 10 % of the
   steps is below 1e-3) and the camera sits (it moved less than 1 cm and 1 deg over those steps)
   while it is still more than 1 cm / 1 deg away from the desired pose (``s - s*`` in
