@@ -77,3 +77,37 @@ def test_state_filter_holds_invalid_lines_and_restarts_them():
     assert np.isfinite(est.n_state).all()
     with pytest.raises(Exception, match="expected"):
         est.step(n0[:1], n1[:1], u[:1], tw, 0.04)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("guess", [0.5, 1.5])
+def test_arm_sampled_with_estimated_h_within_twice_known_h(guess):
+    """The issue's target on arm-eye-in-hand, sampled mode (noisy normals), h started 50 % off:
+    converges, final pose errors within 2x of the same model with the true h."""
+    from catavs.runner.arm import simulate_arm
+    from catavs.scenario import load_scenario
+
+    sc = load_scenario("arm-eye-in-hand")
+    known = simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(update={"interaction": "current"})}),
+                         "sampled")
+    est = simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(
+        update={"interaction": "estimated", "h_guess_factor": guess})}), "sampled")
+    assert known.converged and est.converged, (known.status, est.status)
+    assert est.translation_error_m[-1] <= 2 * known.translation_error_m[-1]
+    assert est.rotation_error_deg[-1] <= 2 * known.rotation_error_deg[-1]
+
+
+@pytest.mark.slow
+def test_pioneer_image_mode_metric_target_with_online_h():
+    """pioneer-experiment, image mode (rendered, tracked), h started at 1.5 m for 1.2 m: the
+    metric target is reached within 1 cm (-20 cm without the estimate)."""
+    from catavs.runner.pioneer import simulate_pioneer
+    from catavs.scenario import load_scenario
+
+    sc = load_scenario("pioneer-experiment")
+    sc = sc.model_copy(update={"control": sc.control.model_copy(update={"h_estimation": "online"})})
+    res = simulate_pioneer(sc, "image")
+    sm = res.summary()
+    assert res.converged, res.status
+    assert abs(sm["final_lateral_error_m"]) <= 0.01
+    assert abs(sm["final_h_relative_error"]) < 0.01
