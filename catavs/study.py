@@ -78,6 +78,7 @@ from catavs.features import stack_rows
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
 from catavs.runner.arm import build_lines, model_lines
+from catavs.runner.robots import robot_of
 from catavs.scenario import ArmScenario
 
 #: Final feature error, translation (m) and rotation (deg) below which a run has converged.
@@ -314,7 +315,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _check(scenario) -> ArmScenario:
-    if not isinstance(scenario, ArmScenario):
+    if robot_of(scenario) != "arm":
         raise CatavsError(
             f"the convergence study needs an arm scenario (kind: arm), got {type(scenario).__name__}"
         )

@@ -236,8 +236,9 @@ def demo(
 
     Example: catavs demo --scenario pioneer-para --report reports/pioneer  |  catavs demo --driver ros2
     """
+    from catavs.runner.robots import robot_for
     from catavs.runtime.launch import default_launch
-    from catavs.scenario import ArmScenario, load_scenario
+    from catavs.scenario import load_scenario
     from catavs.services import parse_params
 
     sc = load_scenario(scenario)
@@ -251,7 +252,7 @@ def demo(
     launch = _recorder_view(launch)  # the recording carries the viewer's tf, scene, annotations (docs/viewer.md)
     from catavs.cli.view import live_view
 
-    budget = sc.control.max_steps if isinstance(sc, ArmScenario) else None
+    budget = robot_for(sc).step_budget(sc)
     with live_view(view, scenario=sc) as viewer:
         run, rp = _run(launch, f"demo {sc.name}", budget, report / "logs", enabled=not as_json,
                        during=viewer.during if viewer is not None else None)

@@ -42,14 +42,9 @@ def _writable_dir(path: Path, what: str) -> None:
 def with_max_steps(scenario, max_steps: int | None):
     """``scenario`` stopped after ``max_steps`` control steps: the arm's step budget; the Pioneer's
     run length, ``distance_m``, capped at ``max_steps · v · dt`` (it ends by distance)."""
-    from catavs.scenario import ArmScenario
+    from catavs.runner.robots import robot_for
 
-    if max_steps is None:
-        return scenario
-    if isinstance(scenario, ArmScenario):
-        return scenario.model_copy(update={"control": scenario.control.model_copy(update={"max_steps": max_steps})})
-    c = scenario.control
-    return scenario.model_copy(update={"distance_m": min(scenario.distance_m, max_steps * c.v_mps * c.dt_s)})
+    return scenario if max_steps is None else robot_for(scenario).cut(scenario, max_steps)
 
 
 def run_and_report(name: str, features: Features | None, seed: int | None, out: Path | None,

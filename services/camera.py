@@ -22,8 +22,8 @@ from pydantic import Field
 
 from catavs.errors import CatavsError
 from catavs.pipeline.camera import CameraStage
-from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.streams import render_rng
+from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 from catavs.scenario import cameras
 from catavs.schemas import CameraInfo, CompressedImage, FrameInfo, RawImage, Timestamp, View
@@ -62,7 +62,7 @@ class CameraService(Service):
         self._capture = None
         self._step = 0
         if params.source == "sim":
-            self.setup = scenario_image_setup(sc)
+            self.setup = robot_for(sc).image_setup(sc)
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
                                      render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]

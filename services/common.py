@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from catavs.runner.robots import robot_of
 from catavs.runtime.keys import PipelineKeys, pipeline_keys
 from catavs.scenario import ArmScenario, PioneerScenario, load_scenario
 from catavs.schemas import Timestamp
@@ -25,10 +26,6 @@ class ServiceParams(BaseModel):
     def load(self) -> tuple[ArmScenario | PioneerScenario, int, PipelineKeys]:
         sc = load_scenario(self.scenario)
         return sc, (sc.seed if self.seed is None else self.seed), pipeline_keys(robot_of(sc))
-
-
-def robot_of(scenario: ArmScenario | PioneerScenario) -> str:
-    return "arm" if isinstance(scenario, ArmScenario) else "pioneer"
 
 
 def sim_time(step: int, dt_s: float) -> Timestamp:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from catavs.pipeline.estimate import FeatureStage
-from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, LineTracks
+from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 from catavs.scenario import cameras
 from catavs.schemas import Dots, EdgeSites, FeatureEstimate
@@ -37,7 +37,7 @@ class FeaturesService(Service):
 
     def __init__(self, params: FeaturesParams) -> None:
         sc, _, self.keys = params.load()
-        setup = scenario_image_setup(sc)
+        setup = robot_for(sc).image_setup(sc)
         self.stage = FeatureStage(cameras(sc)[1], setup.me_config, setup.pairs)
         self.inputs = [(self.keys.tracker_all, (EdgeSites, Dots))]
         self.outputs = [self.keys.estimate]

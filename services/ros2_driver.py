@@ -131,12 +131,12 @@ def driver_ros_keys(scenario, params: Ros2Params) -> list[str]:
     """The rmw_zenoh keys the driver of ``scenario`` uses with ``params`` (data keys, then its
     liveliness space ``@ros2_lv/<domain>/**``): what the robot's router must let through."""
     from catavs.ros2.names import LIVELINESS_ROOT, data_key
-    from catavs.scenario import ArmScenario
+    from catavs.runner.robots import robot_of
 
     def key(topic: str, ros_type: str) -> str:
         return data_key(params.domain_id, params.namespace, topic, ros_type, M.type_hash(ros_type, params.distro))
 
-    if isinstance(scenario, ArmScenario):
+    if robot_of(scenario) == "arm":
         cmd_type = M.TWIST_STAMPED if (params.command_type or "TwistStamped") == "TwistStamped" else M.TWIST
         keys = [key(params.command_topic or "servo_node/delta_twist_cmds", cmd_type),
                 key(params.joint_state_topic, M.JOINT_STATE)]

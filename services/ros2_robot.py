@@ -35,8 +35,8 @@ from catavs.geometry import pose_inverse
 from catavs.pipeline.arm import ArmPlant, arm_task
 from catavs.pipeline.pioneer import camera_pose_world, pioneer_plant
 from catavs.ros2 import messages as M
+from catavs.runner.robots import robot_of
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario
 
 from .common import ServiceParams
 from .ros2_driver import Ros2Params, odometry_from_world, ros2_session
@@ -61,7 +61,7 @@ class Ros2RobotService(Service):
         self.params = params
         self.scenario, self.seed, self.keys = params.load()
         sc = self.scenario
-        self.arm = isinstance(sc, ArmScenario)
+        self.arm = robot_of(sc) == "arm"
         self.dt = sc.control.dt_s
         self.tick_period_s = self.dt
         self.router_port: int | None = None  # set by the service runner
@@ -101,11 +101,11 @@ class Ros2RobotService(Service):
             self._state = self.node.publisher(p.odometry_topic, M.ODOMETRY, depth=1)
         if self.params.images:
             from catavs.pipeline.camera import CameraStage
-            from catavs.pipeline.scene import scenario_image_setup
             from catavs.pipeline.streams import render_rng
+            from catavs.runner.robots import robot_for
             from catavs.scenario import cameras
 
-            setup = scenario_image_setup(self.scenario)
+            setup = robot_for(self.scenario).image_setup(self.scenario)
             true, est = cameras(self.scenario)
             self._stage = CameraStage(setup.scene, true, est, setup.spec, render_rng(self.seed), setup.lines_scene)
             self._image = self.node.publisher(p.image_topic or "camera/image_raw", M.IMAGE, depth=1)

@@ -55,8 +55,9 @@ from catavs.pipeline.pioneer import (
     pioneer_plant,
     pioneer_step_budget,
 )
+from catavs.runner.robots import robot_of
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario, scenario_to_json
+from catavs.scenario import scenario_to_json
 from catavs.schemas import (
     ArmCommandMessage,
     ArmStateMessage,
@@ -111,7 +112,7 @@ class SimulatorService(Service):
         self.params = params
         self.scenario, self.seed, self.keys = params.load()
         sc = self.scenario
-        self.arm = isinstance(sc, ArmScenario)
+        self.arm = robot_of(sc) == "arm"
         self.dt = sc.control.dt_s
         self.wait_for = list(params.wait_for)
         self.inputs = [(self.keys.controller_all, (ArmCommandMessage, PioneerCommandMessage, ControllerStatus,

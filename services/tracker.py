@@ -27,8 +27,8 @@ import time
 import cv2
 import numpy as np
 
-from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, TrackerStage
+from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 from catavs.scenario import cameras
 from catavs.schemas import CameraInfo, CompressedImage, Dots, EdgeSites, FrameInfo, RawImage
@@ -49,7 +49,7 @@ class TrackerService(Service):
 
     def __init__(self, params: TrackerParams) -> None:
         sc, _, self.keys = params.load()
-        setup = scenario_image_setup(sc)
+        setup = robot_for(sc).image_setup(sc)
         self.camera = cameras(sc)[1]
         self.stage = TrackerStage(self.camera, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
         self.inputs = [(self.keys.camera_all, (FrameInfo, RawImage, CompressedImage, CameraInfo))]

@@ -142,7 +142,8 @@ def test_features_from_images_of_a_distorted_camera(me_model):
     (undistorted first): s as exact as with no distortion; reading the same image while ignoring
     the distortion (the undistorted twin) is visibly wrong."""
     from catavs.pipeline.arm import build_lines
-    from catavs.pipeline.scene import image_measurer
+    from catavs.pipeline.loop import image_measurer
+    from catavs.pipeline.scene import image_setup
     from catavs.scenario import load_scenario
 
     doc = load_scenario("arm-eye-in-hand").model_dump(mode="json", exclude_none=True)
@@ -158,7 +159,7 @@ def test_features_from_images_of_a_distorted_camera(me_model):
     errors = {}
     for name, cam, est in (("none", true.undistorted, true.undistorted), ("distorted", true, true),
                            ("ignored", true, true.undistorted)):
-        m = image_measurer(sc, lines, cam, est, np.random.default_rng(0))
+        m = image_measurer(image_setup(sc.render, lines), cam, est, np.random.default_rng(0))
         s, valid, _ = m.measure(lines, T)
         frame = m.last_frame
         assert valid.all(), name

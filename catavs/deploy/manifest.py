@@ -154,10 +154,10 @@ class DeployManifest(_Strict):
 
     @property
     def robot_kind(self) -> str:
-        from catavs.scenario import ArmScenario, load_scenario
+        from catavs.runner.robots import robot_of
+        from catavs.scenario import load_scenario
 
-        sc = load_scenario(self.params.get("scenario", "arm-eye-in-hand"))
-        return "arm" if isinstance(sc, ArmScenario) else "pioneer"
+        return robot_of(load_scenario(self.params.get("scenario", "arm-eye-in-hand")))
 
 
 def load_manifest(path: str | Path) -> tuple[DeployManifest, Path]:

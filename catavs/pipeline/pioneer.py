@@ -9,16 +9,23 @@ robot frame (X forward, Z up).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from catavs.control.pioneer import PioneerConfig, PioneerGains, PioneerTarget
+from catavs.control.pioneer import (
+    PioneerConfig,
+    PioneerGains,
+    PioneerTarget,
+    predicted_steady_state_lateral_error,
+)
 from catavs.errors import ScenarioError
 from catavs.geometry import pose, pose_inverse, so3_exp
 from catavs.scenario import PioneerScenario
 from catavs.sim.pioneer import PioneerLimits, SimulatedPioneer
 
-__all__ = ["camera_pose_world", "desired_view", "pioneer_config", "pioneer_converged", "pioneer_plant",
-           "pioneer_step_budget", "pioneer_target"]
+__all__ = ["PioneerApplied", "PioneerPlant", "camera_pose_world", "desired_view", "pioneer_config",
+           "pioneer_converged", "pioneer_plant", "pioneer_step_budget", "pioneer_target"]
 
 
 def camera_pose_world(state: np.ndarray) -> np.ndarray:
@@ -70,3 +77,81 @@ def pioneer_converged(scenario: PioneerScenario, state: np.ndarray, status: str,
         and abs(float(np.mean(state[tail, 1])) - y_star - predicted_error_m) < scenario.convergence_lateral_m
         and abs(float(np.mean(state[tail, 2]))) < scenario.convergence_angle_rad
     )
+
+
+@dataclass(frozen=True)
+class PioneerApplied:
+    """One plant step: the velocity applied (after the wheel limits), m/s and rad/s."""
+
+    v: float
+    omega: float
+    wheel_limited: bool
+
+
+class PioneerPlant:
+    """The simulated Pioneer of ``scenario`` (the unicycle of :class:`SimulatedPioneer`, wheel
+    limits as the scenario says) and what it owns: its track of states (x, y, theta) since the
+    start, the distance travelled, the steps the wheel limits acted, and their snapshot."""
+
+    def __init__(self, scenario: PioneerScenario, robot: SimulatedPioneer | None = None) -> None:
+        self.scenario = scenario
+        self.robot = pioneer_plant(scenario) if robot is None else robot
+        self.x0 = self.robot.state[0].copy()
+        self.states: list[np.ndarray] = [self.x0]
+        self.distance = 0.0
+        self.wheel_limited = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        """(3,) the current (x m, y m, theta rad)."""
+        return self.robot.state[0]
+
+    def T_world_camera(self) -> np.ndarray:
+        """(4, 4) the camera (on the robot's rotation axis) in the world."""
+        return camera_pose_world(self.robot.state[0])
+
+    def T_camera_scene(self) -> np.ndarray:
+        """(4, 4) what the camera sees now: the world (the line's frame) in the camera frame."""
+        return pose_inverse(camera_pose_world(self.robot.state[0]))
+
+    def apply(self, v: float, omega: float, dt_s: float) -> PioneerApplied:
+        """Drive (v m/s, omega rad/s) for ``dt_s``: the unicycle integrated exactly."""
+        rep = self.robot.step(v, omega, dt_s)
+        av, aw, limited = float(rep.applied_v[0]), float(rep.applied_omega[0]), bool(rep.wheel_limited[0])
+        self.wheel_limited += int(limited)
+        self.distance += abs(av) * dt_s
+        self.states.append(self.robot.state[0])
+        return PioneerApplied(av, aw, limited)
+
+    def end_of_run(self, step: int) -> str | None:
+        """The Pioneer's end-of-run rule, after step ``step`` was applied: the robot crossed under
+        the line (y <= 0: failed), or it covered ``distance_m`` along the line; else None."""
+        x, y, _ = self.robot.state[0]
+        if y <= 0:
+            return f"step {step}: the robot crossed under the line (y <= 0)"
+        if x - self.x0[0] >= self.scenario.distance_m:
+            return f"covered {self.scenario.distance_m:g} m along the line"
+        return None
+
+    def outcome(self, status: str, h_hat_m: float | None = None) -> tuple[bool, float]:
+        """(converged, the predicted steady-state lateral error m) of the run so far ended with
+        ``status``, the law having used the height ``h_hat_m`` (default: the scenario's)."""
+        sc = self.scenario
+        h_hat = sc.control.h_hat_m if h_hat_m is None else h_hat_m
+        pred = float(predicted_steady_state_lateral_error(sc.target.y_star_m, sc.line_height_m, h_hat,
+                                                          sc.target.kind))
+        return pioneer_converged(sc, np.array(self.states), status, pred), pred
+
+    def snapshot(self) -> dict:
+        """The plant's state as plain data (without the track, which grows: :meth:`restore`
+        takes it back separately)."""
+        return {"state": self.robot.state[0].tolist(), "x0": self.x0.tolist(), "distance": self.distance,
+                "wheel_limited": self.wheel_limited}
+
+    def restore(self, snap: dict, track: list[np.ndarray] = ()) -> None:
+        """Put the plant back in the state of :meth:`snapshot` ``snap``, its track since x0 being
+        ``track`` (states after x0)."""
+        self.robot = SimulatedPioneer(np.array(snap["state"], float), self.robot.limits)
+        self.x0, self.distance = np.array(snap["x0"], float), float(snap["distance"])
+        self.wheel_limited = int(snap["wheel_limited"])
+        self.states = [self.x0, *track]

@@ -16,9 +16,9 @@ from catavs.image.me import MEConfig
 from catavs.image.measure import line_scene, mark_scene
 from catavs.image.render import Scene
 from catavs.lines import PluckerLine
-from catavs.scenario import ArmScenario, PioneerScenario, RenderSpec
+from catavs.scenario import PioneerScenario, RenderSpec
 
-__all__ = ["ImageSetup", "image_measurer", "image_setup", "pioneer_line", "scenario_image_setup"]
+__all__ = ["ImageSetup", "image_setup", "pioneer_line"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,29 +43,14 @@ def pioneer_line(scenario: PioneerScenario) -> PluckerLine:
                                             np.array([[1.0, 0.0, 0.0]]))
 
 
-def image_setup(scenario: ArmScenario | PioneerScenario, lines_scene: PluckerLine) -> ImageSetup:
-    """The image stages' set-up of ``scenario`` whose lines (scene frame) are ``lines_scene``."""
-    spec = scenario.render
+def image_setup(spec: RenderSpec, lines_scene: PluckerLine, marks_m=None, line_marks=None,
+                surface_normal: tuple[float, float, float] | None = None) -> ImageSetup:
+    """The image stages' set-up of a scene whose lines (scene frame) are ``lines_scene``: white
+    marks at ``marks_m`` (m, 3) when ``line_marks`` pairs them into the lines, else tapes along
+    the lines (``surface_normal``: the plane they lie in; None: facing the camera). Each robot's
+    own set-up: :meth:`catavs.runner.robots.Robot.image_setup`."""
     me = MEConfig(range_px=spec.me_range_px, model=spec.me_model)
-    if isinstance(scenario, ArmScenario) and scenario.line_marks:
-        return ImageSetup(mark_scene(np.array(scenario.marks_m, dtype=float), spec), lines_scene, spec, me,
-                          [tuple(p) for p in scenario.line_marks])
-    normal = (0.0, 0.0, 1.0) if isinstance(scenario, PioneerScenario) else None
-    return ImageSetup(line_scene(lines_scene, spec, surface_normal=normal), lines_scene, spec, me, None)
-
-
-def scenario_image_setup(scenario: ArmScenario | PioneerScenario) -> ImageSetup:
-    """:func:`image_setup` with the scenario's own lines (the arm's target, the Pioneer's ceiling)."""
-    from catavs.pipeline.arm import build_lines
-
-    return image_setup(scenario, build_lines(scenario) if isinstance(scenario, ArmScenario) else pioneer_line(scenario))
-
-
-def image_measurer(scenario: ArmScenario | PioneerScenario, lines_scene: PluckerLine, camera_true, camera_est,
-                   rng: np.random.Generator, average_frames: int = 1):
-    """The in-process ``--features image`` measurer (camera, tracker and feature stages chained)."""
-    from catavs.image.measure import ImageMeasurer
-
-    setup = image_setup(scenario, lines_scene)
-    return ImageMeasurer(setup.scene, camera_true, camera_est, setup.spec, rng, pairs=setup.pairs,
-                         me_config=setup.me_config, average_frames=average_frames)
+    if line_marks:
+        return ImageSetup(mark_scene(np.array(marks_m, dtype=float), spec), lines_scene, spec, me,
+                          [tuple(p) for p in line_marks])
+    return ImageSetup(line_scene(lines_scene, spec, surface_normal=surface_normal), lines_scene, spec, me, None)

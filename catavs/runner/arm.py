@@ -10,6 +10,8 @@ Choices the paper leaves open (written down in the README):
 * s* is measured at the desired pose through the same measurement model without noise (teach
   by showing): calibration errors act identically on s and s*.
 * L_hat at the current pose uses the estimated 3-D lines moved by the true current pose.
+
+:class:`ArmLoop` is the arm's side of the one loop (:func:`catavs.pipeline.loop.run_loop`).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 from catavs.errors import CatavsError, ScenarioError
 from catavs.geometry import pose_error
 from catavs.lines import PluckerLine
-from catavs.measurement import FeatureMeasurer, FeatureMode
+from catavs.measurement import FeatureMode
 from catavs.pipeline.arm import (
     DEGENERATE_NZ_RUN,
     ArmController,
@@ -33,12 +35,9 @@ from catavs.pipeline.arm import (
     near_degenerate,
     perturb_directions,
 )
-from catavs.pipeline.scene import image_measurer
-from catavs.pipeline.streams import model_rng, render_rng
+from catavs.pipeline.loop import TEACH_FRAMES, LoopStep, teach
+from catavs.pipeline.streams import model_rng
 from catavs.scenario import ArmScenario
-
-#: Frames of the desired image tracked and averaged to teach s* (image features).
-TEACH_FRAMES = 5
 
 #: A step whose applied twist differs from the commanded one by more than this fraction of the
 #: command's norm is marked (the damped inverse kinematics near a singularity, a limit).
@@ -139,6 +138,96 @@ class ArmRunResult:
         }
 
 
+class ArmLoop:
+    """The arm's side of :func:`catavs.pipeline.loop.run_loop`: the task and plant
+    (:mod:`catavs.pipeline.arm`), the IBVS controller taught at the desired pose, and the run's
+    time series."""
+
+    def __init__(self, scenario: ArmScenario, mode: FeatureMode, seed: int) -> None:
+        self.scenario, self.mode, self.seed = scenario, mode, seed
+        self.task = arm_task(scenario)
+        self.camera_true, self.camera_est = self.task.camera_true, self.task.camera_est
+        self.lines_scene = self.task.lines_o
+        self.plant = ArmPlant(self.task)
+        self.T_camera_scene_star = self.task.T_c_o_star
+        self.normals = scenario.control.features == "sphere"
+        ctrl = scenario.control
+        self.budget, self.dt = ctrl.max_steps, ctrl.dt_s
+        N, k = self.budget, len(self.lines_scene)
+        self.H_hat, self.H_sig, self.H_true = np.zeros((N, k)), np.zeros((N, k)), np.zeros((N, k))
+        self.TW_cmd, self.TW_app = np.zeros((N, 6)), np.zeros((N, 6))
+        self.gains, self.sat = np.zeros(N), np.zeros(N, dtype=bool)
+        self.ranks, self.conds = np.zeros(N, dtype=int), np.zeros(N)
+        self.T_wc, self.T_wo = [self.plant.T_world_camera()], [self.plant.T_world_target()]
+        self.joints = [self.plant.joint_state()] if self.plant.joint_state() is not None else None
+
+    def start(self, teacher) -> None:
+        """s* taught at the desired pose; the controller built from it (model errors drawn from
+        the run's model stream)."""
+        s_star_k, valid_star = teach(teacher, self.lines_scene, self.T_camera_scene_star, self.normals)
+        if not valid_star.all():
+            bad = ", ".join(str(i) for i in np.flatnonzero(~valid_star))
+            raise ScenarioError(f"lines {bad}: not visible (or degenerate) at the desired pose")
+        self.controller = ArmController(self.task, s_star_k, self.plant.T_c_b, model_rng(self.seed), self.mode.value)
+        self.S = np.zeros((self.budget, self.controller.fset.dim * len(self.lines_scene)))
+
+    def view(self, step: int) -> tuple[np.ndarray, PluckerLine]:
+        T_c_o = self.plant.T_camera_target()
+        return T_c_o, self.lines_scene.transformed(T_c_o)
+
+    def control(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray) -> LoopStep:
+        out = self.controller.step(step, s_k, valid, T_c_o)
+        if out.h_hat is not None:
+            self.H_hat[step], self.H_sig[step] = out.h_hat, out.h_sigma
+            self.H_true[step] = self.lines_scene.transformed(T_c_o).h
+        return LoopStep(out.command, out.status, out.converged)
+
+    def apply(self, step: int, answer: LoopStep) -> None:
+        cmd, plant = answer.command, self.plant
+        applied = plant.apply(cmd.twist_vw, self.dt)
+        self.S[step] = self.controller.last_features
+        self.TW_cmd[step], self.TW_app[step] = cmd.twist_vw, applied.twist_vw
+        self.gains[step], self.sat[step] = cmd.gain, cmd.saturated
+        self.ranks[step], self.conds[step] = cmd.rank, cmd.condition_number
+        self.T_wc.append(plant.T_world_camera())
+        self.T_wo.append(plant.T_world_target())
+        if self.joints is not None:
+            self.joints.append(plant.joint_state())
+
+    def progress_error(self, answer: LoopStep) -> float:
+        return float(np.linalg.norm(answer.command.error))
+
+    def end_of_run(self, step: int) -> None:
+        return None  # the arm's run ends on the controller's convergence (or the budget)
+
+    def result(self, status: str, converged: bool, n: int, measurer) -> ArmRunResult:
+        task, controller, mode = self.task, self.controller, self.mode
+        T_wc_a, T_wo_a = np.array(self.T_wc[: n + 1]), np.array(self.T_wo[: n + 1])
+        T_w_c_star, T_w_o_star = task.T_w_c_star, task.T_w_o_star
+        if task.eye_in_hand:
+            te, re = pose_error(T_wc_a, np.broadcast_to(T_w_c_star, T_wc_a.shape))
+        else:
+            te, re = pose_error(T_wo_a, np.broadcast_to(T_w_o_star, T_wo_a.shape))
+        desired, depth = controller.desired, controller.depth
+        return ArmRunResult(
+            scenario=self.scenario, feature_mode=mode.value, seed=self.seed, t_s=np.arange(1, n + 1) * self.dt,
+            s=self.S[:n], s_star=controller.s_star, twist_commanded=self.TW_cmd[:n], twist_applied=self.TW_app[:n],
+            gain=self.gains[:n], saturated=self.sat[:n], T_world_camera=T_wc_a, T_world_target=T_wo_a,
+            translation_error_m=te, rotation_error_deg=re,
+            joints_rad=np.array(self.joints[: n + 1]) if self.joints is not None else None,
+            lines_target=self.lines_scene, T_world_camera_desired=T_w_c_star, T_world_target_desired=T_w_o_star,
+            rank=desired.rank, condition_number=desired.condition_number, rank_steps=self.ranks[:n],
+            condition_steps=self.conds[:n], converged=converged,
+            status=status, limits_hit=self.plant.limits,
+            tracking_losses=measurer.lost_events if mode is FeatureMode.IMAGE else None,
+            feature_set=controller.fset.name,
+            h_hat=self.H_hat[:n] if depth is not None else None,
+            h_sigma=self.H_sig[:n] if depth is not None else None,
+            h_true=self.H_true[:n] if depth is not None else None,
+            h_information=depth.information() if depth is not None else None,
+        )
+
+
 def simulate_arm(
     scenario: ArmScenario,
     feature_mode: str | None = None,
@@ -149,97 +238,10 @@ def simulate_arm(
 
     ``progress(step, max_steps, error_norm)`` is called every step when given.
     """
-    seed = scenario.seed if seed is None else seed
-    mode = FeatureMode(feature_mode or scenario.features.mode)
-    rng = render_rng(seed)
-    task = arm_task(scenario)
-    camera_true, camera_est, lines_o, eye_in_hand = task.camera_true, task.camera_est, task.lines_o, task.eye_in_hand
-    plant = ArmPlant(task)
+    from catavs.runner.robots import simulate
 
-    # s* through the same measurement model as s, without noise (teach by showing); for images,
-    # the desired image tracked the same way, over a few frames
-    if mode is FeatureMode.IMAGE:
-        teach = image_measurer(scenario, lines_o, camera_true, camera_est, rng, average_frames=TEACH_FRAMES)
-    else:
-        teach = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px, 0.0,
-                                fit=scenario.features.fit)
-    sphere = scenario.control.features == "sphere"
-    teach_fn = teach.measure_normals if sphere else teach.measure
-    s_star_k, valid_star, _ = teach_fn(lines_o.transformed(task.T_c_o_star), task.T_c_o_star)
-    if not valid_star.all():
-        bad = ", ".join(str(i) for i in np.flatnonzero(~valid_star))
-        raise ScenarioError(f"lines {bad}: not visible (or degenerate) at the desired pose")
-    controller = ArmController(task, s_star_k, plant.T_c_b, model_rng(seed), mode.value)
-    s_star = controller.s_star
-
-    ctrl = scenario.control
-    if mode is FeatureMode.IMAGE:
-        measurer = image_measurer(scenario, lines_o, camera_true, camera_est, rng)
-    else:
-        measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
-                                   scenario.features.amplitude_px(), rng, scenario.features.fit)
-
-    measure = measurer.measure_normals if sphere else measurer.measure
-    N = ctrl.max_steps
-    k = len(lines_o)
-    S = np.zeros((N, controller.fset.dim * k))
-    H_hat, H_sig, H_true = np.zeros((N, k)), np.zeros((N, k)), np.zeros((N, k))
-    TW_cmd, TW_app = np.zeros((N, 6)), np.zeros((N, 6))
-    gains, sat = np.zeros(N), np.zeros(N, dtype=bool)
-    ranks, conds = np.zeros(N, dtype=int), np.zeros(N)
-    T_wc, T_wo = [plant.T_world_camera()], [plant.T_world_target()]
-    joints = [plant.joint_state()] if plant.joint_state() is not None else None
-    status, converged, n = "step limit reached", False, 0
-    for step in range(N):
-        T_c_o = plant.T_camera_target()
-        s_k, valid, _ = measure(lines_o.transformed(T_c_o), T_c_o)
-        out = controller.step(step, s_k, valid, T_c_o)
-        if out.h_hat is not None:
-            H_hat[step], H_sig[step] = out.h_hat, out.h_sigma
-            H_true[step] = lines_o.transformed(T_c_o).h
-        if out.command is None:
-            status = out.status
-            break
-        cmd = out.command
-        applied = plant.apply(cmd.twist_vw, ctrl.dt_s)
-        S[step], TW_cmd[step], TW_app[step] = controller.last_features, cmd.twist_vw, applied.twist_vw
-        gains[step], sat[step] = cmd.gain, cmd.saturated
-        ranks[step], conds[step] = cmd.rank, cmd.condition_number
-        T_wc.append(plant.T_world_camera())
-        T_wo.append(plant.T_world_target())
-        if joints is not None:
-            joints.append(plant.joint_state())
-        n = step + 1
-        if progress is not None:
-            progress(n, N, float(np.linalg.norm(cmd.error)))
-        if out.converged:
-            converged, status = True, out.status
-            break
-    T_wc_a, T_wo_a = np.array(T_wc[: n + 1]), np.array(T_wo[: n + 1])
-    T_w_c_star, T_w_o_star = task.T_w_c_star, task.T_w_o_star
-    if eye_in_hand:
-        te, re = pose_error(T_wc_a, np.broadcast_to(T_w_c_star, T_wc_a.shape))
-    else:
-        te, re = pose_error(T_wo_a, np.broadcast_to(T_w_o_star, T_wo_a.shape))
-    desired = controller.desired
-    return ArmRunResult(
-        scenario=scenario, feature_mode=mode.value, seed=seed, t_s=np.arange(1, n + 1) * ctrl.dt_s,
-        s=S[:n], s_star=s_star, twist_commanded=TW_cmd[:n], twist_applied=TW_app[:n],
-        gain=gains[:n], saturated=sat[:n], T_world_camera=T_wc_a, T_world_target=T_wo_a,
-        translation_error_m=te, rotation_error_deg=re,
-        joints_rad=np.array(joints[: n + 1]) if joints is not None else None,
-        lines_target=lines_o, T_world_camera_desired=T_w_c_star, T_world_target_desired=T_w_o_star,
-        rank=desired.rank, condition_number=desired.condition_number, rank_steps=ranks[:n],
-        condition_steps=conds[:n], converged=converged,
-        status=status, limits_hit=plant.limits,
-        tracking_losses=measurer.lost_events if mode is FeatureMode.IMAGE else None,
-        feature_set=controller.fset.name,
-        h_hat=H_hat[:n] if controller.depth is not None else None,
-        h_sigma=H_sig[:n] if controller.depth is not None else None,
-        h_true=H_true[:n] if controller.depth is not None else None,
-        h_information=controller.depth.information() if controller.depth is not None else None,
-    )
+    return simulate(scenario, feature_mode, seed, progress)
 
 
-__all__ = ["ArmRunResult", "simulate_arm", "build_lines", "model_lines", "perturb_directions",
-           "near_degenerate", "DEGENERATE_NZ_RUN", "CatavsError"]
+__all__ = ["TEACH_FRAMES", "ArmLoop", "ArmRunResult", "simulate_arm", "build_lines", "model_lines",
+           "perturb_directions", "near_degenerate", "DEGENERATE_NZ_RUN", "CatavsError"]

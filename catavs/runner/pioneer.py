@@ -5,6 +5,7 @@ robot (x, y, theta) carries the upward-looking camera on its rotation axis; the 
 robot frame (X forward, Z up). s is measured from the line's image through the scenario's camera
 (true intrinsics draw, estimated ones read), then the controller of
 :mod:`catavs.control.pioneer` turns it into (v, omega), and the unicycle integrates exactly.
+:class:`PioneerLoop` is the Pioneer's side of the one loop (:func:`catavs.pipeline.loop.run_loop`).
 """
 
 from __future__ import annotations
@@ -17,24 +18,20 @@ import numpy as np
 from catavs.control.pioneer import (
     PioneerState,
     pioneer_control_step,
-    predicted_steady_state_lateral_error,
 )
 from catavs.depth import DepthEstimator, horizontal_line_direction
 from catavs.errors import GeometryError, ScenarioError
 from catavs.features import normal_from_features
-from catavs.geometry import pose_inverse
-from catavs.measurement import FeatureMeasurer, FeatureMode
+from catavs.measurement import FeatureMode
+from catavs.pipeline.loop import LoopStep, teach
 from catavs.pipeline.pioneer import (
-    camera_pose_world,
+    PioneerPlant,
     desired_view,
     pioneer_config,
-    pioneer_converged,
-    pioneer_plant,
     pioneer_step_budget,
     pioneer_target,
 )
-from catavs.pipeline.scene import image_measurer, pioneer_line
-from catavs.pipeline.streams import render_rng
+from catavs.pipeline.scene import pioneer_line
 from catavs.scenario import PioneerScenario, cameras
 from catavs.sim.pioneer import settling_distance
 
@@ -123,6 +120,107 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+class PioneerLoop:
+    """The Pioneer's side of :func:`catavs.pipeline.loop.run_loop`: the plant
+    (:class:`~catavs.pipeline.pioneer.PioneerPlant`), the law of :mod:`catavs.control.pioneer`
+    with the height known or estimated online, and the run's time series.
+    ``velocity_mps`` / ``dt_s`` override the scenario's."""
+
+    def __init__(self, scenario: PioneerScenario, mode: FeatureMode, seed: int,
+                 velocity_mps: float | None = None, dt_s: float | None = None) -> None:
+        self.scenario, self.mode, self.seed = scenario, mode, seed
+        self.camera_true, self.camera_est = cameras(scenario)
+        self.lines_scene = pioneer_line(scenario)
+        c = scenario.control
+        self.v = c.v_mps if velocity_mps is None else velocity_mps
+        self.dt = c.dt_s if dt_s is None else dt_s
+        self.config = pioneer_config(scenario, self.v)
+        self.T_camera_scene_star = desired_view(scenario)
+        self.normals = False
+        self.plant: PioneerPlant | None = None
+        self.budget = pioneer_step_budget(scenario, self.v, self.dt)
+        self.rows: list[tuple] = []
+        self.ctrl_state = PioneerState()
+        # online: the line's distance d estimated from its normal's motion while driving
+        # (catavs.depth); the height the law needs is h = d |(n_x, n_y)| (the line's closest point
+        # is straight above the line's foot: n_z = y / d). Started from h_hat_m, i.e.
+        # d_0 = h_hat / |(n_x, n_y)| at step 0.
+        self.depth: DepthEstimator | None = None
+        self.n_prev = self.twist_prev = None
+        self.h_rows: list[tuple[float, float]] = []
+
+    def start(self, teacher) -> None:
+        """s* taught at the desired pose (y*, theta = 0): the target itself for a features target,
+        and the reference of final_feature_error for both kinds; then the plant at its start."""
+        s_k, ok = teach(teacher, self.lines_scene, self.T_camera_scene_star)
+        if not ok.all():
+            raise ScenarioError("target: the line is not visible at the desired pose")
+        self.s_star = s_k[0]
+        self.target = pioneer_target(self.scenario, self.s_star)
+        self.plant = PioneerPlant(self.scenario)
+
+    def view(self, step: int) -> tuple[np.ndarray, object] | str:
+        T_c_w = self.plant.T_camera_scene()
+        try:
+            return T_c_w, self.lines_scene.transformed(T_c_w)
+        except GeometryError:
+            return f"step {step}: the camera passed under the line (y = 0): degenerate, stopped"
+
+    def control(self, step: int, s_k: np.ndarray, ok: np.ndarray, T_camera_scene: np.ndarray) -> LoopStep:
+        if not ok.all():
+            return LoopStep(None, f"step {step}: the line is lost (out of view, or y <= 0)")
+        c = self.scenario.control
+        if c.h_estimation == "online":
+            n_now = normal_from_features(s_k)
+            lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
+            if self.depth is None:
+                self.depth = DepthEstimator(np.array([c.h_hat_m / lateral]),
+                                            sigma_n=_PIONEER_DEPTH_NOISE[self.mode.value], q=1e-8)
+            elif self.n_prev is not None:
+                self.depth.step(self.n_prev, n_now, horizontal_line_direction(n_now), self.twist_prev, self.dt)
+            self.n_prev = n_now
+            self.config = replace(self.config, h_hat=float(self.depth.h_hat[0]) * lateral)
+            self.h_rows.append((float(self.depth.h_hat[0]) * lateral, float(self.depth.h_sigma[0]) * lateral))
+        cmd, self.ctrl_state = pioneer_control_step(s_k[0], self.config, self.target, self.ctrl_state)
+        self.twist_prev = np.array([cmd.v, 0.0, 0.0, 0.0, 0.0, cmd.omega])
+        self._s = s_k[0]
+        return LoopStep(cmd, "running")
+
+    def apply(self, step: int, answer: LoopStep) -> None:
+        cmd = answer.command
+        a = self.plant.apply(cmd.v, cmd.omega, self.dt)
+        self.rows.append((self._s, cmd.y_hat, cmd.theta_hat, cmd.v, cmd.omega, a.v, a.omega, cmd.stage,
+                          a.wheel_limited, cmd.lateral_error))
+
+    def progress_error(self, answer: LoopStep) -> float:
+        return abs(self.plant.state[1] - self.scenario.target.y_star_m)
+
+    def end_of_run(self, step: int) -> str | None:
+        return self.plant.end_of_run(step)
+
+    def result(self, status: str, converged: bool, n: int, measurer) -> PioneerRunResult:
+        """The run's time series; converged by the Pioneer's own rule (the plant's outcome)."""
+        sc, c = self.scenario, self.scenario.control
+        N = len(self.rows)
+        state = np.array(self.plant.states)
+        col = list(zip(*self.rows, strict=True)) if self.rows else [[]] * 10
+        converged, pred = self.plant.outcome(status, self.h_rows[-1][0] if self.h_rows else c.h_hat_m)
+        online = self.depth is not None
+        return PioneerRunResult(
+            scenario=sc, feature_mode=self.mode.value, seed=self.seed, t_s=np.arange(1, N + 1) * self.dt,
+            state=state, s=np.array(col[0]).reshape(N, 2), s_star=self.s_star,
+            y_hat=np.array(col[1], dtype=float), theta_hat=np.array(col[2], dtype=float),
+            v_cmd=np.array(col[3], dtype=float), omega_cmd=np.array(col[4], dtype=float),
+            v_applied=np.array(col[5], dtype=float), omega_applied=np.array(col[6], dtype=float),
+            stage=np.array(col[7], dtype=int), wheel_limited=np.array(col[8], dtype=bool),
+            lateral_error_hat=np.array(col[9], dtype=float),
+            y_star=sc.target.y_star_m, predicted_steady_state_error_m=pred, converged=bool(converged),
+            status=status, tracking_losses=measurer.lost_events if self.mode is FeatureMode.IMAGE else None,
+            h_hat=np.array([r[0] for r in self.h_rows]) if online else None,
+            h_sigma=np.array([r[1] for r in self.h_rows]) if online else None,
+        )
+
+
 def simulate_pioneer(
     scenario: PioneerScenario,
     feature_mode: str | None = None,
@@ -132,104 +230,6 @@ def simulate_pioneer(
     dt_s: float | None = None,
 ) -> PioneerRunResult:
     """Drive until ``distance_m`` is covered along the line (or the step budget runs out)."""
-    seed = scenario.seed if seed is None else seed
-    mode = FeatureMode(feature_mode or scenario.features.mode)
-    rng = render_rng(seed)
-    camera_true, camera_est = cameras(scenario)
-    h = scenario.line_height_m
-    line_w = pioneer_line(scenario)
-    c = scenario.control
-    v = c.v_mps if velocity_mps is None else velocity_mps
-    dt = c.dt_s if dt_s is None else dt_s
-    y_star = scenario.target.y_star_m
-    config = pioneer_config(scenario, v)
-    # s* through the same measurement model as s, without noise (teach by showing); for images,
-    # the desired image tracked the same way, over a few frames
-    if mode is FeatureMode.IMAGE:
-        exact = image_measurer(scenario, line_w, camera_true, camera_est, rng, average_frames=5)
-    else:
-        exact = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px, 0.0,
-                                fit=scenario.features.fit)
-    # s at the desired pose (y*, theta = 0): the target itself for a features target, and the
-    # reference of final_feature_error for both kinds.
-    T_c_w = desired_view(scenario)
-    s_k, ok, _ = exact.measure(line_w.transformed(T_c_w), T_c_w)
-    if not ok.all():
-        raise ScenarioError("target: the line is not visible at the desired pose")
-    s_star = s_k[0]
-    target = pioneer_target(scenario, s_star)
-    if mode is FeatureMode.IMAGE:
-        measurer = image_measurer(scenario, line_w, camera_true, camera_est, rng)
-    else:
-        measurer = FeatureMeasurer(camera_true, camera_est, mode, scenario.features.step_px,
-                                   scenario.features.amplitude_px(), rng, scenario.features.fit)
-    robot = pioneer_plant(scenario)
-    x0 = robot.state[0].copy()
-    n_max = pioneer_step_budget(scenario, v, dt)
-    states = [x0]
-    rows: list[tuple] = []
-    status, ctrl_state = "step limit reached", PioneerState()
-    depth = None
-    # online: the line's distance d estimated from its normal's motion while driving (catavs.depth);
-    # the height the law needs is h = d |(n_x, n_y)| (the line's closest point is straight above
-    # the line's foot: n_z = y / d). Started from h_hat_m, i.e. d_0 = h_hat / |(n_x, n_y)| at step 0.
-    n_prev = twist_prev = None
-    h_rows: list[tuple[float, float]] = []
-    for step in range(n_max):
-        st = states[-1]
-        if st[0] - x0[0] >= scenario.distance_m:
-            status = f"covered {scenario.distance_m:g} m along the line"
-            break
-        T_c_w = pose_inverse(camera_pose_world(st))
-        try:
-            lines_c = line_w.transformed(T_c_w)
-        except GeometryError:
-            status = f"step {step}: the camera passed under the line (y = 0): degenerate, stopped"
-            break
-        s_k, ok, _ = measurer.measure(lines_c, T_c_w)
-        if not ok.all():
-            status = f"step {step}: the line is lost (out of view, or y <= 0)"
-            break
-        if c.h_estimation == "online":
-            n_now = normal_from_features(s_k)
-            lateral = float(np.hypot(n_now[0, 0], n_now[0, 1]))
-            if depth is None:
-                depth = DepthEstimator(np.array([c.h_hat_m / lateral]), sigma_n=_PIONEER_DEPTH_NOISE[mode.value],
-                                       q=1e-8)
-            elif n_prev is not None:
-                depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
-            n_prev = n_now
-            config = replace(config, h_hat=float(depth.h_hat[0]) * lateral)
-            h_rows.append((float(depth.h_hat[0]) * lateral, float(depth.h_sigma[0]) * lateral))
-        cmd, ctrl_state = pioneer_control_step(s_k[0], config, target, ctrl_state)
-        twist_prev = np.array([cmd.v, 0.0, 0.0, 0.0, 0.0, cmd.omega])
-        rep = robot.step(cmd.v, cmd.omega, dt)
-        rows.append((s_k[0], cmd.y_hat, cmd.theta_hat, cmd.v, cmd.omega, float(rep.applied_v[0]),
-                     float(rep.applied_omega[0]), cmd.stage, bool(rep.wheel_limited[0]), cmd.lateral_error))
-        new = robot.state[0]
-        if new[1] <= 0:
-            status = f"step {step}: the robot crossed under the line (y <= 0)"
-            states.append(new)
-            break
-        states.append(new)
-        if progress is not None:
-            progress(step + 1, n_max, abs(new[1] - y_star))
-    N = len(rows)
-    state = np.array(states)
-    col = list(zip(*rows, strict=True)) if rows else [[]] * 10
-    h_final = h_rows[-1][0] if h_rows else c.h_hat_m
-    pred = float(predicted_steady_state_lateral_error(y_star, h, h_final, scenario.target.kind))
-    converged = pioneer_converged(scenario, state, status, pred)
-    return PioneerRunResult(
-        scenario=scenario, feature_mode=mode.value, seed=seed, t_s=np.arange(1, N + 1) * dt,
-        state=state, s=np.array(col[0]).reshape(N, 2), s_star=s_star,
-        y_hat=np.array(col[1], dtype=float), theta_hat=np.array(col[2], dtype=float),
-        v_cmd=np.array(col[3], dtype=float), omega_cmd=np.array(col[4], dtype=float),
-        v_applied=np.array(col[5], dtype=float), omega_applied=np.array(col[6], dtype=float),
-        stage=np.array(col[7], dtype=int), wheel_limited=np.array(col[8], dtype=bool),
-        lateral_error_hat=np.array(col[9], dtype=float),
-        y_star=y_star, predicted_steady_state_error_m=pred, converged=bool(converged), status=status,
-        tracking_losses=measurer.lost_events if mode is FeatureMode.IMAGE else None,
-        h_hat=np.array([r[0] for r in h_rows]) if depth is not None else None,
-        h_sigma=np.array([r[1] for r in h_rows]) if depth is not None else None,
-    )
+    from catavs.runner.robots import simulate
+
+    return simulate(scenario, feature_mode, seed, progress, velocity_mps=velocity_mps, dt_s=dt_s)

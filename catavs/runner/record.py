@@ -23,6 +23,7 @@ from catavs.pipeline.pioneer import camera_pose_world
 from catavs.recording import RunRecorder, sim_topics
 from catavs.runner.arm import ArmRunResult
 from catavs.runner.pioneer import PioneerRunResult
+from catavs.runner.robots import robot_of
 from catavs.scenario import scenario_to_json
 from catavs.schemas import (
     ArmCommandMessage,
@@ -60,7 +61,7 @@ def write_run(result: ArmRunResult | PioneerRunResult, path: str | Path, *, star
               view: bool = True) -> dict[str, int]:
     """Record a run into ``path``; returns the message count per topic. ``start_ns``: the UNIX time
     of the run's start (default: now); ``view``: also the viewer's transforms, scene, calibration."""
-    robot = "arm" if isinstance(result, ArmRunResult) else "pioneer"
+    robot = robot_of(result.scenario)
     topics = sim_topics(robot)
     start_ns = time.time_ns() if start_ns is None else int(start_ns)
     builder = None
@@ -118,7 +119,7 @@ def _write_arm(rec: _Offset, topics, r: ArmRunResult) -> None:
         rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star, getattr(r, "feature_set", "paper")), t_ns)
         if getattr(r, "h_hat", None) is not None:
             h_true = r.h_true[i] if getattr(r, "h_true", None) is not None else r.scenario.line_height_m
-            rec.write(depth_topic("arm" if isinstance(r, ArmRunResult) else "pioneer"),
+            rec.write(depth_topic(robot_of(r.scenario)),
                       _depth(i, t_ns, r.h_hat[i], r.h_sigma[i], h_true), t_ns)
         c, a = r.twist_commanded[i], r.twist_applied[i]
         rec.write(topics.command, ArmCommandMessage(
@@ -146,7 +147,7 @@ def _write_pioneer(rec: _Offset, topics, r: PioneerRunResult) -> None:
         rec.write(topics.features, _features(i, t_ns, r.s[i], r.s_star, getattr(r, "feature_set", "paper")), t_ns)
         if getattr(r, "h_hat", None) is not None:
             h_true = r.h_true[i] if getattr(r, "h_true", None) is not None else r.scenario.line_height_m
-            rec.write(depth_topic("arm" if isinstance(r, ArmRunResult) else "pioneer"),
+            rec.write(depth_topic(robot_of(r.scenario)),
                       _depth(i, t_ns, r.h_hat[i], r.h_sigma[i], h_true), t_ns)
         rec.write(topics.command, PioneerCommandMessage(
             timestamp=Timestamp.from_ns(t_ns), step=i, v=float(r.v_cmd[i]), omega=float(r.omega_cmd[i]),

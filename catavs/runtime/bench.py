@@ -34,7 +34,8 @@ import psutil
 import zenoh
 
 from catavs.errors import CatavsError
-from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
+from catavs.runner.robots import robot_of
+from catavs.scenario import ArmScenario, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
 from .config import free_port, loopback, zenoh_config
@@ -70,7 +71,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     if mode not in ("lockstep", "realtime"):
         raise CatavsError(f"--mode {mode!r}: use lockstep or realtime")
     sc = load_scenario(scenario)
-    if not isinstance(sc, ArmScenario):
+    if robot_of(sc) != "arm":
         raise CatavsError(f"{scenario}: bench loop takes an arm scenario")
     sc, variant = _variant(sc, resolution, lines, fps if mode == "realtime" else None)
     if mode == "realtime" and duration_s is not None:
@@ -222,56 +223,18 @@ def _arrivals_by_step(arrivals: list, dt: float) -> dict:
 
 
 def _in_process(sc, steps: int) -> dict:
-    """The same stages in one process (arm): render, track, features, control, plant; timed."""
-    from catavs.pipeline.arm import ArmController, ArmPlant, arm_task
-    from catavs.pipeline.camera import CameraStage
-    from catavs.pipeline.estimate import FeatureStage
-    from catavs.pipeline.scene import scenario_image_setup
-    from catavs.pipeline.streams import model_rng, render_rng
-    from catavs.pipeline.tracking import TrackerStage
+    """The same stages in one process (the one loop, :func:`catavs.runner.robots.simulate`, images):
+    render, track, features, control, plant; timed, for at most ``steps`` steps."""
+    from catavs.runner.robots import simulate
 
-    task, setup = arm_task(sc), scenario_image_setup(sc)
-    ct, ce = cameras(sc)
-    plant = ArmPlant(task)
-    cam = CameraStage(setup.scene, ct, ce, setup.spec, render_rng(sc.seed), setup.lines_scene)
-    tracker = TrackerStage(ce, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
-    feats = FeatureStage(ce, setup.me_config, setup.pairs)
-    # s* taught as the services do: 5 frames of the desired pose through a tracker of their own
-    teach = TrackerStage(ce, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
-    taught = []
-    for i in range(5):
-        frame = cam.render(task.T_c_o_star)
-        first = i == 0
-        taught.append(feats.estimate(teach.process(
-            frame.image, cam.expected_s(task.T_c_o_star) if first and not setup.pairs else None,
-            frame.marks_px if first and setup.pairs else None)).s)
-    s_star = np.mean(taught, axis=0)
-    ctrl = ArmController(task, s_star, plant.T_c_b, model_rng(sc.seed), "image")
-    f2c, total = [], []
-    stage: dict[str, list[float]] = {"render": [], "track": [], "features": [], "control": []}
-    for k in range(steps):
-        a = time.perf_counter()
-        T = plant.T_camera_target()
-        frame = cam.render(T)
-        b = time.perf_counter()
-        first = k == 0
-        tracks = tracker.process(frame.image, cam.expected_s(T) if first and not setup.pairs else None,
-                                 frame.marks_px if first and setup.pairs else None)
-        b1 = time.perf_counter()
-        est = feats.estimate(tracks)
-        b2 = time.perf_counter()
-        out = ctrl.step(k, est.s, est.valid)
-        c = time.perf_counter()
-        for name, dt in (("render", b - a), ("track", b1 - b), ("features", b2 - b1), ("control", c - b2)):
-            stage[name].append(1e3 * dt)
-        if out.command is None:
-            break
-        plant.apply(out.command.twist_vw, sc.control.dt_s)
-        d = time.perf_counter()
-        f2c.append(1e3 * (c - b))
-        total.append(d - a)
-    return {"steps": len(total), "frame_to_command_ms_p50": _pct(f2c, 50), "frame_to_command_ms_p99": _pct(f2c, 99),
-            "loop_rate_hz": len(total) / sum(total) if total else None,
+    timer: dict[str, list[float]] = {}
+    simulate(sc, "image", sc.seed, timer=timer, max_steps=steps)
+    total = timer.get("step", [])
+    n = len(total)
+    stage = {name: [1e3 * dt for dt in timer.get(name, [])] for name in ("render", "track", "features", "control")}
+    f2c = [stage["track"][k] + stage["features"][k] + stage["control"][k] for k in range(n)]
+    return {"steps": n, "frame_to_command_ms_p50": _pct(f2c, 50), "frame_to_command_ms_p99": _pct(f2c, 99),
+            "loop_rate_hz": n / sum(total) if total else None,
             "render_ms_mean": None if not total else 1e3 * float(np.mean(total)) - float(np.mean(f2c)),
             "stages_ms": {name: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for name, v in stage.items()}}
 

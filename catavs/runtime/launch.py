@@ -173,9 +173,10 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
     recorder); ``simulator_params`` override the simulator's (e.g. ``mode: realtime``).
     ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
     wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot)."""
-    from catavs.scenario import ArmScenario, load_scenario
+    from catavs.runner.robots import robot_of
+    from catavs.scenario import load_scenario
 
-    robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
+    robot = robot_of(load_scenario(scenario))
     services = [
         {"name": "camera", "service": "camera", "params": {"format": camera_format,
                                                            **({"jpeg_quality": jpeg_quality} if jpeg_quality else {})}},

@@ -18,7 +18,8 @@ from catavs.errors import RecordingError
 from catavs.geometry import pose_error
 from catavs.pipeline.arm import arm_task
 from catavs.recording import read_run
-from catavs.scenario import ArmScenario, Scenario
+from catavs.runner.robots import robot_of
+from catavs.scenario import Scenario
 from catavs.schemas import PoseInFrame
 
 from .keys import pipeline_keys
@@ -35,20 +36,20 @@ def realtime_summary(path: str | Path) -> dict:
     if not scen:
         raise RecordingError(f"{path}: no scenario message: not a run recording")
     sc = TypeAdapter(Scenario).validate_json(scen[0]["scenario_json"])
-    arm = isinstance(sc, ArmScenario)
-    keys = pipeline_keys("arm" if arm else "pioneer")
+    robot = robot_of(sc)
+    keys = pipeline_keys(robot)
     ends = by_topic.get(keys.end, [])
     if not ends:
         raise RecordingError(f"{path}: the run did not end (no {keys.end} message)")
     end = ends[-1]
     watchdog = by_topic.get(keys.watchdog, [])
-    out = {"scenario": sc.name, "kind": "arm" if arm else "pioneer", "realtime": True,
+    out = {"scenario": sc.name, "kind": robot, "realtime": True,
            "converged": bool(end["converged"]), "status": end["status"], "iterations": int(end["steps"]),
            "final_feature_error": end["final_feature_error"],
            "stale_commands": end.get("stale_commands"), "frame_to_command_p50_ms": end.get("frame_to_command_p50_ms"),
            "frame_to_command_p99_ms": end.get("frame_to_command_p99_ms"),
            "watchdog_stops": sum(1 for w in watchdog if w["state"] == "stopped")}
-    if arm:
+    if robot == "arm":
         poses = by_topic.get(keys.pose, [])
         if not poses:
             raise RecordingError(f"{path}: no {keys.pose} message")

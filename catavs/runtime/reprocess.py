@@ -30,7 +30,8 @@ __all__ = ["reprocess"]
 def reprocess(path: str | Path, from_stage: str = "tracker",
               progress: Callable[[int, int], None] | None = None) -> dict:
     """Summary: frames re-run, identical, max |s - s_recorded|, validity differences."""
-    from catavs.scenario import ArmScenario, load_scenario
+    from catavs.runner.robots import robot_of
+    from catavs.scenario import load_scenario
     from catavs.services.features import FeaturesParams, FeaturesService
     from catavs.services.tracker import TrackerParams, TrackerService
 
@@ -45,7 +46,7 @@ def reprocess(path: str | Path, from_stage: str = "tracker",
         spec = Path(tmp) / "scenario.json"
         spec.write_text(scen.scenario_json, encoding="utf-8")
         sc = load_scenario(str(spec))
-        keys = pipeline_keys("arm" if isinstance(sc, ArmScenario) else "pioneer")
+        keys = pipeline_keys(robot_of(sc))
         tracker = TrackerService(TrackerParams(scenario=str(spec), seed=scen.seed))
         features = FeaturesService(FeaturesParams(scenario=str(spec), seed=scen.seed))
     recorded = {(m.phase, m.step): m for t, _, m in items if t == keys.estimate and isinstance(m, FeatureEstimate)}

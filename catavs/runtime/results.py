@@ -23,7 +23,8 @@ from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
 from catavs.pipeline.streams import model_rng
 from catavs.runner.arm import ArmRunResult
 from catavs.runner.pioneer import PioneerRunResult
-from catavs.scenario import ArmScenario, Scenario
+from catavs.runner.robots import robot_of
+from catavs.scenario import Scenario
 from catavs.schemas import (
     ArmCommandMessage,
     ArmStateMessage,
@@ -62,7 +63,7 @@ def result_from_recording(path: str | Path) -> ArmRunResult | PioneerRunResult:
     if not scen:
         raise RecordingError(f"{path}: no scenario message: not a run recording")
     sc = TypeAdapter(Scenario).validate_json(scen[0].scenario_json)
-    keys = pipeline_keys("arm" if isinstance(sc, ArmScenario) else "pioneer")
+    keys = pipeline_keys(robot_of(sc))
     ends = [m for m in msgs.get(keys.end, []) if isinstance(m, RunEnd)]
     if not ends:
         raise RecordingError(f"{path}: the run did not end (no {keys.end} message)")
@@ -78,9 +79,8 @@ def result_from_recording(path: str | Path) -> ArmRunResult | PioneerRunResult:
     losses = sum(int(not v) for m in feats.values() for v in m.valid)
     poses = [m for m in msgs.get(keys.pose, []) if isinstance(m, PoseInFrame)]
     T = np.array([m.to_matrix() for m in poses])
-    if isinstance(sc, ArmScenario):
-        return _arm(sc, scen[0].seed, msgs, keys, end, S, s_star, T, losses)
-    return _pioneer(sc, scen[0].seed, msgs, keys, end, S, s_star, T, losses)
+    read = {"arm": _arm, "pioneer": _pioneer}[robot_of(sc)]
+    return read(sc, scen[0].seed, msgs, keys, end, S, s_star, T, losses)
 
 
 def _arm(sc, seed, msgs, keys, end, S, s_star, T, losses) -> ArmRunResult:

@@ -104,10 +104,11 @@ class LiveView:
     def preload(self, scenario) -> None:
         """Give the scene builder of ``scenario``'s robot its scenario (as if sim/scenario came)."""
         from catavs import __version__
+        from catavs.runner.robots import robot_of
         from catavs.scenario import scenario_to_json
         from catavs.schemas import ScenarioMessage
 
-        robot = "arm" if scenario.kind == "arm" else "pioneer"
+        robot = robot_of(scenario)
         builder = self._builders.setdefault(robot, SceneBuilder(robot))
         builder.feed("sim/scenario", ScenarioMessage(scenario_json=scenario_to_json(scenario), name=scenario.name,
                                                      catavs_version=__version__, seed=scenario.seed,
