@@ -252,7 +252,7 @@ def demo(
     launch = _recorder_view(launch)  # the recording carries the viewer's tf, scene, annotations (docs/viewer.md)
     from catavs.cli.view import live_view
 
-    budget = robot_for(sc).step_budget(sc)
+    budget = robot_for(sc).progress_steps(sc)
     with live_view(view, scenario=sc) as viewer:
         run, rp = _run(launch, f"demo {sc.name}", budget, report / "logs", enabled=not as_json,
                        during=viewer.during if viewer is not None else None)

@@ -20,8 +20,9 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from catavs.errors import CatavsError
+from catavs.errors import CatavsError, ScenarioError
 from catavs.pipeline.camera import CameraStage
+from catavs.pipeline.loop import initial_click
 from catavs.pipeline.streams import render_rng
 from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
@@ -117,13 +118,13 @@ class CameraService(Service):
         if view.step == 0:  # the first frame of a phase: the tracker (re)initialises
             out.append((self.keys.camera_info, camera_info(self.camera_est)))
         if view.step == 0 or self.params.init_every_frame:
-            if self.setup.pairs is not None:
-                if frame.marks_visible.all():
-                    init_marks = tuple(frame.marks_px.reshape(-1).tolist())
-            else:
-                s = self.stage.expected_s(T)
-                if np.isfinite(s).all():
-                    init_s = tuple(s.reshape(-1).tolist())
+            try:
+                s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,
+                                         self.setup.lines_scene.transformed(T))
+            except ScenarioError:  # a line or a mark not visible: the tracker waits for a frame that shows all
+                s = marks = None
+            init_s = () if s is None else tuple(s.reshape(-1).tolist())
+            init_marks = () if marks is None else tuple(marks.reshape(-1).tolist())
         out.append((self.keys.frame, FrameInfo(timestamp=view.timestamp, step=view.step, phase=view.phase,
                                                init_s=init_s, init_marks_px=init_marks, capture_ns=captured)))
         out.append((self.keys.image, self.image_message(frame.image, view.timestamp)))

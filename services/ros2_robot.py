@@ -32,10 +32,9 @@ import numpy as np
 from pydantic import Field
 
 from catavs.geometry import pose_inverse
-from catavs.pipeline.arm import ArmPlant, arm_task
-from catavs.pipeline.pioneer import camera_pose_world, pioneer_plant
+from catavs.pipeline.pioneer import camera_pose_world
 from catavs.ros2 import messages as M
-from catavs.runner.robots import robot_of
+from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 
 from .common import ServiceParams
@@ -61,17 +60,18 @@ class Ros2RobotService(Service):
         self.params = params
         self.scenario, self.seed, self.keys = params.load()
         sc = self.scenario
-        self.arm = robot_of(sc) == "arm"
+        robot = robot_for(sc)  # the registry's entry: the plant (ArmPlant, PioneerPlant), the velocity
+        self.arm = robot.name == "arm"
         self.dt = sc.control.dt_s
         self.tick_period_s = self.dt
         self.router_port: int | None = None  # set by the service runner
+        self.plant = robot.plant(sc)
         if self.arm:
-            self.task = arm_task(sc)
-            self.plant = ArmPlant(self.task)
+            self.task = self.plant.task
         else:
-            self.robot = pioneer_plant(sc)
+            self.robot = self.plant.robot
             self.start = self.robot.state[0].copy()
-        self.velocity = np.zeros(6 if self.arm else 2)  # joint velocities / twist (arm), (v, omega) (Pioneer)
+        self.velocity = np.zeros(len(robot.velocity_fields))  # joint velocities / twist (arm), (v, omega) (Pioneer)
         self._last_command: float | None = None
         self.dropped: Counter[str] = Counter()
         self.commands_received = 0
@@ -102,7 +102,6 @@ class Ros2RobotService(Service):
         if self.params.images:
             from catavs.pipeline.camera import CameraStage
             from catavs.pipeline.streams import render_rng
-            from catavs.runner.robots import robot_for
             from catavs.scenario import cameras
 
             setup = robot_for(self.scenario).image_setup(self.scenario)

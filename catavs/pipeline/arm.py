@@ -160,6 +160,9 @@ class ArmPlant:
     """The robot of ``task`` (UR10 or free flyer), at the initial pose; moved by the controller's
     twist (:meth:`apply`). Raises ScenarioError when the desired or initial pose is unreachable."""
 
+    #: The run converges by the controller's test (the error below tolerance for a window).
+    converges_by_controller = True
+
     def __init__(self, task: ArmTask) -> None:
         self.task = task
         tool_star = task.T_w_c_star if task.eye_in_hand else task.T_w_o_star
@@ -207,6 +210,33 @@ class ArmPlant:
 
     def joint_state(self) -> np.ndarray | None:
         return self.robot.joint_state() if hasattr(self.robot, "joint_state") else None
+
+    # --- what every plant offers the loop and the simulator (:class:`~.pioneer.PioneerPlant` too)
+    def T_camera_scene(self) -> np.ndarray:
+        """(4, 4) the scene (the target) in the camera frame now: :meth:`T_camera_target`."""
+        return self.T_camera_target()
+
+    @property
+    def T_camera_scene_star(self) -> np.ndarray:
+        """(4, 4) the scene in the camera frame at the desired pose (what teaching renders)."""
+        return self.task.T_c_o_star
+
+    def T_world_moving(self) -> np.ndarray:
+        """(4, 4) the frame the robot moves, in the world: the camera (eye-in-hand) or the target."""
+        return self.T_world_camera() if self.task.eye_in_hand else self.T_world_target()
+
+    def end_of_run(self, step: int) -> None:
+        """The arm's run ends on the controller's convergence test (or the step budget) only."""
+        return None
+
+    def converged_at_end(self, status: str) -> bool:
+        """A run the plant ended is not converged (only the controller's test converges an arm)."""
+        return False
+
+    def limit_counts(self) -> dict[str, int]:
+        """Steps where each limit acted: velocity, position, near_singular (wheel: 0)."""
+        return {"velocity": self.limits["velocity"], "position": self.limits["position"],
+                "near_singular": self.limits["near_singular"], "wheel": 0}
 
     def pose_error(self) -> tuple[float, float]:
         """(translation m, rotation deg) of the moving frame from its desired pose."""

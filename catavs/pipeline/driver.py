@@ -1,8 +1,8 @@
 """The robot side of the loop, one interface for every robot: apply a velocity, read the state,
 stop, keep alive. The simulator implements it here (:class:`SimulatedArmDriver`,
 :class:`SimulatedPioneerDriver`, no I/O); a ROS 2 robot implements it over rmw_zenoh
-(``catavs.services.ros2_driver``). The simulator service (``services/simulator.py``) drives
-whichever one its ``driver`` parameter names.
+(``catavs.services.ros2_driver``). The simulator service (``services/simulator.py``, in real
+time ``services/realtime_driver.py``) drives whichever one its ``driver`` parameter names.
 
 Velocities: the arm's is the controller's twist ``(v, w)`` (6,) (camera frame eye-in-hand, base
 frame eye-to-hand; m/s, rad/s); the Pioneer's is ``(v, omega)`` (2,) (m/s, rad/s). What comes back
@@ -60,16 +60,30 @@ class RobotDriver(Protocol):
         """Disconnect."""
 
 
-class SimulatedArmDriver:
-    """The simulated arm (:class:`~catavs.pipeline.arm.ArmPlant`): moves when told, always alive."""
+class _Simulated:
+    """What every simulated robot does alike: nothing to connect, always alive, no momentum (it
+    stops when no velocity is applied)."""
 
     kind = "simulator"
 
-    def __init__(self, plant: ArmPlant) -> None:
-        self.plant = plant
-
     def open(self) -> None:
         pass
+
+    def stop(self) -> None:
+        pass
+
+    def keep_alive(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+class SimulatedArmDriver(_Simulated):
+    """The simulated arm (:class:`~catavs.pipeline.arm.ArmPlant`): moves when told, always alive."""
+
+    def __init__(self, plant: ArmPlant) -> None:
+        self.plant = plant
 
     def apply_velocity(self, velocity: np.ndarray, dt_s: float) -> DriverStep:
         a = self.plant.apply(np.asarray(velocity, float).reshape(6), dt_s)
@@ -79,26 +93,13 @@ class SimulatedArmDriver:
         q = self.plant.joint_state()
         return q if q is not None else self.plant.T_world_camera()[:3, 3]
 
-    def stop(self) -> None:
-        pass  # the simulated arm has no momentum: it stops when no velocity is applied
 
-    def keep_alive(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        pass
-
-
-class SimulatedPioneerDriver:
-    """The simulated Pioneer (:class:`~catavs.sim.pioneer.SimulatedPioneer`, wheel limits)."""
-
-    kind = "simulator"
+class SimulatedPioneerDriver(_Simulated):
+    """The simulated Pioneer (:class:`~catavs.sim.pioneer.SimulatedPioneer`, wheel limits; the
+    :class:`~catavs.pipeline.pioneer.PioneerPlant`'s robot, which books the steps)."""
 
     def __init__(self, robot: SimulatedPioneer) -> None:
         self.robot = robot
-
-    def open(self) -> None:
-        pass
 
     def apply_velocity(self, velocity: np.ndarray, dt_s: float) -> DriverStep:
         v, omega = np.asarray(velocity, float).reshape(2)
@@ -107,12 +108,3 @@ class SimulatedPioneerDriver:
 
     def read_state(self) -> np.ndarray:
         return self.robot.state[0]
-
-    def stop(self) -> None:
-        pass
-
-    def keep_alive(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        pass

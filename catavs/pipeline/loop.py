@@ -40,7 +40,7 @@ from .scene import ImageSetup
 from .tracking import TrackerStage
 
 __all__ = ["TEACH_FRAMES", "ImageMeasurer", "LoopStep", "RobotLoop", "StageTimer", "image_measurer",
-           "initial_click", "measurers", "run_loop", "teach"]
+           "initial_click", "measurers", "run_loop", "summary_head", "teach"]
 
 #: Frames of the desired image tracked and averaged to teach s* (image features); the simulator
 #: service's default ``teach_frames``.
@@ -168,6 +168,14 @@ def teach(measurer, lines_scene: PluckerLine, T_camera_scene_star: np.ndarray, n
     fn = measurer.measure_normals if normals else measurer.measure
     s_star, valid, _ = fn(lines_scene.transformed(T_camera_scene_star), T_camera_scene_star)
     return s_star, valid
+
+
+def summary_head(result, **after_kind) -> dict:
+    """The first fields of every run's JSON summary (``catavs sim --json``), ``after_kind`` (a
+    robot's own, e.g. the arm's configuration) after ``kind``; ``result`` an Arm/PioneerRunResult."""
+    return {"scenario": result.scenario.name, "kind": result.scenario.kind, **after_kind,
+            "features": result.feature_mode, "seed": result.seed, "converged": bool(result.converged),
+            "status": result.status, "tracking_losses": result.tracking_losses, "iterations": int(result.t_s.size)}
 
 
 @dataclass(frozen=True)

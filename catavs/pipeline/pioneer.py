@@ -93,6 +93,9 @@ class PioneerPlant:
     limits as the scenario says) and what it owns: its track of states (x, y, theta) since the
     start, the distance travelled, the steps the wheel limits acted, and their snapshot."""
 
+    #: The run converges by the plant's rule at its end (:meth:`outcome`), not the controller's.
+    converges_by_controller = False
+
     def __init__(self, scenario: PioneerScenario, robot: SimulatedPioneer | None = None) -> None:
         self.scenario = scenario
         self.robot = pioneer_plant(scenario) if robot is None else robot
@@ -114,14 +117,36 @@ class PioneerPlant:
         """(4, 4) what the camera sees now: the world (the line's frame) in the camera frame."""
         return pose_inverse(camera_pose_world(self.robot.state[0]))
 
+    @property
+    def T_camera_scene_star(self) -> np.ndarray:
+        """(4, 4) the world in the camera frame at the desired pose (y*, theta = 0)."""
+        return desired_view(self.scenario)
+
+    def T_world_moving(self) -> np.ndarray:
+        """(4, 4) the frame the robot moves (the camera on it), in the world."""
+        return self.T_world_camera()
+
     def apply(self, v: float, omega: float, dt_s: float) -> PioneerApplied:
         """Drive (v m/s, omega rad/s) for ``dt_s``: the unicycle integrated exactly."""
         rep = self.robot.step(v, omega, dt_s)
-        av, aw, limited = float(rep.applied_v[0]), float(rep.applied_omega[0]), bool(rep.wheel_limited[0])
-        self.wheel_limited += int(limited)
-        self.distance += abs(av) * dt_s
+        return self.account(float(rep.applied_v[0]), float(rep.applied_omega[0]), bool(rep.wheel_limited[0]), dt_s)
+
+    def account(self, v: float, omega: float, wheel_limited: bool, dt_s: float) -> PioneerApplied:
+        """Book a step the robot made (applied v, omega; whether the wheel limits acted): the
+        distance travelled, the limit count, the state into the track. :meth:`apply` calls it; a
+        driver that moved :attr:`robot` itself (:mod:`catavs.pipeline.driver`) too."""
+        self.wheel_limited += int(wheel_limited)
+        self.distance += abs(v) * dt_s
         self.states.append(self.robot.state[0])
-        return PioneerApplied(av, aw, limited)
+        return PioneerApplied(v, omega, wheel_limited)
+
+    def limit_counts(self) -> dict[str, int]:
+        """Steps where each limit acted: wheel (the arm's velocity, position, near_singular: 0)."""
+        return {"velocity": 0, "position": 0, "near_singular": 0, "wheel": self.wheel_limited}
+
+    def converged_at_end(self, status: str) -> bool:
+        """:meth:`outcome` with the scenario's h_hat (what the simulator knows)."""
+        return self.outcome(status)[0]
 
     def end_of_run(self, step: int) -> str | None:
         """The Pioneer's end-of-run rule, after step ``step`` was applied: the robot crossed under

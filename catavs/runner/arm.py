@@ -35,7 +35,7 @@ from catavs.pipeline.arm import (
     near_degenerate,
     perturb_directions,
 )
-from catavs.pipeline.loop import TEACH_FRAMES, LoopStep, teach
+from catavs.pipeline.loop import TEACH_FRAMES, LoopStep, summary_head, teach
 from catavs.pipeline.streams import model_rng
 from catavs.scenario import ArmScenario
 
@@ -99,15 +99,7 @@ class ArmRunResult:
     def summary(self) -> dict:
         """The JSON summary of ``catavs sim --json``."""
         return {
-            "scenario": self.scenario.name,
-            "kind": "arm",
-            "configuration": self.scenario.configuration,
-            "features": self.feature_mode,
-            "seed": self.seed,
-            "converged": bool(self.converged),
-            "status": self.status,
-            "tracking_losses": self.tracking_losses,
-            "iterations": int(self.t_s.size),
+            **summary_head(self, configuration=self.scenario.configuration),
             "final_feature_error": float(self.error_norm[-1]) if self.t_s.size else float("nan"),
             "final_translation_error_m": float(self.translation_error_m[-1]),
             "final_rotation_error_deg": float(self.rotation_error_deg[-1]),

@@ -23,7 +23,7 @@ from catavs.depth import DepthEstimator, horizontal_line_direction
 from catavs.errors import GeometryError, ScenarioError
 from catavs.features import normal_from_features
 from catavs.measurement import FeatureMode
-from catavs.pipeline.loop import LoopStep, teach
+from catavs.pipeline.loop import LoopStep, summary_head, teach
 from catavs.pipeline.pioneer import (
     PioneerPlant,
     desired_view,
@@ -84,14 +84,7 @@ class PioneerRunResult:
     def summary(self) -> dict:
         y_e = self.lateral_error_m
         return {
-            "scenario": self.scenario.name,
-            "kind": "pioneer",
-            "features": self.feature_mode,
-            "seed": self.seed,
-            "converged": bool(self.converged),
-            "status": self.status,
-            "tracking_losses": self.tracking_losses,
-            "iterations": int(self.t_s.size),
+            **summary_head(self),
             "final_feature_error": float(np.linalg.norm(self.s[-1] - self.s_star))
             if self.t_s.size else None,
             "final_lateral_error_m": float(y_e[-1]),

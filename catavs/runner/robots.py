@@ -18,7 +18,7 @@ from catavs.errors import ScenarioError
 from catavs.measurement import FeatureMode
 from catavs.pipeline.arm import ArmPlant, arm_task, build_lines
 from catavs.pipeline.loop import StageTimer, measurers, run_loop
-from catavs.pipeline.pioneer import PioneerPlant
+from catavs.pipeline.pioneer import PioneerPlant, pioneer_step_budget
 from catavs.pipeline.scene import ImageSetup, image_setup, pioneer_line
 from catavs.pipeline.streams import render_rng
 from catavs.runner.arm import ArmLoop, ArmRunResult
@@ -61,14 +61,17 @@ class Robot:
     image_setup: Callable[[ArmScenario | PioneerScenario], ImageSetup]
     velocity_fields: tuple[str, ...]  # the command message's velocity fields
     cut: Callable  # (scenario, max_steps) -> the scenario stopped after max_steps steps
-    step_budget: Callable  # scenario -> steps allowed (None: the run ends by distance)
+    step_budget: Callable[..., int]  # scenario -> steps allowed
+    progress_steps: Callable[..., int | None]  # scenario -> steps a progress bar counts (None: ends by distance)
 
 
 ROBOTS: dict[str, Robot] = {
     "arm": Robot("arm", ArmScenario, ArmLoop, ArmRunResult, lambda sc: ArmPlant(arm_task(sc)), _arm_image_setup,
-                 ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z"), _arm_max_steps, lambda sc: sc.control.max_steps),
+                 ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z"), _arm_max_steps, lambda sc: sc.control.max_steps,
+                 lambda sc: sc.control.max_steps),
     "pioneer": Robot("pioneer", PioneerScenario, PioneerLoop, PioneerRunResult, PioneerPlant, _pioneer_image_setup,
-                     ("v", "omega"), _pioneer_max_steps, lambda sc: None),
+                     ("v", "omega"), _pioneer_max_steps,
+                     lambda sc: pioneer_step_budget(sc, sc.control.v_mps, sc.control.dt_s), lambda sc: None),
 }
 
 
