@@ -151,7 +151,9 @@ class DepthEstimator:
 def depth_topic(robot: str) -> str:
     """The topic of the online depth estimates (``catavs.DepthEstimate``) of ``robot`` ("arm" or
     "pioneer"): published by the Pioneer's controller service, written by ``catavs sim --out``."""
-    return f"catavs/{robot}/controller/depth"
+    from catavs.recording.topics import pipeline_keys  # the one table of topics
+
+    return pipeline_keys(robot).depth
 
 
 def horizontal_line_direction(n: np.ndarray) -> np.ndarray:

@@ -108,3 +108,16 @@ def first_error(exc, whole: str = "(file)", model=None, skip=lambda part: False)
         more = f" (and {others} more)" if others else ""
         return f"{where}: unknown field{hint}{more}"
     return f"{where}: {first['msg']}{more}"
+
+
+def validation_reason(exc) -> tuple[str, str]:
+    """``(reason, detail)`` of a pydantic ``ValidationError`` of a message: the drop-counter name
+    (``bad_json``, ``not_finite``, ``extra_field``, else ``invalid``) and the one-line detail
+    (:func:`first_error`). The wire decoder and the recording readers count damaged messages by it."""
+    types = {e["type"] for e in exc.errors()}
+    detail = f"{exc.error_count()} errors; first at {first_error(exc, '(message)')}"
+    for reason, kind in (("bad_json", "json_invalid"), ("not_finite", "finite_number"),
+                         ("extra_field", "extra_forbidden")):
+        if kind in types:
+            return reason, detail
+    return "invalid", detail

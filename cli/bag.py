@@ -34,7 +34,7 @@ def info(path: Path = typer.Argument(..., help="An .mcap file."),
     from rich.table import Table
 
     from catavs.cli.output import wide
-    from catavs.runtime.bag import bag_info
+    from catavs.recording import bag_info
 
     out = bag_info(path)
     if as_json:
@@ -73,7 +73,7 @@ def recover(src: Path = typer.Argument(..., help="A recording left unfinished (e
 
     Example: catavs bag recover crashed.mcap recovered.mcap
     """
-    from catavs.runtime.bag import bag_recover
+    from catavs.recording import bag_recover
 
     out = bag_recover(src, dst, overwrite=overwrite)
     if as_json:

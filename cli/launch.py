@@ -179,7 +179,7 @@ def up(
                            "steps": run.end.steps if run.end else None, "services": sorted(run.statuses)}
                 recs = [p for p in _recordings(launch) if p.is_file()]
                 if recs:
-                    from catavs.runtime.results import result_from_recording
+                    from catavs.recording.runs import result_from_recording
 
                     rp.say(f"reading the recording {recs[0]}")
                     summary.update(result_from_recording(recs[0]).summary())
@@ -255,8 +255,8 @@ def demo(
     with live_view(view, scenario=sc) as viewer:
         run, rp = _run(launch, f"demo {sc.name}", budget, report / "logs", enabled=not as_json,
                        during=viewer.during if viewer is not None else None)
+    from catavs.recording.runs import result_from_recording
     from catavs.report import write_report
-    from catavs.runtime.results import result_from_recording
 
     rp.say(f"reading the recording {rec} ({rec.stat().st_size / 1e6:.1f} MB)" if rec.is_file() else
            f"no recording at {rec}")

@@ -62,7 +62,7 @@ def run_and_report(name: str, features: Features | None, seed: int | None, out: 
         result = simulate(scenario, features.value if features else None, seed, progress)
     summary = result.summary()
     if out is not None:
-        from catavs.runner.record import write_run
+        from catavs.recording.runs import write_run
 
         _writable_dir(out.parent, "--out")
         counts = write_run(result, out)

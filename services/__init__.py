@@ -4,7 +4,7 @@ Data flows one way: camera -> tracker -> features -> controller -> simulator, th
 closing the loop into the camera; the recorder takes everything under ``catavs/**``. Each is a
 :class:`catavs.runtime.service.Service` with a closed pydantic parameter model, run alone by
 ``catavs service NAME --set key=value ...`` or as a process of a launch (``catavs up``).
-Topics: :mod:`catavs.runtime.keys`.
+Topics: :mod:`catavs.recording.topics`.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from catavs.runtime.keys import PipelineKeys, pipeline_keys
+from catavs.recording import PipelineKeys, pipeline_keys
 from catavs.scenario import ArmScenario, PioneerScenario, load_scenario
 from catavs.schemas import Timestamp
 

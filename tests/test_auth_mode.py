@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from catavs.recording import pipeline_keys
 from catavs.runtime import RouterProcess
 from catavs.runtime.auth import authenticated_launch
 from catavs.runtime.config import free_port, loopback, zenoh_config
-from catavs.runtime.keys import pipeline_keys
 from catavs.runtime.launch import default_launch
 from catavs.runtime.wire import encode
 from catavs.schemas import ControllerStatus, FrameInfo, Timestamp

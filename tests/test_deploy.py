@@ -331,7 +331,7 @@ def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pa
     ends = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
     assert ends and ends[-1].data["converged"] is True
     # the recorder killed with SIGKILL left a file that recovers; its successor finished a new one
-    from catavs.runtime.bag import bag_info, bag_recover
+    from catavs.recording import bag_info, bag_recover
 
     assert bag_info(tmp_path / "base" / "base.mcap")["finished"] is False
     rec = bag_recover(tmp_path / "base" / "base.mcap", tmp_path / "recovered.mcap")

@@ -13,8 +13,8 @@ import yaml
 from sockets import sockets as _sockets
 
 from catavs.errors import CatavsError
+from catavs.recording.runs import result_from_recording
 from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launch, load_launch
-from catavs.runtime.results import result_from_recording
 from catavs.runtime.run import run_launch
 from catavs.scenario import builtin_names, load_scenario
 

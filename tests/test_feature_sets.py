@@ -265,8 +265,8 @@ def test_sphere_error_is_the_log_map_with_its_degenerate_branches():
 def test_sphere_run_and_depth_estimates_are_recorded(tmp_path):
     from catavs.depth import depth_topic
     from catavs.recording import read_run
+    from catavs.recording.runs import write_run
     from catavs.runner.arm import simulate_arm
-    from catavs.runner.record import write_run
     from catavs.scenario import load_scenario
 
     sc = load_scenario("arm-eye-in-hand")

@@ -25,7 +25,7 @@ _PROBE = """
 import json, sys, time
 t = time.monotonic()
 from catavs.errors import CatavsError
-from catavs.runtime.bag import bag_info
+from catavs.recording import bag_info
 try:
     out = {"info": bag_info(sys.argv[1])}
 except CatavsError as err:
@@ -95,8 +95,8 @@ def test_a_zero_filled_tail_is_detected_fast(tmp_path):
     for i in range(200):
         rec.write("catavs/test/status", ServiceStatus(name="x", counters={"i": i}, state="running"),
                   Timestamp.from_ns(i).to_ns())
-    rec.flush()
-    rec._stream.flush()  # what reached the disk before the power went; then the file system's zeros
+    rec.flush()  # (written through, no user-space buffer) what reached the disk before the power went;
+    # then the file system's zeros
     size = path.stat().st_size
     with open(path, "ab") as f:
         f.write(bytes(64 << 20))

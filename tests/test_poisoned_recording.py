@@ -11,12 +11,11 @@ from pathlib import Path
 import pytest
 
 from catavs.errors import RecordingError
+from catavs.recording import McapSink, iter_records, pipeline_keys, recorded_messages
+from catavs.recording.runs import result_from_recording
 from catavs.runtime import RouterProcess
-from catavs.runtime.bag import McapSink, _iter_raw
-from catavs.runtime.keys import pipeline_keys
-from catavs.runtime.replay import recorded_messages, replay
+from catavs.runtime.replay import replay
 from catavs.runtime.reprocess import reprocess
-from catavs.runtime.results import result_from_recording
 
 DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 SRC = DATASETS / "pioneer-para.mcap"
@@ -29,7 +28,7 @@ def _poisoned(dst: Path) -> dict[str, int]:
     sink = McapSink(dst, created_by="test")
     images = 0
     try:
-        for schema, channel, message in _iter_raw(SRC):
+        for schema, channel, message in iter_records(SRC):
             sid = sink.schema(schema.name, schema.encoding, schema.data)
             cid = sink.channel(channel.topic, channel.message_encoding, sid, channel.metadata)
             t = int(message.log_time)

@@ -19,11 +19,10 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from zenoh_inbox import Inbox as _Inbox
 
 from catavs.errors import RecordingError
+from catavs.recording import bag_info, bag_recover
 from catavs.runtime import (
     Recorder,
     RouterProcess,
-    bag_info,
-    bag_recover,
     control_key,
     decode,
     encode,

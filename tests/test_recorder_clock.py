@@ -8,9 +8,8 @@ import time
 
 import zenoh
 
-from catavs.recording import read_metadata, read_run
+from catavs.recording import bag_info, read_metadata, read_run
 from catavs.runtime import RouterProcess
-from catavs.runtime.bag import bag_info
 from catavs.runtime.config import loopback, status_key, zenoh_config
 from catavs.runtime.recorder import Recorder
 from catavs.runtime.wire import decode, encode

@@ -14,10 +14,11 @@ import pytest
 import zenoh
 
 from catavs.errors import CatavsError
+from catavs.recording import recorded_messages
 from catavs.runtime import RouterProcess
 from catavs.runtime.config import loopback, zenoh_config
 from catavs.runtime.recorder import Recorder
-from catavs.runtime.replay import recorded_messages, replay
+from catavs.runtime.replay import replay
 from catavs.runtime.reprocess import reprocess
 from catavs.runtime.service import StepService, encode, run_service, wait_alive
 from catavs.scenario import builtin_names

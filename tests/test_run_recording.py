@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 from catavs.recording import read_messages, read_run, sim_topics
+from catavs.recording.runs import write_run
 from catavs.runner import simulate
-from catavs.runner.record import write_run
 from catavs.scenario import load_scenario, parse_scenario
 from catavs.schemas import FeaturesMessage, ScenarioMessage
 

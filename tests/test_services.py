@@ -112,7 +112,7 @@ def test_catavs_up_stops_everything_on_ctrl_c(tmp_path):
             proc.kill()
     assert proc.returncode == 0, err
     assert "stopped on SIGINT" in err and err.count("stopped") >= 3  # tracker, recorder, router
-    from catavs.runtime.bag import bag_info
+    from catavs.recording import bag_info
 
     assert bag_info(tmp_path / "r.mcap")["finished"] is True
 

@@ -17,9 +17,8 @@ import pytest
 import yaml
 import zenoh
 
-from catavs.recording import read_run
+from catavs.recording import pipeline_keys, read_run
 from catavs.runtime.config import free_port, loopback, zenoh_config
-from catavs.runtime.keys import pipeline_keys
 from catavs.runtime.launch import LaunchFile, default_launch
 from catavs.runtime.run import run_launch
 from catavs.runtime.wire import decode

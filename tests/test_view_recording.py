@@ -11,8 +11,8 @@ import pytest
 from test_view import DATASET, check_published
 
 from catavs.recording import read_metadata, read_run, sim_topics
+from catavs.recording.runs import write_run
 from catavs.runner import simulate
-from catavs.runner.record import write_run
 from catavs.runtime.recorder import Recorder
 from catavs.runtime.replay import replay
 from catavs.runtime.router import RouterProcess

@@ -1,11 +1,11 @@
-"""The distributed runtime over Zenoh: configuration, router, services, recorder, bag tools.
+"""The distributed runtime over Zenoh: configuration, router, services, recorder
+(recordings themselves: :mod:`catavs.recording`).
 
 Every session is a Zenoh client or router on explicit ``tcp/127.0.0.1:<port>`` endpoints with
 multicast scouting and gossip off (:mod:`.config`). Messages are the JSON of the pydantic models,
 their schema named in the Zenoh encoding (:mod:`.service`). Importing this package opens nothing.
 """
 
-from .bag import McapSink, bag_info, bag_recover
 from .config import (
     control_key,
     free_port,
@@ -22,13 +22,10 @@ from .service import DecodeError, Service, StepService, decode, encode, parse_en
 
 __all__ = [
     "DecodeError",
-    "McapSink",
     "Recorder",
     "RouterProcess",
     "Service",
     "StepService",
-    "bag_info",
-    "bag_recover",
     "control_key",
     "decode",
     "encode",

@@ -34,11 +34,11 @@ import psutil
 import zenoh
 
 from catavs.errors import CatavsError
+from catavs.recording import pipeline_keys
 from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
 from .config import free_port, loopback, zenoh_config
-from .keys import pipeline_keys
 from .launch import default_launch
 from .router import RouterProcess, wait_for_router
 from .run import run_launch

@@ -1,6 +1,6 @@
 """The summary of a real-time run read back from its recording (``driver: ros2``, deployments):
 in real time the steps before the first command, and those the watchdog held, carry no command,
-so the lock-step reader (:func:`catavs.runtime.results.result_from_recording`) does not apply.
+so the lock-step reader (:func:`catavs.recording.runs.result_from_recording`) does not apply.
 
 What it reports: the run's end (converged, steps, status, final |s - s*|, the driver's timing),
 the watchdog's stops, and the final error of the robot's true pose (arm: translation m and
@@ -17,11 +17,9 @@ from pydantic import TypeAdapter
 from catavs.errors import RecordingError
 from catavs.geometry import pose_error
 from catavs.pipeline.arm import arm_task
-from catavs.recording import read_run
+from catavs.recording import pipeline_keys, read_run
 from catavs.scenario import ArmScenario, Scenario
 from catavs.schemas import PoseInFrame
-
-from .keys import pipeline_keys
 
 __all__ = ["realtime_summary"]
 

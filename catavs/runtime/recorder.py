@@ -72,11 +72,11 @@ import zenoh
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from catavs.errors import CatavsError, RecordingError
+from catavs.recording import McapSink
 from catavs.schemas.base import Message
 from catavs.schemas.generate import schema_json
 from catavs.schemas.runtime import MESSAGE_REGISTRY, ServiceStatus
 
-from .bag import McapSink
 from .config import ROOT, live_key, loopback, status_key, zenoh_config
 from .wire import BINARY, JSON, DecodeError, decode, decode_any, encode, parse_encoding, schema_tag
 

@@ -17,16 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
-from pydantic import ValidationError
 
 from catavs.errors import CatavsError, RecordingError
-from catavs.recording import read_run
-from catavs.schemas.runtime import MESSAGE_REGISTRY
+from catavs.recording import recorded_messages
 
 from .config import loopback, zenoh_config
-from .wire import _validation_error, encode
+from .wire import encode
 
-__all__ = ["ReplayControl", "ReplayReport", "recorded_messages", "replay"]
+__all__ = ["ReplayControl", "ReplayReport", "replay"]
 
 log = logging.getLogger(__name__)
 
@@ -43,31 +41,6 @@ class ReplayReport:
     @property
     def total(self) -> int:
         return sum(self.sent.values())
-
-
-def recorded_messages(path: str | Path, topics: Iterable[str] | None = None, bad: Counter | None = None):
-    """``(topic, log_time_ns, message)`` of a recording (messages validated by schema name); a
-    schema catavs does not know yields ``message = None``. A damaged message (not JSON, or not a
-    valid message of its schema) is skipped and counted in ``bad`` by reason (logged: the first
-    10); without ``bad`` the first one raises RecordingError."""
-    for rm in read_run(path, topics, bad):
-        cls = MESSAGE_REGISTRY.get(rm.schema_name)
-        if cls is None:
-            yield rm.topic, rm.log_time_ns, None
-            continue
-        try:
-            message = cls.model_validate(rm.data)
-        except ValidationError as exc:
-            err = _validation_error(exc)
-            if bad is None:
-                raise RecordingError(f"{path}: a message on {rm.topic} at {rm.log_time_ns} ns is not a valid "
-                                     f"{rm.schema_name} ({err.detail})") from None
-            bad[err.reason] += 1
-            if sum(bad.values()) <= 10:
-                log.warning("%s: skipped a message on %s at %d ns (%s: %s)", path, rm.topic, rm.log_time_ns,
-                            err.reason, err.detail)
-            continue
-        yield rm.topic, rm.log_time_ns, message
 
 
 class ReplayControl:

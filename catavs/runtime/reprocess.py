@@ -19,10 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from catavs.errors import RecordingError
+from catavs.recording import pipeline_keys, recorded_messages
 from catavs.schemas import FeatureEstimate, ScenarioMessage
-
-from .keys import pipeline_keys
-from .replay import recorded_messages
 
 __all__ = ["reprocess"]
 

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import zenoh
 
 from catavs.errors import CatavsError
+from catavs.recording import pipeline_keys
 from catavs.schemas import ControllerStatus, RunEnd, ServiceStatus
 
 from .config import ROOT, loopback, zenoh_config
-from .keys import pipeline_keys
 from .launch import Launch, LaunchFile
 from .wire import DecodeError, decode
 

@@ -21,7 +21,7 @@ from collections.abc import Iterable
 import zenoh
 from pydantic import ValidationError
 
-from catavs.errors import first_error
+from catavs.errors import validation_reason
 from catavs.schemas.base import Message
 
 __all__ = ["DecodeError", "decode", "decode_any", "encode", "parse_encoding", "schema_tag"]
@@ -65,16 +65,6 @@ class DecodeError(ValueError):
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
-
-
-def _validation_error(exc: ValidationError) -> DecodeError:
-    types = {e["type"] for e in exc.errors()}
-    detail = f"{exc.error_count()} errors; first at {first_error(exc, '(message)')}"
-    for reason, kind in (("bad_json", "json_invalid"), ("not_finite", "finite_number"),
-                         ("extra_field", "extra_forbidden")):
-        if kind in types:
-            return DecodeError(reason, detail)
-    return DecodeError("invalid", detail)
 
 
 def decode(payload: bytes, encoding: str, cls: type[Message]) -> Message:
@@ -139,5 +129,5 @@ def _decode_any(payload: bytes, encoding: str, classes) -> Message:
             header[field] = payload[_LEN.size + n:]
             return cls.model_validate(header)
     except ValidationError as exc:
-        raise _validation_error(exc) from None
+        raise DecodeError(*validation_reason(exc)) from None
     raise DecodeError("wrong_schema", f"encoding {encoding!r}: {cls.SCHEMA_NAME} does not travel as {mime}")
