@@ -145,10 +145,11 @@ def reprocess(
     """
     from catavs.recording import read_run
     from catavs.runtime.reprocess import reprocess as run
+    from catavs.services import REGISTRY
 
     read_run(file)
     with progress_bar(f"reprocess {file.name}", enabled=not as_json) as bar:
-        rep = run(file, from_stage.value, progress=lambda i, n: bar(i, n, i))
+        rep = run(file, REGISTRY, from_stage.value, progress=lambda i, n: bar(i, n, i))
     if as_json:
         print_json(rep)
     else:

@@ -39,12 +39,13 @@ def deploy(
     """
     from catavs.deploy.host import deploy_host, plan_host
     from catavs.deploy.manifest import HOSTS, check_manifest, load_manifest
+    from catavs.services import REGISTRY
 
     if target == "check":
         if manifest is None:
             raise CatavsError("deploy check: give the manifest: catavs deploy check MANIFEST")
         m, base = load_manifest(manifest)
-        problems = check_manifest(m, base)
+        problems = check_manifest(m, base, REGISTRY)
         for p in problems:
             typer.echo(f"  - {p}", err=True)
         if problems:
@@ -59,7 +60,7 @@ def deploy(
     if hosts[0] not in HOSTS:
         raise CatavsError(f"--host {host!r}: use robot or base")
     if dry_run:
-        problems = check_manifest(m, base, allow_plain=allow_plain)
+        problems = check_manifest(m, base, REGISTRY, allow_plain=allow_plain)
         if problems:
             raise CatavsError(f"{target}: {problems[0]} (catavs deploy check lists every problem)")
         for h in hosts:
@@ -69,7 +70,7 @@ def deploy(
 
                 stdout.print_json(json.dumps({"host": h, "kind": "ros2", "rmw_zenohd_config": rmw_zenohd_config(m)}))
                 continue
-            stdout.print_json(json.dumps(plan_host(m, base, h, rd).redacted()))
+            stdout.print_json(json.dumps(plan_host(m, base, h, rd, REGISTRY).redacted()))
         return
     from catavs.runtime.launch import Shutdown, shutdown_signals
 
@@ -77,12 +78,12 @@ def deploy(
     try:
         with shutdown_signals():
             if until_end:
-                run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer(),
+                run = deploy_host(m, base, host, rd, REGISTRY, until_end=True, on_event=_event_printer(),
                                   allow_plain=allow_plain)
                 typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
                 raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
             typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
-            deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain)
+            deploy_host(m, base, host, rd, REGISTRY, on_event=_event_printer(), allow_plain=allow_plain)
     except Shutdown as sig:
         typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
 

@@ -34,6 +34,7 @@ def apply_launch_args(launch, args: list[str], where: str):
     import yaml
 
     from catavs.runtime.launch import LaunchFile, check_launch
+    from catavs.services import REGISTRY
 
     data = launch.model_dump(mode="json")
     by_name = {s["name"]: s for s in data["services"]}
@@ -59,7 +60,7 @@ def apply_launch_args(launch, args: list[str], where: str):
             hint = f" (did you mean {near[0]}.{key}?)" if near else ""
             raise CatavsError(f"launch argument {arg!r}: no service {head!r} in the launch{hint}")
     try:
-        return check_launch(LaunchFile.model_validate(data), where)
+        return check_launch(LaunchFile.model_validate(data), where, REGISTRY)
     except Exception as exc:  # pydantic's ValidationError: one line
         from pydantic import ValidationError
 
@@ -153,8 +154,9 @@ def up(
     from catavs.cli.view import live_view
     from catavs.runtime.launch import Launch, Shutdown, load_launch, shutdown_signals
     from catavs.scenario import load_scenario
+    from catavs.services import REGISTRY
 
-    launch = _with_port(apply_launch_args(load_launch(launch_file), args, str(launch_file)))
+    launch = _with_port(apply_launch_args(load_launch(launch_file, REGISTRY), args, str(launch_file)))
     where = f"tcp/127.0.0.1:{launch.router.port}"
     log_dir = log_dir if log_dir is not None else Path("runs") / f"{launch.name}-logs"
     sc = load_scenario(launch.params.get("scenario", "arm-eye-in-hand")) if view else None
@@ -165,7 +167,7 @@ def up(
         if launch.namespace:
             raise CatavsError("--auth: the launch may not set a namespace")
         secrets_dir = tempfile.TemporaryDirectory(prefix="catavs-auth-")  # removed at exit
-        options, probe = authenticated_launch(launch, launch.router.port, secrets_dir.name)
+        options, probe = authenticated_launch(launch, launch.router.port, secrets_dir.name, REGISTRY)
     try:
         with shutdown_signals():
             if until_end:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from .base import CatavsMessage, Timestamp
@@ -81,6 +82,27 @@ class EdgeSites(CatavsMessage):
                              f"{len(self.n)}, {len(self.valid)}, {len(self.status)}")
         return self
 
+    @classmethod
+    def from_tracks(cls, tracks, **head) -> EdgeSites:
+        """The message of a tracker's :class:`~catavs.pipeline.tracking.LineTracks` of k lines
+        (``sites`` k arrays (M_i, 2) px, ``n`` (k, 3) NaN where lost, ``valid`` (k,), ``status``
+        (k,)); ``head``: timestamp, step, phase, capture_ns. A lost line's normal is sent as 0."""
+        sites = [np.asarray(p).reshape(-1, 2) for p in tracks.sites]
+        allp = np.concatenate(sites) if sites else np.zeros((0, 2))
+        n = np.where(tracks.valid[:, None], np.nan_to_num(tracks.n), 0.0)
+        return cls(**head, counts=[len(p) for p in sites], u_px=allp[:, 0].tolist(), v_px=allp[:, 1].tolist(),
+                   n=n.reshape(-1).tolist(), valid=tracks.valid.tolist(), status=[str(x) for x in tracks.status])
+
+    def to_tracks(self) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+        """``(sites, n, valid, status)``, the fields of a
+        :class:`~catavs.pipeline.tracking.LineTracks` (``LineTracks(*m.to_tracks())``): sites k
+        arrays (M_i, 2) px, n (k, 3) with NaN where not valid, valid (k,) bool, status (k,)."""
+        P = np.column_stack([self.u_px, self.v_px]).reshape(-1, 2)
+        sites = np.split(P, np.cumsum(self.counts)[:-1]) if self.counts else []
+        valid = np.array(self.valid, bool)
+        n = np.array(self.n, float).reshape(-1, 3)
+        return sites, np.where(valid[:, None], n, np.nan), valid, np.array(self.status)
+
 
 class Dots(CatavsMessage):
     """Dot centres of one frame (0 where not found)."""
@@ -101,6 +123,18 @@ class Dots(CatavsMessage):
             raise ValueError(f"u_px, v_px and found differ in length: {len(self.u_px)}, "
                              f"{len(self.v_px)}, {len(self.found)}")
         return self
+
+    @classmethod
+    def from_tracks(cls, tracks, **head) -> Dots:
+        """The message of a tracker's :class:`~catavs.pipeline.tracking.DotTracks` (``centres``
+        (m, 2) px NaN where lost, ``found`` (m,)); ``head`` as :meth:`EdgeSites.from_tracks`."""
+        c = np.where(tracks.found[:, None], tracks.centres, 0.0)
+        return cls(**head, u_px=c[:, 0].tolist(), v_px=c[:, 1].tolist(), found=tracks.found.tolist())
+
+    def to_tracks(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(centres, found)``, the fields of a :class:`~catavs.pipeline.tracking.DotTracks`:
+        centres (m, 2) px (0 where not found, as sent), found (m,) bool."""
+        return np.column_stack([self.u_px, self.v_px]).reshape(-1, 2), np.array(self.found, bool)
 
 
 class FeatureEstimate(CatavsMessage):

@@ -11,7 +11,7 @@ Sequences are tuples (deeply immutable messages); they accept lists and are JSON
 from __future__ import annotations
 
 import json
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -170,6 +170,37 @@ class ArmCommandMessage(CatavsMessage):
     capture_ns: CaptureNs = None
     frame_to_command_ms: float | None = Field(None, ge=0, description="Driver's executed command only: wall-clock "
                                               "ms from the frame's capture to the command's arrival at the driver.")
+
+    TWIST_FIELDS: ClassVar[tuple[str, ...]] = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")  # the order of twist_vw
+    APPLIED_FIELDS: ClassVar[tuple[str, ...]] = tuple(f"applied_{f}" for f in TWIST_FIELDS)
+
+    @classmethod
+    def from_twist(cls, twist_vw, applied_vw=None, **fields) -> ArmCommandMessage:
+        """The command of ``twist_vw`` (6,) = (v, w) in ``frame`` (m/s, rad/s), with the applied
+        twist (6,) when given; ``fields``: every other field (timestamp, step, frame, gain, ...)."""
+        twist = {k: float(x) for k, x in zip(cls.TWIST_FIELDS, _twist6(twist_vw), strict=True)}
+        applied = {} if applied_vw is None else dict(zip(cls.APPLIED_FIELDS, map(float, _twist6(applied_vw)),
+                                                        strict=True))
+        return cls(**twist, **applied, **fields)
+
+    def twist_vw(self) -> np.ndarray:
+        """The commanded twist (6,) = (v_x, v_y, v_z, w_x, w_y, w_z), m/s and rad/s, in ``frame``."""
+        return np.array([getattr(self, f) for f in self.TWIST_FIELDS])
+
+    def applied_twist_vw(self) -> np.ndarray:
+        """The applied twist (6,) as :meth:`twist_vw`; NaN where not applied (the controller's command)."""
+        return np.array([getattr(self, f) for f in self.APPLIED_FIELDS], dtype=float)
+
+    def with_applied(self, applied_vw) -> ArmCommandMessage:
+        """This command as executed: the applied twist (6,) filled in."""
+        return self.model_copy(update=dict(zip(self.APPLIED_FIELDS, map(float, _twist6(applied_vw)), strict=True)))
+
+
+def _twist6(twist_vw) -> np.ndarray:
+    t = np.asarray(twist_vw, dtype=float)
+    if t.shape != (6,):
+        raise ShapeError(f"a twist (v, w) has shape (6,), got {t.shape}")
+    return t
 
 
 class PioneerCommandMessage(CatavsMessage):

@@ -17,8 +17,11 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from catavs.errors import CatavsError, first_error
+from catavs.runtime.launch import SERVICE_KINDS as SERVICES  # the launcher's kinds: _factories() builds each
+from catavs.runtime.registry import ServiceRegistry
 
-__all__ = ["SERVICES", "make_service", "params_model", "parse_params", "run_named_service"]
+__all__ = ["REGISTRY", "SERVICES", "driver_ros_keys", "make_service", "params_model", "parse_params",
+           "run_named_service"]
 
 
 class RecorderParams(BaseModel):
@@ -59,9 +62,6 @@ def _factories() -> dict[str, tuple[type[BaseModel], Callable]]:
     }
 
 
-from catavs.runtime.launch import SERVICE_KINDS as SERVICES  # noqa: E402  (one list of service kinds)
-
-
 def params_model(kind: str) -> type[BaseModel]:
     """The parameter model of service ``kind`` (its ``--set`` keys); CatavsError for an unknown kind."""
     factories = _factories()
@@ -83,13 +83,26 @@ def parse_params(kind: str, params: dict) -> BaseModel:
         raise CatavsError(f"service {kind}: parameter {first_error(exc, '(params)', model=model)}") from None
 
 
-def make_service(kind: str, params: dict, name: str | None = None):
-    """The service object of ``kind`` (not the recorder) with ``params``."""
+def make_service(kind: str, params: dict, name: str | None = None, scenario=None):
+    """The service object of ``kind`` (not the recorder) with ``params``; ``scenario``, a constructed
+    scenario, replaces the one ``params`` would name (the simulator takes only a name)."""
     p = parse_params(kind, params)
-    service = _factories()[kind][1](p)
+    factory = _factories()[kind][1]
+    service = factory(p) if scenario is None else factory(p, scenario)
     if name:
         service.name = name
     return service
+
+
+def driver_ros_keys(scenario, params) -> list[str]:
+    """The Zenoh keys of the ROS 2 driver's topics (:func:`catavs.services.ros2_driver.driver_ros_keys`)."""
+    from .ros2_driver import driver_ros_keys as keys
+
+    return keys(scenario, params)
+
+
+REGISTRY = ServiceRegistry(parse_params=parse_params, make_service=make_service, driver_ros_keys=driver_ros_keys)
+"""The services, as the launcher and the deployment take them (:mod:`catavs.runtime.registry`)."""
 
 
 def run_named_service(kind: str, params: dict, port: int, namespace: str | None = None,

@@ -25,11 +25,12 @@ from catavs.pipeline.camera import CameraStage
 from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.streams import render_rng
 from catavs.runtime.service import Service
-from catavs.scenario import cameras
+from catavs.runtime.wire import decode_image, encode_image
+from catavs.scenario import Scenario, cameras
 from catavs.schemas import CameraInfo, CompressedImage, FrameInfo, RawImage, Timestamp, View
 from catavs.schemas.sim import matrix_from_pose
 
-from .common import ServiceParams, frame_image
+from .common import ServiceParams
 
 __all__ = ["CameraParams", "CameraService"]
 
@@ -53,9 +54,9 @@ def camera_info(camera) -> CameraInfo:
 class CameraService(Service):
     name = "camera"
 
-    def __init__(self, params: CameraParams) -> None:
+    def __init__(self, params: CameraParams, scenario: Scenario | None = None) -> None:
         self.params = params
-        sc, seed, self.keys = params.load()
+        sc, seed, self.keys = params.load(scenario)
         self.scenario = sc
         self.camera_true, self.camera_est = cameras(sc)
         self.outputs = [self.keys.camera_info, self.keys.frame, self.keys.image]
@@ -96,16 +97,7 @@ class CameraService(Service):
             h, w = image.shape
             size = (max(1, round(w * self.params.scale)), max(1, round(h * self.params.scale)))
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-        if fmt == "raw":
-            h, w = image.shape
-            return RawImage(timestamp=stamp, frame_id="camera", width=w, height=h, encoding="mono8", step=w,
-                            data=np.ascontiguousarray(image).tobytes())
-        jpeg = fmt == "jpeg"
-        args = [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality] if jpeg else [cv2.IMWRITE_PNG_COMPRESSION, 1]
-        ok, buf = cv2.imencode("." + ("jpg" if fmt == "jpeg" else "png"), image, args)
-        if not ok:
-            raise CatavsError(f"cannot encode a {fmt} image")
-        return CompressedImage(timestamp=stamp, frame_id="camera", format=fmt, data=buf.tobytes())
+        return encode_image(image, stamp, fmt, self.params.jpeg_quality)
 
     def handle(self, key: str, view: View) -> list:
         T = matrix_from_pose(view.T_camera_scene)
@@ -135,7 +127,7 @@ class CameraService(Service):
             if msg is None:
                 self.done = True
                 return []
-            image = frame_image(msg)
+            image = decode_image(msg)
         else:
             ok, image = self._capture.read()
             if not ok:

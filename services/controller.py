@@ -35,7 +35,7 @@ from catavs.pipeline.pioneer import desired_view, pioneer_config, pioneer_target
 from catavs.pipeline.scene import pioneer_line
 from catavs.pipeline.streams import model_rng
 from catavs.runtime.service import Service
-from catavs.scenario import cameras
+from catavs.scenario import Scenario, cameras
 from catavs.schemas import (
     ArmCommandMessage,
     ControllerStatus,
@@ -61,9 +61,9 @@ class ControllerParams(ServiceParams):
 
 
 class _Controller(Service):
-    def __init__(self, params: ControllerParams) -> None:
+    def __init__(self, params: ControllerParams, scenario: Scenario | None = None) -> None:
         self.params = params
-        self.scenario, self.seed, self.keys = params.load()
+        self.scenario, self.seed, self.keys = params.load(scenario)
         self.camera_true, self.camera_est = cameras(self.scenario)
         self.inputs = [(self.keys.estimate, FeatureEstimate)]
         self.outputs = [self.keys.controller_features, self.keys.controller_command, self.keys.controller_status]
@@ -176,8 +176,8 @@ class ArmControllerService(_Controller):
 
     name = "controller-arm"
 
-    def __init__(self, params: ControllerParams) -> None:
-        super().__init__(params)
+    def __init__(self, params: ControllerParams, scenario: Scenario | None = None) -> None:
+        super().__init__(params, scenario)
         self.task = arm_task(self.scenario)
         self.controller: ArmController | None = None
 
@@ -198,10 +198,9 @@ class ArmControllerService(_Controller):
         self.controller = ArmController(self.task, s_star, camera_from_base(self.task), model_rng(self.seed), "image")
 
     def zero_command(self, m: FeatureEstimate):
-        return (self.keys.controller_command, ArmCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
-            frame=self.task.twist_frame, v_x=0.0, v_y=0.0, v_z=0.0,
-            w_x=0.0, w_y=0.0, w_z=0.0, gain=0.0, saturated=False, rank=0, condition_number=None, hold=True))
+        return (self.keys.controller_command, ArmCommandMessage.from_twist(
+            np.zeros(6), timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            frame=self.task.twist_frame, gain=0.0, saturated=False, rank=0, condition_number=None, hold=True))
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         out = [self.features_message(m, s, valid)]
@@ -209,12 +208,10 @@ class ArmControllerService(_Controller):
         if r.command is None:
             return self.lost(m, out, r.status)
         c = r.command
-        v = c.twist_vw
         cond = float(c.condition_number) if np.isfinite(c.condition_number) else None
-        out.append((self.keys.controller_command, ArmCommandMessage(
-            timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
-            frame=self.task.twist_frame, v_x=v[0], v_y=v[1], v_z=v[2],
-            w_x=v[3], w_y=v[4], w_z=v[5], gain=float(c.gain), saturated=bool(c.saturated), rank=int(c.rank),
+        out.append((self.keys.controller_command, ArmCommandMessage.from_twist(
+            c.twist_vw, timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
+            frame=self.task.twist_frame, gain=float(c.gain), saturated=bool(c.saturated), rank=int(c.rank),
             condition_number=cond)))
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
 
@@ -236,8 +233,8 @@ class PioneerControllerService(_Controller):
 
     name = "controller-pioneer"
 
-    def __init__(self, params: ControllerParams) -> None:
-        super().__init__(params)
+    def __init__(self, params: ControllerParams, scenario: Scenario | None = None) -> None:
+        super().__init__(params, scenario)
         self.config = pioneer_config(self.scenario)
         self.state = PioneerState()
         self.online_h = self.scenario.control.h_estimation == "online"

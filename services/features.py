@@ -9,7 +9,7 @@ from catavs.pipeline.estimate import FeatureStage
 from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, LineTracks
 from catavs.runtime.service import Service
-from catavs.scenario import cameras
+from catavs.scenario import Scenario, cameras
 from catavs.schemas import Dots, EdgeSites, FeatureEstimate
 
 from .common import ServiceParams
@@ -23,20 +23,14 @@ class FeaturesParams(ServiceParams):
 
 def tracks_from_message(message: EdgeSites | Dots) -> LineTracks | DotTracks:
     """The tracker stage's output a message carries."""
-    if isinstance(message, Dots):
-        return DotTracks(np.column_stack([message.u_px, message.v_px]).reshape(-1, 2), np.array(message.found, bool))
-    P = np.column_stack([message.u_px, message.v_px]).reshape(-1, 2)
-    sites = np.split(P, np.cumsum(message.counts)[:-1]) if message.counts else []
-    valid = np.array(message.valid, bool)
-    n = np.array(message.n, float).reshape(-1, 3)
-    return LineTracks(sites, np.where(valid[:, None], n, np.nan), valid, np.array(message.status))
+    return (DotTracks if isinstance(message, Dots) else LineTracks)(*message.to_tracks())
 
 
 class FeaturesService(Service):
     name = "features"
 
-    def __init__(self, params: FeaturesParams) -> None:
-        sc, _, self.keys = params.load()
+    def __init__(self, params: FeaturesParams, scenario: Scenario | None = None) -> None:
+        sc, _, self.keys = params.load(scenario)
         setup = scenario_image_setup(sc)
         self.stage = FeatureStage(cameras(sc)[1], setup.me_config, setup.pairs)
         self.inputs = [(self.keys.tracker_all, (EdgeSites, Dots))]

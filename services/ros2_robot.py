@@ -36,7 +36,7 @@ from catavs.pipeline.arm import ArmPlant, arm_task
 from catavs.pipeline.pioneer import camera_pose_world, pioneer_plant
 from catavs.ros2 import messages as M
 from catavs.runtime.service import Service
-from catavs.scenario import ArmScenario
+from catavs.scenario import ArmScenario, Scenario
 
 from .common import ServiceParams
 from .ros2_driver import Ros2Params, odometry_from_world, ros2_session
@@ -57,9 +57,9 @@ class Ros2RobotParams(ServiceParams):
 class Ros2RobotService(Service):
     name = "ros2-robot"
 
-    def __init__(self, params: Ros2RobotParams) -> None:
+    def __init__(self, params: Ros2RobotParams, scenario: Scenario | None = None) -> None:
         self.params = params
-        self.scenario, self.seed, self.keys = params.load()
+        self.scenario, self.seed, self.keys = params.load(scenario)
         sc = self.scenario
         self.arm = isinstance(sc, ArmScenario)
         self.dt = sc.control.dt_s

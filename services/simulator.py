@@ -297,11 +297,9 @@ class SimulatorService(Service):
         if self.arm:
             q0 = self.plant.joint_state()
             te, re = self.plant.pose_error()
-            twist = np.array([cmd.v_x, cmd.v_y, cmd.v_z, cmd.w_x, cmd.w_y, cmd.w_z])
+            twist = cmd.twist_vw()
             a = self.driver.apply_velocity(twist, self.dt).applied
-            executed = cmd.model_copy(update=dict(zip(
-                ["applied_v_x", "applied_v_y", "applied_v_z", "applied_w_x", "applied_w_y", "applied_w_z"],
-                [float(x) for x in a], strict=True)))
+            executed = cmd.with_applied(a)
             out = [(self.keys.command, executed)]
             if q0 is not None:
                 qd = (self.plant.joint_state() - q0) / self.dt

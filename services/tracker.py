@@ -30,10 +30,11 @@ import numpy as np
 from catavs.pipeline.scene import scenario_image_setup
 from catavs.pipeline.tracking import DotTracks, TrackerStage
 from catavs.runtime.service import Service
-from catavs.scenario import cameras
+from catavs.runtime.wire import decode_image
+from catavs.scenario import Scenario, cameras
 from catavs.schemas import CameraInfo, CompressedImage, Dots, EdgeSites, FrameInfo, RawImage
 
-from .common import ServiceParams, frame_image
+from .common import ServiceParams
 
 __all__ = ["TrackerParams", "TrackerService"]
 
@@ -47,8 +48,8 @@ class TrackerParams(ServiceParams):
 class TrackerService(Service):
     name = "tracker"
 
-    def __init__(self, params: TrackerParams) -> None:
-        sc, _, self.keys = params.load()
+    def __init__(self, params: TrackerParams, scenario: Scenario | None = None) -> None:
+        sc, _, self.keys = params.load(scenario)
         setup = scenario_image_setup(sc)
         self.camera = cameras(sc)[1]
         self.stage = TrackerStage(self.camera, setup.me_config, setup.n_dots, setup.spec.dot_search_px)
@@ -90,19 +91,12 @@ class TrackerService(Service):
         self._next_step = info.step + 1
         start, self._start = self._start, None
         offer = start if start is not None and start is not info and start.phase == info.phase else info
-        image = self._full_size(frame_image(message, (self.camera.width_px, self.camera.height_px)))
+        image = self._full_size(decode_image(message, (self.camera.width_px, self.camera.height_px)))
         init = info.step == 0 or not self.stage.initialised or offer is not info  # (its image was skipped)
         init_s = np.array(offer.init_s).reshape(-1, 2) if offer.init_s and init else None
         init_marks = np.array(offer.init_marks_px).reshape(-1, 2) if offer.init_marks_px and init else None
         tracks = self.stage.process(image, init_s, init_marks)
         head = {"timestamp": info.timestamp, "step": info.step, "phase": info.phase, "capture_ns": info.capture_ns}
         if isinstance(tracks, DotTracks):
-            c = np.where(tracks.found[:, None], tracks.centres, 0.0)
-            return [(self.keys.dots, Dots(**head, u_px=c[:, 0].tolist(), v_px=c[:, 1].tolist(),
-                                          found=tracks.found.tolist()))]
-        sites = [np.asarray(p).reshape(-1, 2) for p in tracks.sites]
-        allp = np.concatenate(sites) if sites else np.zeros((0, 2))
-        n = np.where(tracks.valid[:, None], np.nan_to_num(tracks.n), 0.0)
-        return [(self.keys.sites, EdgeSites(**head, counts=[len(p) for p in sites], u_px=allp[:, 0].tolist(),
-                                            v_px=allp[:, 1].tolist(), n=n.reshape(-1).tolist(),
-                                            valid=tracks.valid.tolist(), status=[str(x) for x in tracks.status]))]
+            return [(self.keys.dots, Dots.from_tracks(tracks, **head))]
+        return [(self.keys.sites, EdgeSites.from_tracks(tracks, **head))]

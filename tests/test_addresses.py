@@ -17,6 +17,7 @@ from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import load_manifest
 from catavs.errors import CatavsError
 from catavs.runtime.config import endpoint_of, parse_endpoint, validate_endpoint, zenoh_config
+from catavs.services import REGISTRY
 
 GOOD = ["tcp/192.168.1.10:7447", "tls/10.0.0.2:7447", "quic/172.16.4.1:7447", "tcp/[fd00::2]:7447",
         "tls/[2001:db8::1]:443", "tcp/ur10e-01:7447", "tls/robot.lab.example.org:7447", "quic/Pioneer.local:1"]
@@ -89,10 +90,10 @@ def test_manifests_take_real_addresses_and_certificates_name_them(tmp_path, robo
     assert check_certs(d / mf.link.certs, hosts) == []
     assert any("does not name the host's address" in p for p in check_certs(d / mf.link.certs,
                                                                             {**hosts, "robot": "10.9.9.9"}))
-    plan = plan_host(mf, d, "base", tmp_path / "run")
+    plan = plan_host(mf, d, "base", tmp_path / "run", REGISTRY)
     assert plan.router["connect"]["endpoints"] == [link]
     assert plan.router["scouting"]["multicast"]["enabled"] is False
-    robot_plan = plan_host(mf, d, "robot", tmp_path / "run-robot")
+    robot_plan = plan_host(mf, d, "robot", tmp_path / "run-robot", REGISTRY)
     assert robot_plan.router["listen"]["endpoints"] == ["tcp/127.0.0.1:7450", link]
 
 

@@ -18,6 +18,7 @@ from catavs.runtime.config import free_port, loopback, zenoh_config
 from catavs.runtime.launch import default_launch
 from catavs.runtime.wire import encode
 from catavs.schemas import ControllerStatus, FrameInfo, Timestamp
+from catavs.services import REGISTRY
 from tests.test_watchdogs import _cmd
 from tests.zenoh_inbox import Inbox
 
@@ -37,7 +38,7 @@ def _session(files: dict, name: str):
 def test_only_the_controller_may_end_the_run_and_strangers_cannot_connect(tmp_path):
     launch = default_launch("arm-eye-in-hand", record="run.mcap")
     port = free_port()
-    options, probe = authenticated_launch(launch, port, tmp_path / "auth")
+    options, probe = authenticated_launch(launch, port, tmp_path / "auth", REGISTRY)
     files = options["client_configs"]
     assert all(oct(Path(f).stat().st_mode)[-3:] == "600" for f in files.values())
     with RouterProcess(port, config_json5=options["router_json5"], probe_json5=probe):

@@ -26,6 +26,7 @@ from catavs.deploy.manifest import check_manifest, load_manifest
 from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason
 from catavs.errors import CatavsError
 from catavs.recording import read_run
+from catavs.services import REGISTRY
 
 manifest_dict = example_manifest
 
@@ -52,7 +53,7 @@ def test_check_names_a_service_placed_nowhere_and_topics_nobody_publishes(tmp_pa
     m["hosts"]["base"]["services"] = [s for s in m["hosts"]["base"]["services"] if s["service"] != "features"]
     m["link"]["topics"].append("catavs/arm/nobody/*")
     mf, base = load_manifest(write_manifest(tmp_path, m))
-    problems = check_manifest(mf, base)
+    problems = check_manifest(mf, base, REGISTRY)
     assert any("service features is placed nowhere" in p for p in problems)
     assert any("catavs/arm/tracker/* (subscribed by controller-arm)" in p or "features/s (subscribed by" in p
                for p in problems)
@@ -63,7 +64,7 @@ def test_check_names_a_topic_that_must_cross_but_is_not_listed(tmp_path):
     m = manifest_dict()
     m["link"]["topics"] = ["catavs/arm/sim/*", "catavs/arm/controller/*"]  # the images cannot reach the tracker
     mf, base = load_manifest(write_manifest(tmp_path, m))
-    problems = check_manifest(mf, base)
+    problems = check_manifest(mf, base, REGISTRY)
     assert any("topic catavs/arm/camera/image: camera on the robot publishes it for tracker on the base, but "
                "link.topics does not let it cross" in p for p in problems)
 
@@ -73,7 +74,7 @@ def test_check_refuses_a_driver_on_the_base(tmp_path):
     sim = m["hosts"]["robot"]["services"].pop(1)
     m["hosts"]["base"]["services"].append(sim)
     mf, base = load_manifest(write_manifest(tmp_path, m))
-    assert any("simulator (simulator) runs on the base" in p for p in check_manifest(mf, base))
+    assert any("simulator (simulator) runs on the base" in p for p in check_manifest(mf, base, REGISTRY))
 
 
 @pytest.mark.parametrize("change, message", [
@@ -132,7 +133,7 @@ def test_dry_run_prints_both_hosts_without_passwords(tmp_path):
 
 def test_only_the_controller_may_put_commands_in_the_acl(tmp_path):
     mf, base = load_manifest(write_manifest(tmp_path))
-    plan = plan_host(mf, base, "base", tmp_path / "run")
+    plan = plan_host(mf, base, "base", tmp_path / "run", REGISTRY)
     acl = plan.router["access_control"]
     rules = {r["id"]: r for r in acl["rules"]}
     may_put = {p["subjects"][0]: [k for rid in p["rules"] if rid.startswith("put-") for k in rules[rid]["key_exprs"]]
@@ -158,10 +159,10 @@ def test_check_wants_the_run_end_to_cross_and_refuses_a_plain_link(tmp_path):
     m["link"]["topics"] = ["catavs/arm/camera/*", "catavs/arm/controller/*", "catavs/arm/sim/pose"]
     m["link"]["tls"] = False
     mf, base = load_manifest(write_manifest(tmp_path, m))
-    problems = check_manifest(mf, base)
+    problems = check_manifest(mf, base, REGISTRY)
     assert any("catavs/arm/sim/end must cross" in p for p in problems)
     assert any("link.tls is false" in p for p in problems)
-    assert not any("link.tls is false" in p for p in check_manifest(mf, base, allow_plain=True))
+    assert not any("link.tls is false" in p for p in check_manifest(mf, base, REGISTRY, allow_plain=True))
 
 
 def test_secrets_are_private_and_looser_modes_are_reported(tmp_path):
@@ -172,10 +173,10 @@ def test_secrets_are_private_and_looser_modes_are_reported(tmp_path):
     os.chmod(tmp_path / "certs" / "robot.key", 0o644)
     os.chmod(tmp_path / "certs" / "base-sessions.yaml", 0o640)
     mf, base = load_manifest(path)
-    problems = check_manifest(mf, base)
+    problems = check_manifest(mf, base, REGISTRY)
     assert any("robot.key: readable by others" in p for p in problems)
     assert any("base-sessions.yaml: readable by others" in p for p in problems)
-    plan = plan_host(mf, base, "base", tmp_path / "run")
+    plan = plan_host(mf, base, "base", tmp_path / "run", REGISTRY)
     plan.write()
     for f in (tmp_path / "run" / "zenoh").iterdir():
         assert f.stat().st_mode & 0o777 == 0o600, f
@@ -196,7 +197,7 @@ def test_secrets_are_private_and_looser_modes_are_reported(tmp_path):
 ])
 def test_a_bad_zenoh_config_file_is_a_one_line_error(tmp_path, change, message):
     mf, base = load_manifest(write_manifest(tmp_path))
-    cfg = plan_host(mf, base, "base", tmp_path / "run").clients["tracker"]
+    cfg = plan_host(mf, base, "base", tmp_path / "run", REGISTRY).clients["tracker"]
     cfg.update(change)
     path = tmp_path / "bad.json5"
     path.write_text(json.dumps(cfg))
@@ -348,7 +349,7 @@ class Routers:
     def __init__(self, pair: NetnsPair, tmp: Path, m: dict) -> None:
         self.pair, self.tmp = pair, tmp
         mf, base = load_manifest(write_manifest(tmp, m))
-        self.plans = {h: plan_host(mf, base, h, tmp / h) for h in ("robot", "base")}
+        self.plans = {h: plan_host(mf, base, h, tmp / h, REGISTRY) for h in ("robot", "base")}
         self.procs = []
         for h, plan in self.plans.items():
             plan.write()

@@ -17,6 +17,7 @@ from catavs.recording.runs import result_from_recording
 from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launch, load_launch
 from catavs.runtime.run import run_launch
 from catavs.scenario import builtin_names, load_scenario
+from catavs.services import REGISTRY
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -88,7 +89,7 @@ def test_shipped_launch_files_are_in_sync_and_load():
     for name in names:
         path = LAUNCH_DIR / f"{name}.yaml"
         assert path.read_text() == builtin_launch_text(name), "run python -m catavs.runtime.launch"
-        launch = load_launch(path)
+        launch = load_launch(path, REGISTRY)
         sim = next(s for s in launch.services if s.service == "simulator")
         assert set(launch.params_of(sim)["wait_for"]) == {s.name for s in launch.services} - {"simulator"}
 
@@ -106,7 +107,7 @@ def test_bad_launch_files_are_one_line_errors(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
     with pytest.raises(CatavsError, match=message.replace("[", r"\[").replace(".", r"\.")):
-        load_launch(path)
+        load_launch(path, REGISTRY)
     proc = subprocess.run([sys.executable, "-m", "catavs.cli", "up", str(path)], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2

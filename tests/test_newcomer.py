@@ -177,8 +177,9 @@ def test_launch_arguments():
     from catavs.cli.launch import apply_launch_args
     from catavs.errors import CatavsError
     from catavs.runtime.launch import load_launch
+    from catavs.services import REGISTRY
 
-    launch = load_launch(ROOT / "catavs/launch/arm-eye-in-hand.yaml")
+    launch = load_launch(ROOT / "catavs/launch/arm-eye-in-hand.yaml", REGISTRY)
     out = apply_launch_args(launch, ["seed:=3", "camera.format:=jpeg", "router.port:=7500",
                                      "simulator.max_steps:=10"], "test")
     assert out.params["seed"] == 3 and out.router.port == 7500

@@ -16,6 +16,7 @@ from catavs.recording.runs import result_from_recording
 from catavs.runtime import RouterProcess
 from catavs.runtime.replay import replay
 from catavs.runtime.reprocess import reprocess
+from catavs.services import REGISTRY
 
 DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 SRC = DATASETS / "pioneer-para.mcap"
@@ -56,8 +57,8 @@ def test_the_poison_breaks_a_strict_read(tmp_path):
 def test_a_poisoned_recording_reprocesses_with_the_bad_messages_counted(tmp_path):
     path = tmp_path / "poisoned.mcap"
     poison = _poisoned(path)
-    clean = reprocess(SRC, "tracker")
-    rep = reprocess(path, "tracker")
+    clean = reprocess(SRC, REGISTRY, "tracker")
+    rep = reprocess(path, REGISTRY, "tracker")
     assert rep["skipped_bad_by_reason"] == poison
     assert rep["skipped_bad"] == 3 and clean["skipped_bad"] == 0
     drop = ("file", "skipped_bad", "skipped_bad_by_reason")

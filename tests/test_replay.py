@@ -23,6 +23,7 @@ from catavs.runtime.reprocess import reprocess
 from catavs.runtime.service import StepService, encode, run_service, wait_alive
 from catavs.scenario import builtin_names
 from catavs.schemas import RunEnd, ScenarioMessage, Timestamp
+from catavs.services import REGISTRY
 
 DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 SMALL = DATASETS / "pioneer-para.mcap"
@@ -79,7 +80,7 @@ def test_replay_options_and_errors(tmp_path):
 
 @pytest.mark.parametrize("stage", ["tracker", "features"])
 def test_reprocess_reproduces_the_recorded_features(stage):
-    rep = reprocess(DATASETS / "arm-eye-to-hand.mcap" if stage == "features" else SMALL, stage)
+    rep = reprocess(DATASETS / "arm-eye-to-hand.mcap" if stage == "features" else SMALL, REGISTRY, stage)
     assert rep["frames"] > 100 and rep["frames"] == rep["recorded_estimates"]
     # The datasets were recorded with the numpy/OpenCV builds of their day; a later build sums in
     # another order (measured: 3.1e-14 on pioneer-para, 4.4e-16 on arm-eye-to-hand with numpy 2.4.6,
@@ -95,7 +96,7 @@ def test_reprocess_of_a_run_without_images_says_so(tmp_path):
         rec.write("catavs/arm/sim/scenario", next(m for _, _, m in recorded_messages(SMALL)
                                                   if isinstance(m, ScenarioMessage)), 0)
     with pytest.raises(Exception, match="nothing to re-run"):
-        reprocess(path, "tracker")
+        reprocess(path, REGISTRY, "tracker")
 
 
 def test_topics_echo_status(tmp_path):

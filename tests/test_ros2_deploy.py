@@ -81,11 +81,12 @@ def _problems(tmp_path, change) -> list[str]:
     from catavs.deploy.certs import make_certs
     from catavs.deploy.manifest import check_manifest, load_manifest
     from catavs.deploy.users import make_users
+    from catavs.services import REGISTRY
 
     mf, base = load_manifest(_copy(tmp_path, change))
     make_certs(base / mf.link.certs, {h: s.address for h, s in mf.hosts.items()})
     make_users(base / mf.link.certs, mf)
-    return check_manifest(mf, base)
+    return check_manifest(mf, base, REGISTRY)
 
 
 def test_what_the_check_finds(tmp_path):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from catavs.runtime.launch import LaunchFile
+from catavs.runtime.registry import ServiceRegistry
 
 from .manifest import DeployManifest, check_manifest, placement, service_params
 from .users import load_users, supervisor_user
@@ -64,9 +65,9 @@ class HostPlan:
                 "clients": hide(self.clients)}
 
 
-def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> HostPlan:
-    """What ``host`` runs (the manifest is assumed checked)."""
-    pl = placement(m)
+def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, services: ServiceRegistry) -> HostPlan:
+    """What ``host`` runs (the manifest is assumed checked; ``services``: :data:`catavs.services.REGISTRY`)."""
+    pl = placement(m, services)
     from .certs import cert_dir
 
     users = load_users(cert_dir(m, base_dir), host)
@@ -93,7 +94,8 @@ def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> Ho
     return HostPlan(host, launch, router_config(m, host, pl, base_dir, users), clients, run_dir)
 
 
-def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, until_end: bool = False,
+def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, services: ServiceRegistry, *,
+                until_end: bool = False,
                 on_event: Callable[[str, str, str], None] | None = None, log_dir: Path | None = None,
                 timeout_s: float = 900.0, stop_event=None, allow_plain: bool = False):
     """Run ``host``'s part; with ``until_end`` returns the :class:`~catavs.runtime.run.DistributedRun`
@@ -107,11 +109,11 @@ def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, 
     if m.ros2_robot and host == "robot":
         raise CatavsError("the robot is a ROS 2 robot: catavs runs nothing there; start its rmw_zenohd with the "
                           "router config of: catavs deploy MANIFEST --host robot --dry-run")
-    problems = check_manifest(m, base_dir, allow_plain=allow_plain)
+    problems = check_manifest(m, base_dir, services, allow_plain=allow_plain)
     if problems:
         raise CatavsError(f"the manifest has {len(problems)} problem(s); first: {problems[0]} "
                           "(catavs deploy check MANIFEST lists them)")
-    plan = plan_host(m, base_dir, host, run_dir)
+    plan = plan_host(m, base_dir, host, run_dir, services)
     plan.write()
     probe = json.dumps(plan.clients[supervisor_user(host)])
     options = {"router_json5": json.dumps(plan.router), "probe_json5": probe, "client_configs": plan.client_files()}

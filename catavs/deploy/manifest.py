@@ -49,6 +49,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from catavs.errors import CatavsError
 from catavs.runtime.config import endpoint_of
 from catavs.runtime.launch import RestartPolicy, ServiceEntry
+from catavs.runtime.registry import ServiceRegistry
 
 __all__ = ["HOSTS", "DeployManifest", "HostSpec", "Placement", "check_manifest", "load_manifest", "placement"]
 
@@ -205,11 +206,10 @@ def service_params(m: DeployManifest, host: str, entry: ServiceEntry) -> dict:
     return {**common, **extra, **entry.params}
 
 
-def placement(m: DeployManifest) -> Placement:
-    """The topics of every placed service (from the services themselves) and the crossings."""
+def placement(m: DeployManifest, services: ServiceRegistry) -> Placement:
+    """The topics of every placed service (from the services themselves, built by ``services``:
+    :data:`catavs.services.REGISTRY`) and the crossings."""
     import zenoh
-
-    from catavs.services import make_service
 
     pl = Placement()
     for host, entry in m.entries():
@@ -218,7 +218,7 @@ def placement(m: DeployManifest) -> Placement:
             pl.publishes[entry.name], pl.subscribes[entry.name] = [], []
             continue
         params = {k: v for k, v in service_params(m, host, entry).items() if k not in ("state_file", "s_star_file")}
-        svc = make_service(entry.service, params, entry.name)
+        svc = services.make_service(entry.service, params, entry.name)
         pl.publishes[entry.name] = list(svc.outputs)
         pl.subscribes[entry.name] = [key for key, _ in svc.inputs]
     for sub, exprs in pl.subscribes.items():
@@ -230,15 +230,13 @@ def placement(m: DeployManifest) -> Placement:
     return pl
 
 
-def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[str]) -> list[str]:
+def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[str],
+                services: ServiceRegistry) -> list[str]:
     """check_manifest for a ROS 2 robot: every service on the base, the driver ros2 (its parameters
     valid), link.topics covering the driver's ROS 2 keys and ``@ros2_lv/<domain>/**`` (the rules of
     the robot's rmw_zenohd), the link plain TCP (the driver's session has no TLS), the base's
     certificates and users."""
     import zenoh
-
-    from catavs.services import parse_params
-    from catavs.services.ros2_driver import driver_ros_keys
 
     from .certs import check_certs
     from .users import check_users
@@ -248,7 +246,7 @@ def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[
     params = None
     for h, e in sims:
         try:
-            params = parse_params("simulator", service_params(m, h, e))
+            params = services.parse_params("simulator", service_params(m, h, e))
         except CatavsError as err:
             problems.append(f"hosts.{h}.services ({e.name}): {err}")
     if params is not None and params.ros2.image_topic:
@@ -257,7 +255,7 @@ def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[
         problems.append(f"service {kind} is placed nowhere: add it to hosts.base.services")
     if params is None:
         return problems
-    keys = driver_ros_keys(load_scenario_of(m), params.ros2)
+    keys = services.driver_ros_keys(load_scenario_of(m), params.ros2)
     listed = [zenoh.KeyExpr(t) for t in m.link.topics]
     for key in keys:
         if not any(t.includes(zenoh.KeyExpr(key)) for t in listed):
@@ -283,12 +281,12 @@ def load_scenario_of(m: DeployManifest):
     return load_scenario(m.params.get("scenario", "arm-eye-in-hand"))
 
 
-def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False) -> list[str]:
-    """Every problem with ``m`` (empty: deployable), one sentence each. ``allow_plain`` accepts
-    ``link.tls: false`` (the TLS-cost measurement of ``catavs bench faults``)."""
+def check_manifest(m: DeployManifest, base_dir: Path, services: ServiceRegistry,
+                   allow_plain: bool = False) -> list[str]:
+    """Every problem with ``m`` (empty: deployable), one sentence each; ``services``
+    (:data:`catavs.services.REGISTRY`) checks the parameters and builds the services to ask their
+    topics. ``allow_plain`` accepts ``link.tls: false`` (the TLS-cost measurement of ``catavs bench faults``)."""
     import zenoh
-
-    from catavs.services import parse_params
 
     from .certs import check_certs
 
@@ -297,7 +295,7 @@ def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False)
     robot = m.robot_kind
     needed = {"camera", "tracker", "features", f"controller-{robot}", "simulator"}
     if m.ros2_robot:
-        return _check_ros2(m, base_dir, kinds, needed)
+        return _check_ros2(m, base_dir, kinds, needed, services)
     for kind in sorted(needed - kinds):
         problems.append(f"service {kind} is placed nowhere: add it to hosts.robot.services or hosts.base.services")
     for host, entry in m.entries():
@@ -307,12 +305,12 @@ def check_manifest(m: DeployManifest, base_dir: Path, allow_plain: bool = False)
     bad_params = []
     for host, entry in m.entries():
         try:
-            parse_params(entry.service, service_params(m, host, entry))
+            services.parse_params(entry.service, service_params(m, host, entry))
         except CatavsError as err:
             bad_params.append(f"hosts.{host}.services ({entry.name}): {err}")
     if bad_params:  # the services cannot be built to ask them their topics
         return problems + bad_params
-    pl = placement(m)
+    pl = placement(m, services)
     published = [k for keys in pl.publishes.values() for k in keys]
     for sub, exprs in pl.subscribes.items():
         for expr in exprs:

@@ -123,9 +123,9 @@ class McapSink:
     ``schema()`` and ``channel()`` register once per distinct argument set and return the id.
     ``size`` is the number of bytes written to disk so far (finished chunks); each finished chunk
     is fsynced unless ``durable`` is False (a power loss keeps every chunk written before it). A
-    write that fails (disk full, an unwritable device) raises RecordingError once with one line, sets ``error``, and makes the
-    sink refuse every later write (the same RecordingError) and :meth:`close` only close the
-    file: it stays readable up to its last complete chunk (:func:`iter_records`,
+    write that fails (disk full, an unwritable device) raises RecordingError once with one line,
+    sets ``error``, and makes the sink refuse every later write (the same RecordingError) and
+    :meth:`close` only close the file: it stays readable up to its last complete chunk (:func:`iter_records`,
     :func:`bag_recover`).
     """
 

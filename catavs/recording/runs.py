@@ -151,12 +151,9 @@ def _write_arm(rec: _Offset, topics, r: ArmRunResult) -> None:
         t_ns = _ns(i * dt)
         _write_features(rec, topics, r, i, t_ns)
         c, a = r.twist_commanded[i], r.twist_applied[i]
-        rec.write(topics.command, ArmCommandMessage(
-            timestamp=Timestamp.from_ns(t_ns), step=i, frame=frame,
-            v_x=c[0], v_y=c[1], v_z=c[2], w_x=c[3], w_y=c[4], w_z=c[5],
-            applied_v_x=a[0], applied_v_y=a[1], applied_v_z=a[2],
-            applied_w_x=a[3], applied_w_y=a[4], applied_w_z=a[5],
-            gain=float(r.gain[i]), saturated=bool(r.saturated[i]), rank=int(r.rank_steps[i]),
+        rec.write(topics.command, ArmCommandMessage.from_twist(
+            c, a, timestamp=Timestamp.from_ns(t_ns), step=i, frame=frame, gain=float(r.gain[i]),
+            saturated=bool(r.saturated[i]), rank=int(r.rank_steps[i]),
             condition_number=float(r.condition_steps[i]) if np.isfinite(r.condition_steps[i]) else None), t_ns)
         T = r.T_world_camera[i] if eye_in_hand else r.T_world_target[i]
         rec.write(topics.pose, PoseInFrame.from_matrix(T, "world", t_ns), t_ns)
@@ -231,9 +228,8 @@ def _arm(sc, seed, msgs, keys, end, S, s_star, T, losses) -> ArmRunResult:
     cmds = _by_step(msgs.get(keys.command, []), ArmCommandMessage)
     n = end.steps
     C = [cmds[i] for i in range(n)]
-    tw = np.array([[c.v_x, c.v_y, c.v_z, c.w_x, c.w_y, c.w_z] for c in C]).reshape(n, 6)
-    ap = np.array([[c.applied_v_x, c.applied_v_y, c.applied_v_z, c.applied_w_x, c.applied_w_y, c.applied_w_z]
-                   for c in C], dtype=float).reshape(n, 6)
+    tw = np.array([c.twist_vw() for c in C]).reshape(n, 6)
+    ap = np.array([c.applied_twist_vw() for c in C], dtype=float).reshape(n, 6)
     desired_T = task.T_w_c_star if task.eye_in_hand else task.T_w_o_star
     te, re = pose_error(T, np.broadcast_to(desired_T, T.shape))
     states = _by_step(msgs.get(keys.state, []), ArmStateMessage)

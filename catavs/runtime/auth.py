@@ -25,6 +25,7 @@ import secrets
 from pathlib import Path
 
 from .config import ROOT, loopback
+from .registry import ServiceRegistry
 
 __all__ = ["SUPERVISOR", "authenticated_launch", "session_acl"]
 
@@ -63,11 +64,10 @@ def session_acl(publishes: dict[str, list[str]]) -> dict:
             "policies": policies}
 
 
-def authenticated_launch(launch, port: int, directory: str | Path) -> tuple[dict, str]:
+def authenticated_launch(launch, port: int, directory: str | Path, services: ServiceRegistry) -> tuple[dict, str]:
     """``(Launch options, supervisor client config JSON)`` of ``launch`` (a LaunchFile) on ``port``
-    in authenticated mode; the files are written in ``directory`` (module docstring)."""
-    from catavs.services import make_service
-
+    in authenticated mode; the files are written in ``directory`` (module docstring). ``services``
+    (:data:`catavs.services.REGISTRY`) builds each service to ask its topics."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
@@ -76,7 +76,7 @@ def authenticated_launch(launch, port: int, directory: str | Path) -> tuple[dict
         if entry.service == "recorder":
             publishes[entry.name] = []
             continue
-        svc = make_service(entry.service, launch.params_of(entry), entry.name)
+        svc = services.make_service(entry.service, launch.params_of(entry), entry.name)
         publishes[entry.name] = list(svc.outputs)
     passwords = {name: secrets.token_urlsafe(24) for name in publishes}
     _private(d / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))

@@ -54,6 +54,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from catavs.errors import CatavsError, first_error
 
 from .config import _check_key, free_port
+from .registry import ServiceRegistry
 from .router import RouterProcess, die_with_parent
 
 __all__ = ["Launch", "LaunchFile", "ServiceEntry", "check_launch", "default_launch", "load_launch"]
@@ -147,19 +148,19 @@ def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> Base
         raise CatavsError(f"{what} {p}: {first_error(exc, model=model)}") from None
 
 
-def load_launch(path: str | Path) -> LaunchFile:
-    """The launch file at ``path``; CatavsError (one line) when missing, not YAML, or invalid."""
+def load_launch(path: str | Path, services: ServiceRegistry) -> LaunchFile:
+    """The launch file at ``path``, every service's parameters checked by ``services``
+    (:data:`catavs.services.REGISTRY`); CatavsError (one line) when missing, not YAML, or invalid."""
     p = Path(path)
-    return check_launch(load_yaml_model(p, LaunchFile, "launch file"), p)
+    return check_launch(load_yaml_model(p, LaunchFile, "launch file"), p, services)
 
 
-def check_launch(launch: LaunchFile, p: str | Path) -> LaunchFile:
-    """``launch`` with every service's parameters checked; CatavsError (one line) naming the entry."""
-    from catavs.services import parse_params
-
+def check_launch(launch: LaunchFile, p: str | Path, services: ServiceRegistry) -> LaunchFile:
+    """``launch`` with every service's parameters checked by ``services``; CatavsError (one line)
+    naming the entry."""
     for i, entry in enumerate(launch.services):
         try:
-            parse_params(entry.service, launch.params_of(entry))
+            services.parse_params(entry.service, launch.params_of(entry))
         except CatavsError as err:
             raise CatavsError(f"launch file {p}: services.{i} ({entry.name}): {err}") from None
     return launch

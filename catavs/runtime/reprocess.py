@@ -11,7 +11,7 @@ so a recording replays to identical features. Damaged messages are skipped and c
 
 from __future__ import annotations
 
-import tempfile
+import json
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -20,18 +20,19 @@ import numpy as np
 
 from catavs.errors import RecordingError
 from catavs.recording import pipeline_keys, recorded_messages
+from catavs.scenario import ArmScenario, parse_scenario
 from catavs.schemas import FeatureEstimate, ScenarioMessage
+
+from .registry import ServiceRegistry
 
 __all__ = ["reprocess"]
 
 
-def reprocess(path: str | Path, from_stage: str = "tracker",
+def reprocess(path: str | Path, services: ServiceRegistry, from_stage: str = "tracker",
               progress: Callable[[int, int], None] | None = None) -> dict:
-    """Summary: frames re-run, identical, max |s - s_recorded|, validity differences."""
-    from catavs.scenario import ArmScenario, load_scenario
-    from catavs.services.features import FeaturesParams, FeaturesService
-    from catavs.services.tracker import TrackerParams, TrackerService
-
+    """Summary: frames re-run, identical, max |s - s_recorded|, validity differences. ``services``
+    (:data:`catavs.services.REGISTRY`) builds the tracker and the features services from the
+    recorded scenario and seed."""
     if from_stage not in ("tracker", "features"):
         raise RecordingError(f"--from {from_stage!r}: use tracker or features")
     bad: Counter = Counter()
@@ -39,13 +40,13 @@ def reprocess(path: str | Path, from_stage: str = "tracker",
     scen = next((m for _, _, m in items if isinstance(m, ScenarioMessage)), None)
     if scen is None:
         raise RecordingError(f"{path}: no scenario message: not a run recording")
-    with tempfile.TemporaryDirectory() as tmp:
-        spec = Path(tmp) / "scenario.json"
-        spec.write_text(scen.scenario_json, encoding="utf-8")
-        sc = load_scenario(str(spec))
-        keys = pipeline_keys("arm" if isinstance(sc, ArmScenario) else "pioneer")
-        tracker = TrackerService(TrackerParams(scenario=str(spec), seed=scen.seed))
-        features = FeaturesService(FeaturesParams(scenario=str(spec), seed=scen.seed))
+    try:  # the recorded scenario, parsed as a scenario file is (the services get the object, no file)
+        sc = parse_scenario(json.loads(scen.scenario_json), f"{path}: the recorded scenario")
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"{path}: the recorded scenario is not JSON ({exc})") from None
+    keys = pipeline_keys("arm" if isinstance(sc, ArmScenario) else "pioneer")
+    tracker = services.make_service("tracker", {"seed": scen.seed}, scenario=sc)
+    features = services.make_service("features", {"seed": scen.seed}, scenario=sc)
     recorded = {(m.phase, m.step): m for t, _, m in items if t == keys.estimate and isinstance(m, FeatureEstimate)}
     feed = [(t, m) for t, _, m in items
             if (t.startswith(keys.camera_all[:-1]) if from_stage == "tracker" else t.startswith(keys.tracker_all[:-1]))

@@ -10,6 +10,9 @@ frame. A message class with a ``BINARY_FIELD`` (``foxglove.RawImage``, ``foxglov
 ``<u32 little-endian header length> <header: the JSON of every other field> <the raw bytes>``:
 one copy, no base64. The recorder stores it as the usual JSON (base64 ``data``, which Foxglove
 reads), and replay sends it back in this form, so a recording replays to the same messages.
+
+The image codec: :func:`encode_image` makes the message of a grey image (raw mono8, JPEG, PNG),
+:func:`decode_image` the grey image of a message (mono8, bgr8, rgb8, JPEG, PNG).
 """
 
 from __future__ import annotations
@@ -18,13 +21,16 @@ import json
 import struct
 from collections.abc import Iterable
 
+import numpy as np
 import zenoh
 from pydantic import ValidationError
 
-from catavs.errors import validation_reason
-from catavs.schemas.base import Message
+from catavs.errors import CatavsError, validation_reason
+from catavs.schemas.base import Message, Timestamp
+from catavs.schemas.runtime import CompressedImage, RawImage
 
-__all__ = ["DecodeError", "decode", "decode_any", "encode", "parse_encoding", "schema_tag"]
+__all__ = ["DecodeError", "decode", "decode_any", "decode_image", "encode", "encode_image", "parse_encoding",
+           "schema_tag"]
 
 _LEN = struct.Struct("<I")
 JSON, BINARY = "application/json", "application/octet-stream"
@@ -131,3 +137,51 @@ def _decode_any(payload: bytes, encoding: str, classes) -> Message:
     except ValidationError as exc:
         raise DecodeError(*validation_reason(exc)) from None
     raise DecodeError("wrong_schema", f"encoding {encoding!r}: {cls.SCHEMA_NAME} does not travel as {mime}")
+
+
+def encode_image(image: np.ndarray, stamp: Timestamp, fmt: str = "raw", jpeg_quality: int = 90,
+                 frame_id: str = "camera") -> RawImage | CompressedImage:
+    """The message of a (H, W) uint8 grey image: ``fmt`` "raw" (a mono8 RawImage), "jpeg" (at
+    ``jpeg_quality``) or "png" (compression level 1) CompressedImage; CatavsError when OpenCV
+    cannot encode it. :func:`decode_image` reads it back."""
+    if fmt == "raw":
+        h, w = image.shape
+        return RawImage(timestamp=stamp, frame_id=frame_id, width=w, height=h, encoding="mono8", step=w,
+                        data=np.ascontiguousarray(image).tobytes())
+    import cv2
+
+    jpeg = fmt == "jpeg"
+    args = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if jpeg else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    ok, buf = cv2.imencode("." + ("jpg" if jpeg else "png"), image, args)
+    if not ok:
+        raise CatavsError(f"cannot encode a {fmt} image")
+    return CompressedImage(timestamp=stamp, frame_id=frame_id, format=fmt, data=buf.tobytes())
+
+
+def decode_image(message, max_size_px: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) uint8 of a RawImage (mono8, bgr8, rgb8) or CompressedImage message. ``max_size_px``
+    (width, height): a larger image is refused before decoding
+    (:class:`catavs.image.header.ImageTooLarge`; PNG/JPEG sizes read from their headers)."""
+    import cv2
+
+    from catavs.image.header import ImageTooLarge, check_compressed_size
+
+    if max_size_px is not None and not isinstance(message, CompressedImage) and (
+            message.width > max_size_px[0] or message.height > max_size_px[1]):
+        raise ImageTooLarge(f"{message.width} x {message.height} px, more than the camera's "
+                            f"{max_size_px[0]} x {max_size_px[1]}")
+    if isinstance(message, CompressedImage):
+        if max_size_px is not None:
+            check_compressed_size(message.data, *max_size_px)
+        img = cv2.imdecode(np.frombuffer(message.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise ValueError(f"the {message.format} image does not decode")
+        return img
+    channels = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3}.get(message.encoding)
+    if channels is None:
+        raise ValueError(f"image encoding {message.encoding!r}: the tracker reads mono8, bgr8 or rgb8")
+    rows = np.frombuffer(message.data, np.uint8).reshape(message.height, message.step)
+    img = rows[:, : message.width * channels].reshape(message.height, message.width, channels)
+    if channels == 1:
+        return img[..., 0]
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if message.encoding == "bgr8" else cv2.COLOR_RGB2GRAY)

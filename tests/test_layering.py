@@ -1,0 +1,188 @@
+"""The import rules of the house (issue #10), read from the code with ``ast`` (imports inside
+functions included, so a cycle hidden in a function body is seen too):
+
+- nothing in ``catavs/`` (the library, its stages, the loop, the runtime) imports the services or
+  the CLI: layers go library -> stages -> loop -> services -> CLI, never back;
+- ``catavs/image/`` (measuring images) imports nothing of ``catavs.pipeline`` (the stages built on it);
+- no import cycle among the modules of ``catavs/``, ``services/``, ``cli/``, ``schemas/`` at module
+  level (imports inside functions are the way to defer a cost, never to hide a cycle: the
+  rules above cover them).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: package folder -> its import name (pyproject's package-dir: services/, cli/, schemas/ install inside catavs)
+PACKAGES = {"catavs": "catavs", "services": "catavs.services", "cli": "catavs.cli", "schemas": "catavs.schemas"}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT)
+    parts = [PACKAGES[rel.parts[0]], *rel.parts[1:]]
+    parts[-1] = parts[-1].removesuffix(".py")
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for folder in PACKAGES:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            out[_module_name(path)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _resolve(module: str, is_package: bool, node: ast.ImportFrom) -> str:
+    if node.level == 0:
+        return node.module or ""
+    base = module.split(".") if is_package else module.split(".")[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports_of(module: str, *, top_level_only: bool = False) -> set[str]:
+    """The catavs modules ``module`` imports (``from X import name`` counts X.name when that is a
+    module); with ``top_level_only``, only the imports run when the module is imported (not those
+    inside functions, nor under ``if TYPE_CHECKING``)."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    is_package = path.name == "__init__.py"
+    nodes = []
+    if top_level_only:
+        stack = list(tree.body)
+        while stack:
+            node = stack.pop()
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                stack.extend(node.orelse)
+                continue
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                nodes.append(node)
+            stack.extend(ast.iter_child_nodes(node))
+    else:
+        nodes = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    found = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+            continue
+        target = _resolve(module, is_package, node)
+        found.add(target)
+        found.update(f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in MODULES)
+    return {m for m in found if m == "catavs" or m.startswith("catavs.")}
+
+
+def _under(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def _library_modules() -> list[str]:
+    return [m for m in MODULES if not any(_under(m, p) for p in ("catavs.services", "catavs.cli", "catavs.schemas"))]
+
+
+def violations(importers: list[str], forbidden: tuple[str, ...]) -> list[str]:
+    return sorted(f"{m} imports {t}" for m in importers for t in imports_of(m)
+                  if any(_under(t, f) for f in forbidden))
+
+
+def test_the_rules_see_imports_inside_functions_and_relative_ones():
+    # the parser itself: the known facts of this tree, so a rule that reads nothing cannot pass
+    assert "catavs.runtime.service" in imports_of("catavs.services.common") | imports_of("catavs.services.camera")
+    assert "catavs.recording.core" in imports_of("catavs.recording.typed")  # ``from .core import ...``
+    lazy = imports_of("catavs.cli.sim") - imports_of("catavs.cli.sim", top_level_only=True)
+    assert "catavs.recording.runs" in lazy  # imported inside a command function
+
+
+def test_the_library_imports_neither_the_services_nor_the_cli():
+    assert violations(_library_modules(), ("catavs.services", "catavs.cli")) == []
+
+
+def test_the_services_do_not_import_the_cli():
+    services = [m for m in MODULES if _under(m, "catavs.services")]
+    assert violations(services, ("catavs.cli",)) == []
+
+
+def test_the_schemas_import_only_schemas_and_the_error_tree():
+    schemas = [m for m in MODULES if _under(m, "catavs.schemas")]
+    bad = [v for v in violations(schemas, ("catavs",))
+           if not any(v.endswith(f" imports {ok}") for ok in ("catavs", "catavs.errors", "catavs.geometry"))
+           and " imports catavs.schemas" not in v]
+    assert bad == []
+
+
+@pytest.mark.xfail(strict=True, reason="fixed on h10loop")
+def test_image_measurement_imports_nothing_of_the_pipeline():
+    image = [m for m in MODULES if _under(m, "catavs.image")]
+    assert violations(image, ("catavs.pipeline",)) == []
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan), or a module importing itself."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def _package_edges(module: str, target: str) -> set[str]:
+    """Importing ``a.b.c`` runs ``a/__init__`` and ``a.b/__init__`` first: edges to those too."""
+    parts = target.split(".")
+    return {".".join(parts[:i]) for i in range(1, len(parts) + 1)} & set(MODULES) - {module}
+
+
+def module_graph() -> dict[str, set[str]]:
+    graph = {}
+    for m in MODULES:
+        edges = set()
+        for t in imports_of(m, top_level_only=True):
+            edges |= {p for p in _package_edges(m, t) if not _under(m, p)}  # a package's own __init__ runs first
+        graph[m] = edges
+    return graph
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycle_at_module_level():
+    assert _cycles(module_graph()) == []
