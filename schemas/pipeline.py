@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from .base import CatavsMessage, Timestamp
-from .sim import CaptureNs, Pose, StepIndex
+from .sim import CaptureNs, Pose, StepMessage
 
 __all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "RunEnd",
            "View"]
@@ -26,44 +26,45 @@ __all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "Featur
 Phase = Literal["teach", "run"]
 
 
-class View(CatavsMessage):
+class PhaseMessage(StepMessage):
+    """A step message of a phase: "teach" (s* being taught) or "run"."""
+
+    phase: Phase
+
+
+class FrameMessage(PhaseMessage):
+    """A step message about one camera frame: the phase and the frame's capture time."""
+
+    capture_ns: CaptureNs = None
+
+
+class View(PhaseMessage):
     """Where the camera is: the pose of the scene (the target for an arm, the world for a
     Pioneer) in the camera frame, ``T_camera_scene``; the simulator's request for a frame."""
 
     SCHEMA_NAME = "catavs.View"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
     T_camera_scene: Pose
 
 
-class FrameInfo(CatavsMessage):
+class FrameInfo(FrameMessage):
     """Published by the camera just before each image (same ``timestamp``): the step and phase
     of the frame and, on a frame where the tracker must (re)initialise, what it starts from:
     the expected features (2 per line) or the mark positions (2 px per mark)."""
 
     SCHEMA_NAME = "catavs.FrameInfo"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     init_s: tuple[float, ...] = Field((), description="Expected s, B3 B4 per line; empty: keep tracking.")
     init_marks_px: tuple[float, ...] = Field((), description="Mark centres u v px; empty: keep tracking.")
 
 
-class EdgeSites(CatavsMessage):
+class EdgeSites(FrameMessage):
     """Edge sites (inliers) found along each line's image: line ``i`` owns ``counts[i]``
     consecutive entries of ``u_px`` / ``v_px``; ``n`` the tracked great circle's normal (3 per
     line, estimated camera's mirror frame; 0 where not valid)."""
 
     SCHEMA_NAME = "catavs.EdgeSites"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     counts: tuple[Annotated[int, Field(ge=0)], ...] = Field(description="Sites per line.")
     u_px: tuple[float, ...] = Field(description="Site columns, px, lines concatenated.")
     v_px: tuple[float, ...] = Field(description="Site rows, px, lines concatenated.")
@@ -104,15 +105,11 @@ class EdgeSites(CatavsMessage):
         return sites, np.where(valid[:, None], n, np.nan), valid, np.array(self.status)
 
 
-class Dots(CatavsMessage):
+class Dots(FrameMessage):
     """Dot centres of one frame (0 where not found)."""
 
     SCHEMA_NAME = "catavs.Dots"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     u_px: tuple[float, ...]
     v_px: tuple[float, ...]
     found: tuple[bool, ...]
@@ -137,16 +134,12 @@ class Dots(CatavsMessage):
         return np.column_stack([self.u_px, self.v_px]).reshape(-1, 2), np.array(self.found, bool)
 
 
-class FeatureEstimate(CatavsMessage):
+class FeatureEstimate(FrameMessage):
     """The feature stage's output for one frame: s = (B3, B4) per line (0 where not valid), its
     covariance (4 per line, row-major; empty when unknown, e.g. from dots) and validity."""
 
     SCHEMA_NAME = "catavs.FeatureEstimate"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     s: tuple[float, ...]
     covariance: tuple[float, ...] = ()
     valid: tuple[bool, ...]
@@ -160,7 +153,7 @@ class FeatureEstimate(CatavsMessage):
         return self
 
 
-class ControllerStatus(CatavsMessage):
+class ControllerStatus(PhaseMessage):
     """The controller's state after each features message: ``mode`` "teach" (averaging s*),
     "servo" (a command was published just before, same step), "hold" (a zero command was published:
     lines lost or features stale; servoing resumes when they are back) or "stopped" (no command,
@@ -169,9 +162,6 @@ class ControllerStatus(CatavsMessage):
 
     SCHEMA_NAME = "catavs.ControllerStatus"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
     mode: Literal["teach", "servo", "hold", "stopped"]
     error_norm: float = Field(ge=0.0)
     gain: float
@@ -201,7 +191,7 @@ class RunEnd(CatavsMessage):
                                                         "than the watchdog timeout.")
 
 
-class Watchdog(CatavsMessage):
+class Watchdog(StepMessage):
     """The robot's safety watchdog changed state: ``stopped`` (zero velocity applied from this
     step on: ``reason`` says why: no command for the timeout, the controller's liveliness lost,
     the controller holding, the driver restarted) or ``running`` (commands are back). ``command_age_s`` is how long
@@ -209,8 +199,6 @@ class Watchdog(CatavsMessage):
 
     SCHEMA_NAME = "catavs.Watchdog"
 
-    timestamp: Timestamp
-    step: StepIndex
     state: Literal["stopped", "running"]
     reason: str
     command_age_s: float | None = Field(None, ge=0.0)

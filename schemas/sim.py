@@ -72,13 +72,19 @@ CaptureNs = Annotated[int | None, Field(ge=0, description="Wall-clock ns (time.t
                                         "the frame this message comes from; null if not stamped.")]
 
 
-class FeaturesMessage(CatavsMessage):
+class StepMessage(CatavsMessage):
+    """A catavs message of one control step: its time (simulation time of the step, or the
+    capture time in real time) and the step's index. The fields every step message starts with."""
+
+    timestamp: Timestamp
+    step: StepIndex
+
+
+class FeaturesMessage(StepMessage):
     """Visual features of one step: s = (B3, B4) per line, the desired s*, and their error."""
 
     SCHEMA_NAME = "catavs.Features"
 
-    timestamp: Timestamp
-    step: StepIndex
     s: tuple[float, ...] = Field(description="Current features, 2 per line: B3, B4 of each line.")
     s_star: tuple[float, ...] = Field(description="Desired features, same layout as s.")
     error: tuple[float, ...] = Field(description="s - s_star.")
@@ -113,14 +119,12 @@ class FeaturesMessage(CatavsMessage):
         return self
 
 
-class DepthEstimateMessage(CatavsMessage):
+class DepthEstimateMessage(StepMessage):
     """The online estimates of the lines' distances h (``control.interaction: estimated`` for an
     arm, ``control.h_estimation: online`` for the Pioneer, where h is the line's height), one step."""
 
     SCHEMA_NAME = "catavs.DepthEstimate"
 
-    timestamp: Timestamp
-    step: StepIndex
     h_hat_m: tuple[float, ...] = Field(description="Estimated distance (m) per line.")
     h_sigma_m: tuple[float, ...] = Field(description="Its standard deviation (m), same layout.")
     h_true_m: tuple[float, ...] = Field((), description="Simulation only: the true value, same layout; "
@@ -135,7 +139,7 @@ class DepthEstimateMessage(CatavsMessage):
         return self
 
 
-class ArmCommandMessage(CatavsMessage):
+class ArmCommandMessage(StepMessage):
     """The 6-DOF velocity command of one step: commanded and applied (after limits) twists.
 
     The controller publishes it without the applied twist (``applied_*`` null); the plant (the
@@ -143,8 +147,6 @@ class ArmCommandMessage(CatavsMessage):
 
     SCHEMA_NAME = "catavs.ArmCommand"
 
-    timestamp: Timestamp
-    step: StepIndex
     frame: Literal["camera", "base"] = Field(description="Frame the twists are expressed in.")
     v_x: float
     v_y: float
@@ -203,13 +205,11 @@ def _twist6(twist_vw) -> np.ndarray:
     return t
 
 
-class PioneerCommandMessage(CatavsMessage):
+class PioneerCommandMessage(StepMessage):
     """The unicycle command of one Pioneer step, with the line-following estimates behind it."""
 
     SCHEMA_NAME = "catavs.PioneerCommand"
 
-    timestamp: Timestamp
-    step: StepIndex
     v: float = Field(description="Commanded linear velocity, m/s.")
     omega: float = Field(description="Commanded angular velocity, rad/s.")
     applied_v: float | None = Field(None, description="Applied linear velocity (after limits), m/s; "
@@ -228,26 +228,22 @@ class PioneerCommandMessage(CatavsMessage):
                                               "ms from the frame's capture to the command's arrival at the driver.")
 
 
-class PioneerStateMessage(CatavsMessage):
+class PioneerStateMessage(StepMessage):
     """The true state of the simulated Pioneer."""
 
     SCHEMA_NAME = "catavs.PioneerState"
 
-    timestamp: Timestamp
-    step: StepIndex
     x: float = Field(description="World x, m.")
     y: float = Field(description="World y, m.")
     theta: float = Field(description="Heading, rad.")
     distance_travelled: float = Field(ge=0.0, description="Path length so far, m.")
 
 
-class ArmStateMessage(CatavsMessage):
+class ArmStateMessage(StepMessage):
     """The true state of the simulated arm and its distance to the goal pose."""
 
     SCHEMA_NAME = "catavs.ArmState"
 
-    timestamp: Timestamp
-    step: StepIndex
     joint_positions: tuple[float, ...] = Field(description="rad (m for prismatic joints).")
     joint_velocities: tuple[float, ...] = Field(description="rad/s (m/s for prismatic joints).")
     translation_error_m: float = Field(ge=0.0)

@@ -345,7 +345,7 @@ class SimulatorService(Service):
         return []
 
     def _zero(self, cmd):
-        zero = dict.fromkeys(("v_x", "v_y", "v_z", "w_x", "w_y", "w_z") if self.arm else ("v", "omega"), 0.0)
+        zero = dict.fromkeys(ArmCommandMessage.TWIST_FIELDS if self.arm else ("v", "omega"), 0.0)
         return cmd.model_copy(update={**zero, "step": self.step})
 
     def _watch(self, state: str, reason: str, age: float | None) -> list:
