@@ -39,7 +39,7 @@ from catavs.lines import PluckerLine, conic_pixels
 class FeatureMode(str, Enum):
     EXACT = "exact"
     SAMPLED = "sampled"
-    IMAGE = "image"  # rendered images, tracked: catavs.image.measure
+    IMAGE = "image"  # rendered images, tracked: catavs.pipeline.loop.ImageMeasurer
 
 
 def amplitude_from_variance(variance_px2: float) -> float:
@@ -67,7 +67,7 @@ class FeatureMeasurer:
         """Measured features of k lines (batched PluckerLine, (k, 3)) in the mirror frame.
 
         ``T_camera_scene`` is not needed here (the lines are already in the camera frame); it is
-        accepted so that every measurer, :class:`catavs.image.measure.ImageMeasurer` included,
+        accepted so that every measurer, :class:`catavs.pipeline.loop.ImageMeasurer` included,
         is called the same way.
 
         Returns: (s (k, 2), valid (k,), n_points (k,) the image points used; 0 for ``exact``

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from .base import CatavsMessage, Timestamp
-from .sim import CaptureNs, Pose, StepIndex
+from .sim import CaptureNs, Pose, StepMessage
 
 __all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "FeatureEstimate", "FrameInfo", "RunEnd",
            "View"]
@@ -25,44 +26,45 @@ __all__ = ["PIPELINE_MESSAGES", "ControllerStatus", "Dots", "EdgeSites", "Featur
 Phase = Literal["teach", "run"]
 
 
-class View(CatavsMessage):
+class PhaseMessage(StepMessage):
+    """A step message of a phase: "teach" (s* being taught) or "run"."""
+
+    phase: Phase
+
+
+class FrameMessage(PhaseMessage):
+    """A step message about one camera frame: the phase and the frame's capture time."""
+
+    capture_ns: CaptureNs = None
+
+
+class View(PhaseMessage):
     """Where the camera is: the pose of the scene (the target for an arm, the world for a
     Pioneer) in the camera frame, ``T_camera_scene``; the simulator's request for a frame."""
 
     SCHEMA_NAME = "catavs.View"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
     T_camera_scene: Pose
 
 
-class FrameInfo(CatavsMessage):
+class FrameInfo(FrameMessage):
     """Published by the camera just before each image (same ``timestamp``): the step and phase
     of the frame and, on a frame where the tracker must (re)initialise, what it starts from:
     the expected features (2 per line) or the mark positions (2 px per mark)."""
 
     SCHEMA_NAME = "catavs.FrameInfo"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     init_s: tuple[float, ...] = Field((), description="Expected s, B3 B4 per line; empty: keep tracking.")
     init_marks_px: tuple[float, ...] = Field((), description="Mark centres u v px; empty: keep tracking.")
 
 
-class EdgeSites(CatavsMessage):
+class EdgeSites(FrameMessage):
     """Edge sites (inliers) found along each line's image: line ``i`` owns ``counts[i]``
     consecutive entries of ``u_px`` / ``v_px``; ``n`` the tracked great circle's normal (3 per
     line, estimated camera's mirror frame; 0 where not valid)."""
 
     SCHEMA_NAME = "catavs.EdgeSites"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     counts: tuple[Annotated[int, Field(ge=0)], ...] = Field(description="Sites per line.")
     u_px: tuple[float, ...] = Field(description="Site columns, px, lines concatenated.")
     v_px: tuple[float, ...] = Field(description="Site rows, px, lines concatenated.")
@@ -81,16 +83,33 @@ class EdgeSites(CatavsMessage):
                              f"{len(self.n)}, {len(self.valid)}, {len(self.status)}")
         return self
 
+    @classmethod
+    def from_tracks(cls, tracks, **head) -> EdgeSites:
+        """The message of a tracker's :class:`~catavs.pipeline.tracking.LineTracks` of k lines
+        (``sites`` k arrays (M_i, 2) px, ``n`` (k, 3) NaN where lost, ``valid`` (k,), ``status``
+        (k,)); ``head``: timestamp, step, phase, capture_ns. A lost line's normal is sent as 0."""
+        sites = [np.asarray(p).reshape(-1, 2) for p in tracks.sites]
+        allp = np.concatenate(sites) if sites else np.zeros((0, 2))
+        n = np.where(tracks.valid[:, None], np.nan_to_num(tracks.n), 0.0)
+        return cls(**head, counts=[len(p) for p in sites], u_px=allp[:, 0].tolist(), v_px=allp[:, 1].tolist(),
+                   n=n.reshape(-1).tolist(), valid=tracks.valid.tolist(), status=[str(x) for x in tracks.status])
 
-class Dots(CatavsMessage):
+    def to_tracks(self) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+        """``(sites, n, valid, status)``, the fields of a
+        :class:`~catavs.pipeline.tracking.LineTracks` (``LineTracks(*m.to_tracks())``): sites k
+        arrays (M_i, 2) px, n (k, 3) with NaN where not valid, valid (k,) bool, status (k,)."""
+        P = np.column_stack([self.u_px, self.v_px]).reshape(-1, 2)
+        sites = np.split(P, np.cumsum(self.counts)[:-1]) if self.counts else []
+        valid = np.array(self.valid, bool)
+        n = np.array(self.n, float).reshape(-1, 3)
+        return sites, np.where(valid[:, None], n, np.nan), valid, np.array(self.status)
+
+
+class Dots(FrameMessage):
     """Dot centres of one frame (0 where not found)."""
 
     SCHEMA_NAME = "catavs.Dots"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     u_px: tuple[float, ...]
     v_px: tuple[float, ...]
     found: tuple[bool, ...]
@@ -102,17 +121,25 @@ class Dots(CatavsMessage):
                              f"{len(self.v_px)}, {len(self.found)}")
         return self
 
+    @classmethod
+    def from_tracks(cls, tracks, **head) -> Dots:
+        """The message of a tracker's :class:`~catavs.pipeline.tracking.DotTracks` (``centres``
+        (m, 2) px NaN where lost, ``found`` (m,)); ``head`` as :meth:`EdgeSites.from_tracks`."""
+        c = np.where(tracks.found[:, None], tracks.centres, 0.0)
+        return cls(**head, u_px=c[:, 0].tolist(), v_px=c[:, 1].tolist(), found=tracks.found.tolist())
 
-class FeatureEstimate(CatavsMessage):
+    def to_tracks(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(centres, found)``, the fields of a :class:`~catavs.pipeline.tracking.DotTracks`:
+        centres (m, 2) px (0 where not found, as sent), found (m,) bool."""
+        return np.column_stack([self.u_px, self.v_px]).reshape(-1, 2), np.array(self.found, bool)
+
+
+class FeatureEstimate(FrameMessage):
     """The feature stage's output for one frame: s = (B3, B4) per line (0 where not valid), its
     covariance (4 per line, row-major; empty when unknown, e.g. from dots) and validity."""
 
     SCHEMA_NAME = "catavs.FeatureEstimate"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
-    capture_ns: CaptureNs = None
     s: tuple[float, ...]
     covariance: tuple[float, ...] = ()
     valid: tuple[bool, ...]
@@ -126,7 +153,7 @@ class FeatureEstimate(CatavsMessage):
         return self
 
 
-class ControllerStatus(CatavsMessage):
+class ControllerStatus(PhaseMessage):
     """The controller's state after each features message: ``mode`` "teach" (averaging s*),
     "servo" (a command was published just before, same step), "hold" (a zero command was published:
     lines lost or features stale; servoing resumes when they are back) or "stopped" (no command,
@@ -135,9 +162,6 @@ class ControllerStatus(CatavsMessage):
 
     SCHEMA_NAME = "catavs.ControllerStatus"
 
-    timestamp: Timestamp
-    step: StepIndex
-    phase: Phase
     mode: Literal["teach", "servo", "hold", "stopped"]
     error_norm: float = Field(ge=0.0)
     gain: float
@@ -167,7 +191,7 @@ class RunEnd(CatavsMessage):
                                                         "than the watchdog timeout.")
 
 
-class Watchdog(CatavsMessage):
+class Watchdog(StepMessage):
     """The robot's safety watchdog changed state: ``stopped`` (zero velocity applied from this
     step on: ``reason`` says why: no command for the timeout, the controller's liveliness lost,
     the controller holding, the driver restarted) or ``running`` (commands are back). ``command_age_s`` is how long
@@ -175,8 +199,6 @@ class Watchdog(CatavsMessage):
 
     SCHEMA_NAME = "catavs.Watchdog"
 
-    timestamp: Timestamp
-    step: StepIndex
     state: Literal["stopped", "running"]
     reason: str
     command_age_s: float | None = Field(None, ge=0.0)

@@ -36,6 +36,7 @@ from catavs.pipeline.pioneer import camera_pose_world
 from catavs.ros2 import messages as M
 from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
+from catavs.scenario import Scenario
 
 from .common import ServiceParams
 from .ros2_driver import Ros2Params, odometry_from_world, ros2_session
@@ -56,9 +57,9 @@ class Ros2RobotParams(ServiceParams):
 class Ros2RobotService(Service):
     name = "ros2-robot"
 
-    def __init__(self, params: Ros2RobotParams) -> None:
+    def __init__(self, params: Ros2RobotParams, scenario: Scenario | None = None) -> None:
         self.params = params
-        self.scenario, self.seed, self.keys = params.load()
+        self.scenario, self.seed, self.keys = params.load(scenario)
         sc = self.scenario
         robot = robot_for(sc)  # the registry's entry: the plant (ArmPlant, PioneerPlant), the velocity
         self.arm = robot.name == "arm"

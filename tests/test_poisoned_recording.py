@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 from catavs.errors import RecordingError
+from catavs.recording import McapSink, iter_records, pipeline_keys, recorded_messages
+from catavs.recording.runs import result_from_recording
 from catavs.runtime import RouterProcess
-from catavs.runtime.bag import McapSink, _iter_raw
-from catavs.runtime.keys import pipeline_keys
-from catavs.runtime.replay import recorded_messages, replay
+from catavs.runtime.replay import replay
 from catavs.runtime.reprocess import reprocess
-from catavs.runtime.results import result_from_recording
+from catavs.services import REGISTRY
 
 DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 SRC = DATASETS / "pioneer-para.mcap"
@@ -29,7 +29,7 @@ def _poisoned(dst: Path) -> dict[str, int]:
     sink = McapSink(dst, created_by="test")
     images = 0
     try:
-        for schema, channel, message in _iter_raw(SRC):
+        for schema, channel, message in iter_records(SRC):
             sid = sink.schema(schema.name, schema.encoding, schema.data)
             cid = sink.channel(channel.topic, channel.message_encoding, sid, channel.metadata)
             t = int(message.log_time)
@@ -57,8 +57,8 @@ def test_the_poison_breaks_a_strict_read(tmp_path):
 def test_a_poisoned_recording_reprocesses_with_the_bad_messages_counted(tmp_path):
     path = tmp_path / "poisoned.mcap"
     poison = _poisoned(path)
-    clean = reprocess(SRC, "tracker")
-    rep = reprocess(path, "tracker")
+    clean = reprocess(SRC, REGISTRY, "tracker")
+    rep = reprocess(path, REGISTRY, "tracker")
     assert rep["skipped_bad_by_reason"] == poison
     assert rep["skipped_bad"] == 3 and clean["skipped_bad"] == 0
     drop = ("file", "skipped_bad", "skipped_bad_by_reason")

@@ -34,12 +34,12 @@ import psutil
 import zenoh
 
 from catavs.errors import CatavsError
+from catavs.recording import pipeline_keys
 from catavs.runner.robots import robot_of
-from catavs.scenario import ArmScenario, load_scenario, scenario_to_json
+from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
 from .config import free_port, loopback, zenoh_config
-from .keys import pipeline_keys
 from .launch import default_launch
 from .router import RouterProcess, wait_for_router
 from .run import run_launch
