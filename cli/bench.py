@@ -21,7 +21,7 @@ def control(
 
     Example: catavs bench control --json
     """
-    from catavs.bench import bench_control, bench_study
+    from catavs.bench.control import bench_control, bench_study
 
     out = {"control": bench_control(repeats), "study": bench_study(study_runs, study_steps)}
     if as_json:
@@ -40,7 +40,7 @@ def tracker(
 
     Example: catavs bench tracker --json
     """
-    from catavs.image.bench import bench_tracker
+    from catavs.bench.tracker import bench_tracker
 
     out = bench_tracker(frames)
     if as_json:
@@ -72,7 +72,7 @@ def loop(
     Example: catavs bench loop --resolution 640x480 --lines 4 --json;
     catavs bench loop --mode realtime --fps 100 --duration 10 --resolution 640x480
     """
-    from catavs.runtime.bench import bench_loop
+    from catavs.bench.loop import bench_loop
 
     res = None
     if resolution is not None:
@@ -83,7 +83,7 @@ def loop(
     if mode == "realtime" and fps is None:
         fps = 25.0
     if view:
-        from catavs.view.bench import bench_loop_view
+        from catavs.bench.view import bench_loop_view
 
         out = bench_loop_view(scenario, max_steps)
         print_json(out) if as_json else print_summary("loop with a viewer", {
@@ -119,7 +119,7 @@ def record(
 
     Example: catavs bench record --json
     """
-    from catavs.runtime.bench import bench_record
+    from catavs.bench.loop import bench_record
 
     out = bench_record(seconds=seconds)
     if as_json:
@@ -142,7 +142,7 @@ def faults(
     Example: sudo catavs bench faults --json
     """
     from catavs.cli.output import print_json
-    from catavs.deploy.faults import bench_faults
+    from catavs.bench.faults import bench_faults
 
     result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs,
                           progress=None if as_json else (lambda msg: typer.echo(msg, err=True)))

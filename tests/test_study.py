@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from catavs.bench import bench_control
+from catavs.bench.control import bench_control
 from catavs.conics import features_from_pixel_conic
 from catavs.control.gains import ConstantGain
 from catavs.control.ibvs import IBVSConfig, InteractionModel, ibvs_step, prepare_model

@@ -11,10 +11,10 @@ import asyncio
 import json
 import threading
 
-from catavs.runtime.bench import bench_loop
+from catavs.bench.loop import bench_loop
 from catavs.runtime.config import free_port
 
-from .server import LiveView
+from catavs.view.server import LiveView
 
 __all__ = ["bench_loop_view"]
 

@@ -37,12 +37,12 @@ from catavs.errors import CatavsError
 from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
-from .config import free_port, loopback, zenoh_config
-from .keys import pipeline_keys
-from .launch import default_launch
-from .router import RouterProcess, wait_for_router
-from .run import run_launch
-from .wire import encode
+from catavs.runtime.config import free_port, loopback, zenoh_config
+from catavs.runtime.keys import pipeline_keys
+from catavs.runtime.launch import default_launch
+from catavs.runtime.router import RouterProcess, wait_for_router
+from catavs.runtime.run import run_launch
+from catavs.runtime.wire import encode
 
 __all__ = ["bench_loop", "bench_record"]
 
@@ -103,7 +103,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
             holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
-        if during_extra is not None:  # e.g. a live viewer (catavs.view.bench)
+        if during_extra is not None:  # e.g. a live viewer (catavs.bench.view)
             during_extra(lx, step)
         now = time.monotonic()
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
@@ -287,7 +287,7 @@ def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str |
                                 "--set", f"out={out}"])
         try:
             with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
-                from .service import wait_alive
+                from catavs.runtime.service import wait_alive
 
                 wait_alive(session, ["recorder"], threading.Event(), 30.0)
                 status = {}
@@ -340,7 +340,7 @@ def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str |
         finally:
             rec.send_signal(2)
             rec.wait(60)
-        from .replay import replay
+        from catavs.runtime.replay import replay
 
         with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
             got, last = [0], [0.0]

@@ -30,7 +30,7 @@ import yaml
 
 from catavs.errors import CatavsError
 
-from .netns import ADDRESSES, Deployment, NetnsPair, skip_reason
+from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason
 
 __all__ = ["bench_faults", "example_manifest", "write_manifest"]
 
@@ -53,9 +53,9 @@ def example_manifest(blackbox: bool = True, **changes) -> dict:
 def write_manifest(d: Path, m: dict | None = None, certs: bool = True) -> Path:
     """Write ``m`` (default: :func:`example_manifest`) as ``d/manifest.yaml``, with its certificates
     and users unless ``certs`` is False."""
-    from .certs import make_certs
-    from .manifest import load_manifest
-    from .users import make_users
+    from catavs.deploy.certs import make_certs
+    from catavs.deploy.manifest import load_manifest
+    from catavs.deploy.users import make_users
 
     d.mkdir(parents=True, exist_ok=True)
     path = d / "manifest.yaml"
