@@ -141,8 +141,8 @@ def faults(
 
     Example: sudo catavs bench faults --json
     """
-    from catavs.cli.output import print_json
     from catavs.bench.faults import bench_faults
+    from catavs.cli.output import print_json
 
     result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs,
                           progress=None if as_json else (lambda msg: typer.echo(msg, err=True)))
@@ -172,7 +172,7 @@ def shm(
 
     Example: catavs bench shm --json
     """
-    from catavs.runtime.shm import bench_shm_hop
+    from catavs.bench.shm import bench_shm_hop
 
     out = bench_shm_hop(frames)
     if as_json:

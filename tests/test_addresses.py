@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from catavs.deploy.certs import check_certs, make_certs
-from catavs.bench.faults import example_manifest
+from catavs.deploy.example import example_manifest
 from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import load_manifest
 from catavs.errors import CatavsError

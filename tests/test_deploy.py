@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from catavs.deploy.certs import check_certs, make_certs
-from catavs.bench.faults import example_manifest, write_manifest
+from catavs.deploy.example import example_manifest, write_manifest
 from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import check_manifest, load_manifest
 from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from catavs.bench.stats import median, percentile
 from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSConfig, InteractionModel, ibvs_step, prepare_model
 from catavs.features import features_from_normal, stack_rows
@@ -28,8 +29,8 @@ BENCH_SCENARIO = "arm-eye-in-hand"
 
 
 def _stats_us(samples_s: np.ndarray) -> tuple[float, float]:
-    us = np.asarray(samples_s) * 1e6
-    return float(np.median(us)), float(np.percentile(us, 90))
+    """Median and 90th percentile (us) of call times in seconds (:mod:`catavs.bench.stats`)."""
+    return median(samples_s, 1e6), percentile(samples_s, 90, 1e6)
 
 
 def _time_calls(fn, repeats: int, warmup: int = 200) -> np.ndarray:

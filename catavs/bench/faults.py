@@ -25,46 +25,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-import yaml
-
+from catavs.bench.stats import median, summary
+from catavs.deploy.example import example_manifest, write_manifest
+from catavs.deploy.netns import Deployment, NetnsPair, skip_reason
 from catavs.errors import CatavsError
 
-from catavs.deploy.netns import ADDRESSES, Deployment, NetnsPair, skip_reason
+__all__ = ["bench_faults"]
 
-__all__ = ["bench_faults", "example_manifest", "write_manifest"]
-
-EXAMPLE = Path(__file__).resolve().parent / "examples" / "arm-two-hosts.yaml"
 KILL_ORDER = [("base", "tracker"), ("robot", "camera"), ("base", "features"), ("base", "controller-arm"),
               ("robot", "simulator"), ("base", "recorder")]
-
-
-def example_manifest(blackbox: bool = True, **changes) -> dict:
-    """The shipped two-host manifest as a dict, with a recorder on the robot (``blackbox``: what the
-    robot saw, link or not) and top-level ``changes``."""
-    m = yaml.safe_load(EXAMPLE.read_text(encoding="utf-8"))
-    if blackbox:
-        m["hosts"]["robot"]["services"].append({"name": "blackbox", "service": "recorder",
-                                                "params": {"out": "robot.mcap"}})
-    m.update(changes)
-    return m
-
-
-def write_manifest(d: Path, m: dict | None = None, certs: bool = True) -> Path:
-    """Write ``m`` (default: :func:`example_manifest`) as ``d/manifest.yaml``, with its certificates
-    and users unless ``certs`` is False."""
-    from catavs.deploy.certs import make_certs
-    from catavs.deploy.manifest import load_manifest
-    from catavs.deploy.users import make_users
-
-    d.mkdir(parents=True, exist_ok=True)
-    path = d / "manifest.yaml"
-    path.write_text(yaml.safe_dump(m or example_manifest()), encoding="utf-8")
-    if certs:
-        mf, base = load_manifest(path)
-        make_certs(base / mf.link.certs, ADDRESSES)
-        make_users(base / mf.link.certs, mf)
-    return path
 
 
 def _messages(path: Path):
@@ -79,14 +48,6 @@ def _counts(paths: list[Path]) -> dict[str, int]:
         for m in _messages(p):
             out[m.topic] = out.get(m.topic, 0) + 1
     return out
-
-
-def _stats(xs: list[float]) -> dict:
-    a = np.array([x for x in xs if x is not None], float)
-    if not len(a):
-        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
-    return {"n": int(len(a)), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max())}
 
 
 def _pid(dep: Deployment, host: str, name: str) -> int:
@@ -179,14 +140,15 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
         for kind in ("tls", "tcp"):
             say(f"latency run {i + 1}/{latency_runs} over {kind}")
             latency[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_steps))
-    p50 = {k: float(np.median([r["frame_to_command_p50_ms"] for r in v])) for k, v in latency.items()}
-    ratio = p50["tls"] / p50["tcp"] if p50["tcp"] > 0 else None
+    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in latency.items()}
+    ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
     return {
         "deployment_exit_codes": codes, "run_converged": bool(ends and ends[-1]["converged"]),
         "run_steps": ends[-1]["steps"] if ends else None,
         "stale_commands_ignored": ends[-1].get("stale_commands") if ends else None,
         "faults": [{"fault": k, "trials": len(v["recovery"]), "stopped": len(v["stop"]),
-                    "stop_latency": _stats(v["stop"]), "recovery": _stats(v["recovery"]),
+                    "stop_latency": summary(v["stop"], maximum=True),
+                    "recovery": summary(v["recovery"], maximum=True),
                     "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
         "messages_lost_across_link": lost,
         "frame_to_command": {"runs": latency, "p50_ms": p50, "tls_over_tcp_p50": ratio},

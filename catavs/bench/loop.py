@@ -33,16 +33,17 @@ import numpy as np
 import psutil
 import zenoh
 
+from catavs.bench.stats import percentile as _pct  # the one helper; _pct keeps _in_process as it is
+from catavs.bench.stats import summary
 from catavs.errors import CatavsError
-from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
-from catavs.schemas import RawImage, RunEnd, Timestamp
-
 from catavs.runtime.config import free_port, loopback, zenoh_config
 from catavs.runtime.keys import pipeline_keys
 from catavs.runtime.launch import default_launch
 from catavs.runtime.router import RouterProcess, wait_for_router
 from catavs.runtime.run import run_launch
 from catavs.runtime.wire import encode
+from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
+from catavs.schemas import RawImage, RunEnd, Timestamp
 
 __all__ = ["bench_loop", "bench_record"]
 
@@ -55,10 +56,6 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
     except OSError:
         return None
     return None
-
-
-def _pct(x: list[float], q: float) -> float | None:
-    return float(np.percentile(x, q)) if x else None
 
 
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
@@ -138,7 +135,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     for a, b in (("view", "image"), ("image", "sites"), ("sites", "estimate"), ("estimate", "command"),
                  ("command", "executed")):
         d = [1e3 * (t[b][k] - t[a][k]) for k in t[b] if k in t[a]]
-        hops[f"{a}_to_{b}"] = {"p50_ms": _pct(d, 50), "p99_ms": _pct(d, 99), "n": len(d)}
+        hops[f"{a}_to_{b}"] = summary(d)
     driver = [m for m in t["driver_ms"] if m is not None]
     inproc = _in_process(sc, len(steps))
     out = {

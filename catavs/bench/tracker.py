@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from catavs.bench.stats import median
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.geometry import pose_from_translation_rotvec
@@ -44,7 +45,7 @@ def _frames(scene: Scene, camera: CentralCamera, n: int, opts: RenderOptions, rn
         t0 = time.perf_counter()
         frames.append(render(scene, camera, T, opts, rng))
         t.append(time.perf_counter() - t0)
-    return frames, float(np.median(t)) * 1e3
+    return frames, median(t, 1e3)
 
 
 def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str, kernels: str = "compiled") -> dict:
@@ -62,9 +63,9 @@ def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str, 
                 fit_great_circle_robust(sites, camera)
         t_est.append(time.perf_counter() - t0)
     k = len(lines)
-    return {"track_ms_per_frame": float(np.median(t_track)) * 1e3,
-            "track_ms_per_line": float(np.median(t_track)) * 1e3 / k,
-            "robust_estimate_ms_per_frame": float(np.median(t_est)) * 1e3, "lost_line_frames": lost}
+    track_ms = median(t_track, 1e3)
+    return {"track_ms_per_frame": track_ms, "track_ms_per_line": track_ms / k,
+            "robust_estimate_ms_per_frame": median(t_est, 1e3), "lost_line_frames": lost}
 
 
 def bench_tracker(frames: int = 60, seed: int = 0, accuracy_trials: int = 20) -> dict:

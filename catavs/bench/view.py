@@ -13,7 +13,6 @@ import threading
 
 from catavs.bench.loop import bench_loop
 from catavs.runtime.config import free_port
-
 from catavs.view.server import LiveView
 
 __all__ = ["bench_loop_view"]
