@@ -135,20 +135,9 @@ class CentralCamera:
 
     @classmethod
     def from_generalized_focal(
-        cls,
-        xi: float,
-        gamma_u_px: float,
-        gamma_v_px: float,
-        u0_px: float,
-        v0_px: float,
-        width_px: int = 640,
-        height_px: int = 480,
-        max_view_angle_deg: float = 180.0,
-        skew_px: float = 0.0,
-        k1: float = 0.0,
-        k2: float = 0.0,
-        p1: float = 0.0,
-        p2: float = 0.0,
+        cls, xi: float, gamma_u_px: float, gamma_v_px: float, u0_px: float, v0_px: float,
+        width_px: int = 640, height_px: int = 480, max_view_angle_deg: float = 180.0,
+        skew_px: float = 0.0, k1: float = 0.0, k2: float = 0.0, p1: float = 0.0, p2: float = 0.0,
     ) -> CentralCamera:
         """Camera from generalised focal lengths ``gamma = alpha (phi - xi)`` (px), as calibration
         results are quoted (the paper's experiments: 161 px, principal point (300, 270)).
@@ -165,17 +154,9 @@ class CentralCamera:
 
     @classmethod
     def from_mirror(
-        cls,
-        mirror: MirrorType | str,
-        alpha_u: float,
-        alpha_v: float,
-        u0_px: float,
-        v0_px: float,
-        d: float = 0.0,
-        p: float = 0.0,
-        width_px: int = 640,
-        height_px: int = 480,
-        max_view_angle_deg: float = 180.0,
+        cls, mirror: MirrorType | str, alpha_u: float, alpha_v: float, u0_px: float, v0_px: float,
+        d: float = 0.0, p: float = 0.0,
+        width_px: int = 640, height_px: int = 480, max_view_angle_deg: float = 180.0,
     ) -> CentralCamera:
         """Camera from a mirror of Table I and the conventional camera's intrinsics."""
         xi, phi = mirror_xi_phi(mirror, d, p)
@@ -199,27 +180,29 @@ class CentralCamera:
         return self.with_intrinsics(self.K, distortion=(0.0, 0.0, 0.0, 0.0))
 
     # ---------------------------------------------------------------- distortion
-    def distort(self, xy: np.ndarray) -> np.ndarray:
-        """Radial-tangential distortion (module docstring) of normalised points xy (..., 2)."""
+    def _radial(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(x, y, r^2, f = 1 + k1 r^2 + k2 r^4)`` of normalised points xy (..., 2), each (...,):
+        the terms :meth:`distort` and :meth:`distortion_jacobian` share."""
         xy = _last(xy, 2, "xy")
-        k1, k2, p1, p2 = self.distortion
         x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
-        f = 1.0 + r2 * (k1 + k2 * r2)
+        return x, y, r2, 1.0 + r2 * (self.distortion[0] + self.distortion[1] * r2)
+
+    def distort(self, xy: np.ndarray) -> np.ndarray:
+        """Radial-tangential distortion (module docstring) of normalised points xy (..., 2)."""
+        x, y, r2, f = self._radial(xy)
+        p1, p2 = self.distortion[2:]
         xd = x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * f + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
 
     def distortion_jacobian(self, xy: np.ndarray) -> np.ndarray:
         """``d(x_d, y_d) / d(x, y)`` (..., 2, 2) of :meth:`distort` at xy (..., 2), analytic."""
-        xy = _last(xy, 2, "xy")
+        x, y, r2, f = self._radial(xy)
         k1, k2, p1, p2 = self.distortion
-        x, y = xy[..., 0], xy[..., 1]
-        r2 = x * x + y * y
-        f = 1.0 + r2 * (k1 + k2 * r2)
         g = k1 + 2.0 * k2 * r2  # d f / d r^2
         off = 2.0 * x * y * g + 2.0 * p1 * x + 2.0 * p2 * y
-        J = np.empty(xy.shape[:-1] + (2, 2))
+        J = np.empty(x.shape + (2, 2))
         J[..., 0, 0] = f + 2.0 * x * x * g + 2.0 * p1 * y + 6.0 * p2 * x
         J[..., 0, 1] = off
         J[..., 1, 0] = off
@@ -274,19 +257,11 @@ class CentralCamera:
     # ---------------------------------------------------------------- normalised <-> pixels
     def normalized_to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Normalised image points (..., 2) to pixels (..., 2): ``K [x, y, 1]^T``."""
-        xy = _last(xy, 2, "xy")
-        K = self.K
-        u = K[0, 0] * xy[..., 0] + K[0, 1] * xy[..., 1] + K[0, 2]
-        v = K[1, 1] * xy[..., 1] + K[1, 2]
-        return np.stack([u, v], axis=-1)
+        return _apply_upper_triangular(self.K, _last(xy, 2, "xy"))
 
     def pixels_to_normalized(self, uv_px: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) to normalised image points (..., 2): ``K^-1 [u, v, 1]^T``."""
-        uv_px = _last(uv_px, 2, "uv_px")
-        Ki = self.K_inv
-        x = Ki[0, 0] * uv_px[..., 0] + Ki[0, 1] * uv_px[..., 1] + Ki[0, 2]
-        y = Ki[1, 1] * uv_px[..., 1] + Ki[1, 2]
-        return np.stack([x, y], axis=-1)
+        return _apply_upper_triangular(self.K_inv, _last(uv_px, 2, "uv_px"))
 
     # ---------------------------------------------------------------- sphere <-> image
     def project(self, X_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -365,6 +340,14 @@ def _solve2(J: np.ndarray, b: np.ndarray) -> np.ndarray:
     x = (J[..., 1, 1] * b[..., 0] - J[..., 0, 1] * b[..., 1]) / det
     y = (J[..., 0, 0] * b[..., 1] - J[..., 1, 0] * b[..., 0]) / det
     return np.stack([x, y], axis=-1)
+
+
+def _apply_upper_triangular(A: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The first two rows of ``A [p_0, p_1, 1]^T`` for points p (..., 2) and a 3x3 ``A`` upper
+    triangular with last row (0, 0, 1) (``K`` or ``K^-1``, eq. (1)); (..., 2)."""
+    a = A[0, 0] * p[..., 0] + A[0, 1] * p[..., 1] + A[0, 2]
+    b = A[1, 1] * p[..., 1] + A[1, 2]
+    return np.stack([a, b], axis=-1)
 
 
 def _last(a: np.ndarray, n: int, name: str) -> np.ndarray:

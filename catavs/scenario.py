@@ -291,13 +291,15 @@ class PioneerTargetSpec(Strict):
 
 
 class PioneerControlSpec(Strict):
-    Kp: PositiveFloat = 1.0
-    Kd: PositiveFloat = 2.0
-    h_hat_m: PositiveFloat = 1.0
-    v_mps: PositiveFloat = 0.1
-    theta_switch_rad: PositiveFloat = 1.2
-    theta_resume_rad: PositiveFloat = 0.5
-    dt_s: PositiveFloat = 0.04
+    """The Pioneer's controller (:class:`catavs.control.pioneer.PioneerConfig`, eqs. (32)-(35))."""
+
+    Kp: PositiveFloat = Field(1.0, description="gain of the virtual control (32) on y - y* (1/m^2)")
+    Kd: PositiveFloat = Field(2.0, description="gain of the virtual control (32) on tan(theta) (1/m)")
+    h_hat_m: PositiveFloat = Field(1.0, description="estimated height of the line (m)")
+    v_mps: PositiveFloat = Field(0.1, description="longitudinal velocity (m/s)")
+    theta_switch_rad: PositiveFloat = Field(1.2, description="|theta| above which stage 1 starts")
+    theta_resume_rad: PositiveFloat = Field(0.5, description="|theta| below which stage 2 resumes")
+    dt_s: PositiveFloat = Field(0.04, description="control period (s)")
     h_estimation: Literal["off", "online"] = Field(
         "off", description="online: h estimated from the line's features while driving (catavs.depth), "
         "started from h_hat_m")
