@@ -31,6 +31,15 @@ MIN_LINE_DISTANCE_M = 1e-9
 DEGENERATE_NZ = 1e-9
 
 
+def _unit(v: np.ndarray, min_norm: float, error: str) -> np.ndarray:
+    """``v / |v|`` for vectors v (..., 3); ``GeometryError(error)`` where any ``|v| < min_norm``
+    (a vector that short has no direction)."""
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    if np.any(norm < min_norm):
+        raise GeometryError(error)
+    return v / norm
+
+
 @dataclass(frozen=True)
 class PluckerLine:
     """A 3-D line (or a batch of lines): n (..., 3), u (..., 3), h (...,) metres.
@@ -61,11 +70,7 @@ class PluckerLine:
     def from_point_direction(cls, P: np.ndarray, u: np.ndarray) -> PluckerLine:
         """Line through P (..., 3) with direction u (..., 3) (normalised here)."""
         P = np.asarray(P, dtype=float)
-        u = np.asarray(u, dtype=float)
-        norm_u = np.linalg.norm(u, axis=-1, keepdims=True)
-        if np.any(norm_u < 1e-12):
-            raise GeometryError("a line direction u is zero")
-        u = u / norm_u
+        u = _unit(np.asarray(u, dtype=float), 1e-12, "a line direction u is zero")
         return cls._from_moment(cross3(P, u), u)
 
     @classmethod
@@ -85,17 +90,11 @@ class PluckerLine:
         u is re-orthogonalised against n (Gram-Schmidt) and both are normalised, so data quoted to
         three decimals (the paper's Section III-B) gives a valid line.
         """
-        n = np.asarray(n, dtype=float)
+        n = _unit(np.asarray(n, dtype=float), 1e-12, "a line normal n is zero")
         u = np.asarray(u, dtype=float)
-        norm_n = np.linalg.norm(n, axis=-1, keepdims=True)
-        if np.any(norm_n < 1e-12):
-            raise GeometryError("a line normal n is zero")
-        n = n / norm_n
         u = u - np.sum(u * n, axis=-1, keepdims=True) * n
-        norm_u = np.linalg.norm(u, axis=-1, keepdims=True)
-        if np.any(norm_u < 1e-9):
-            raise GeometryError("a line direction u is parallel to its normal n")
-        return cls(n, u / norm_u, np.asarray(h, dtype=float))
+        u = _unit(u, 1e-9, "a line direction u is parallel to its normal n")
+        return cls(n, u, np.asarray(h, dtype=float))
 
     # ------------------------------------------------------------------ derived quantities
     @property

@@ -81,34 +81,30 @@ class Ros2Params(BaseModel):
     def _endpoints(cls, v: list[str]) -> list[str]:
         from catavs.runtime.config import validate_endpoint
 
-        try:
-            return [validate_endpoint(e, allow_remote=True) for e in v]
-        except CatavsError as err:
-            raise ValueError(str(err)) from None
+        return [_checked(lambda e: validate_endpoint(e, allow_remote=True), e) for e in v]
 
     @field_validator("namespace")
     @classmethod
     def _ns(cls, v: str) -> str:
-        try:
-            return validate_namespace(v)
-        except CatavsError as err:
-            raise ValueError(str(err)) from None
+        return _checked(validate_namespace, v)
 
     @field_validator("node_name")
     @classmethod
     def _node(cls, v: str) -> str:
-        try:
-            return validate_node_name(v)
-        except CatavsError as err:
-            raise ValueError(str(err)) from None
+        return _checked(validate_node_name, v)
 
     @field_validator("command_topic", "joint_velocity_topic", "joint_state_topic", "odometry_topic", "image_topic")
     @classmethod
     def _topic(cls, v: str | None) -> str | None:
-        try:
-            return None if v is None else validate_topic(v)
-        except CatavsError as err:
-            raise ValueError(str(err)) from None
+        return None if v is None else _checked(validate_topic, v)
+
+
+def _checked(validate, value):
+    """``validate(value)``, its CatavsError raised as the ValueError pydantic reports (one line)."""
+    try:
+        return validate(value)
+    except CatavsError as err:
+        raise ValueError(str(err)) from None
 
 
 def ros2_session(params: Ros2Params, router_port: int | None):
@@ -181,12 +177,34 @@ class _Ros2Base:
         self._opened_at = time.monotonic()
 
     def _samples(self, sub):
-        """Decodable samples of ``sub`` with an attachment; the others dropped and counted."""
+        """The samples of ``sub`` with an attachment; the others dropped and counted."""
         for s in sub.take():
             if s.attachment is None:
                 self._drop("no_attachment", f"{s.key}: no rmw_zenoh attachment")
                 continue
             yield s
+
+    def _latest_state(self, sub, read, bad):
+        """The newest good state message of ``sub`` since the last call, or None: each sample decoded
+        by ``read`` (CDR; one that does not decode dropped as ``bad_cdr``), then dropped with the
+        ``(reason, detail)`` that ``bad(message)`` gives unless that is None. A state kept counts as
+        received (:meth:`keep_alive`)."""
+        latest = None
+        for s in self._samples(sub):
+            try:
+                msg = read(s.payload)
+            except M.Ros2DecodeError as exc:
+                self._drop("bad_cdr", str(exc))
+                continue
+            problem = bad(msg)
+            if problem is not None:
+                self._drop(*problem)
+                continue
+            latest = msg
+        if latest is not None:
+            self.states_received += 1
+            self._last_state = time.monotonic()
+        return latest
 
     def keep_alive(self) -> bool:
         now = time.monotonic()
@@ -222,12 +240,12 @@ class _Ros2Base:
         return out
 
     def close(self) -> None:
-        if self.node is not None:
-            self.node.close()
-            self.node = None
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        """Close the node (its liveliness tokens), then its session; idempotent."""
+        for name in ("node", "session"):
+            opened = getattr(self, name)
+            if opened is not None:
+                opened.close()
+                setattr(self, name, None)
 
 
 class Ros2ArmDriver(_Ros2Base):
@@ -263,24 +281,18 @@ class Ros2ArmDriver(_Ros2Base):
         self._publish(a.twist_vw, qd)
         return DriverStep(a.twist_vw, a.velocity_limited, a.position_limited, a.near_singular)
 
+    def _bad_joint_state(self, js) -> tuple[str, str] | None:
+        missing = [n for n in self.params.joint_names if n not in js.names]
+        if missing or len(js.position_rad) != len(js.names) or not np.isfinite(js.position_rad).all():
+            return "bad_joint_state", f"joints {js.names}: missing {missing} or bad positions"
+        return None
+
     def read_state(self) -> np.ndarray:
-        latest = None
-        for s in self._samples(self._state_sub):
-            try:
-                js = M.read_joint_state(s.payload)
-            except M.Ros2DecodeError as exc:
-                self._drop("bad_cdr", str(exc))
-                continue
+        js = self._latest_state(self._state_sub, M.read_joint_state, self._bad_joint_state)
+        if js is not None:
             index = {n: i for i, n in enumerate(js.names)}
-            missing = [n for n in self.params.joint_names if n not in index]
-            if missing or len(js.position_rad) != len(js.names) or not np.isfinite(js.position_rad).all():
-                self._drop("bad_joint_state", f"joints {js.names}: missing {missing} or bad positions")
-                continue
-            latest = js.position_rad[[index[n] for n in self.params.joint_names]]
-        if latest is not None:
-            self.states_received += 1
-            self._last_state = time.monotonic()
-            self.plant.restore({"q": latest.tolist(), "limits": self.plant.limits})
+            q = js.position_rad[[index[n] for n in self.params.joint_names]]
+            self.plant.restore({"q": q.tolist(), "limits": self.plant.limits})
         q = self.plant.joint_state()
         return q if q is not None else np.zeros(6)
 
@@ -319,23 +331,15 @@ class Ros2PioneerDriver(_Ros2Base):
         self._publish(av, aw)
         return DriverStep(np.array([av, aw]), wheel_limited=bool(rep.wheel_limited[0]))
 
+    @staticmethod
+    def _bad_odometry(od) -> tuple[str, str] | None:
+        return None if np.isfinite([od.x_m, od.y_m, od.theta_rad]).all() else ("bad_odometry", "non-finite pose")
+
     def read_state(self) -> np.ndarray:
-        latest = None
-        for s in self._samples(self._odom_sub):
-            try:
-                od = M.read_odometry(s.payload)
-            except M.Ros2DecodeError as exc:
-                self._drop("bad_cdr", str(exc))
-                continue
-            if not np.isfinite([od.x_m, od.y_m, od.theta_rad]).all():
-                self._drop("bad_odometry", "non-finite pose")
-                continue
-            latest = od
-        if latest is not None:
-            self.states_received += 1
-            self._last_state = time.monotonic()
+        od = self._latest_state(self._odom_sub, M.read_odometry, self._bad_odometry)
+        if od is not None:
             # the model is put where the robot is (SimulatedPioneer has no setter: its one state row)
-            self.robot._state[0] = world_from_odometry(self.start, latest.x_m, latest.y_m, latest.theta_rad)
+            self.robot._state[0] = world_from_odometry(self.start, od.x_m, od.y_m, od.theta_rad)
         return self.robot.state[0]
 
     def stop(self) -> None:

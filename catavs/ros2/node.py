@@ -37,13 +37,19 @@ class RosSample:
     attachment: Attachment | None
 
 
+def _entity_keys(node: RosNode, topic: str, ros_type: str, entity_id: int, kind: str, depth: int) -> tuple[str, str]:
+    """The data key expression and the liveliness token of a publisher (``kind`` "MP") or a
+    subscription ("MS") of ``node`` on ``topic`` (rmw_zenoh's formats, :mod:`catavs.ros2.names`)."""
+    h = type_hash(ros_type, node.distro)
+    return (data_key(node.domain_id, node.namespace, topic, ros_type, h),
+            entity_token(node.domain_id, node.session_id, node.node_id, entity_id, kind, node.namespace, node.name,
+                         topic, ros_type, h, qos_keyexpr(depth)))
+
+
 class RosPublisher:
     def __init__(self, node: RosNode, topic: str, ros_type: str, entity_id: int, depth: int) -> None:
         self.ros_type = ros_type
-        h = type_hash(ros_type, node.distro)
-        self.key = data_key(node.domain_id, node.namespace, topic, ros_type, h)
-        self.token_key = entity_token(node.domain_id, node.session_id, node.node_id, entity_id, "MP", node.namespace,
-                                      node.name, topic, ros_type, h, qos_keyexpr(depth))
+        self.key, self.token_key = _entity_keys(node, topic, ros_type, entity_id, "MP", depth)
         self.gid = hashlib.sha256(self.token_key.encode()).digest()[:16]
         self._pub = node.session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.BLOCK)
         self._token = node.session.liveliness().declare_token(self.token_key)
@@ -66,10 +72,7 @@ class RosPublisher:
 class RosSubscription:
     def __init__(self, node: RosNode, topic: str, ros_type: str, entity_id: int, depth: int) -> None:
         self.ros_type = ros_type
-        h = type_hash(ros_type, node.distro)
-        self.key = data_key(node.domain_id, node.namespace, topic, ros_type, h)
-        self.token_key = entity_token(node.domain_id, node.session_id, node.node_id, entity_id, "MS", node.namespace,
-                                      node.name, topic, ros_type, h, qos_keyexpr(depth))
+        self.key, self.token_key = _entity_keys(node, topic, ros_type, entity_id, "MS", depth)
         # any publisher's hash matches (a robot on another distribution still reaches us)
         match = self.key.rsplit("/", 1)[0] + "/*"
         self._sub = node.session.declare_subscriber(match, zenoh.handlers.RingChannel(max(1, depth)))

@@ -34,7 +34,6 @@ import signal
 import threading
 import time
 from collections import Counter
-from types import TracebackType
 
 import zenoh
 
@@ -122,8 +121,7 @@ class LiveView:
         self.start()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.stop()
 
     def start(self) -> None:
@@ -174,12 +172,7 @@ class LiveView:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._nice)
         except (AttributeError, OSError):
             pass
-        handler = self._sub.handler
-        while True:
-            try:
-                sample = handler.recv()
-            except zenoh.ZError:  # undeclared and drained
-                return
+        for sample in self._sub.handler:  # ends once the subscriber is undeclared and drained
             key = sample.key_expr
             if self._topics is not None and not any(t.intersects(key) for t in self._topics):
                 continue
