@@ -298,11 +298,7 @@ class CentralCamera:
         xy = self.pixels_to_normalized(uv_px)
         if self.has_distortion:
             xy = self.undistort(xy, strict=strict)[0]
-        r2 = np.sum(xy * xy, axis=-1)
-        disc = 1.0 + (1.0 - self.xi**2) * r2
-        ok = np.isfinite(r2) & (disc >= 0)
-        eta = (self.xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
-        Xs = np.concatenate([eta[..., None] * xy, (eta - self.xi)[..., None]], axis=-1)
+        Xs, ok = lift_normalized(xy, self.xi)
         valid = ok & (Xs[..., 2] > self.cos_view_limit + 1e-12)
         return np.where(valid[..., None], Xs, np.nan), valid
 
@@ -324,6 +320,22 @@ class CentralCamera:
             self.xi if xi is None else xi, K, self.width_px, self.height_px, self.max_view_angle_rad,
             self.distortion if distortion is None else distortion,
         )
+
+
+def lift_normalized(xy: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalised image points to the unit sphere: the inverse of eq. (1)'s projection
+    ``x = X / (Z + xi)`` of unit vectors (Section II-A; :meth:`CentralCamera.lift` after ``K^-1``).
+
+    ``X_s = (eta x, eta y, eta - xi)``, ``eta = (xi + sqrt(1 + (1 - xi^2) r^2)) / (r^2 + 1)``,
+    ``r^2 = x^2 + y^2``. Parameters: xy (..., 2) (not validated: the hot paths call it); xi >= 0.
+    Returns (X_s (..., 3), ok (...,)): ok where r^2 is finite and the discriminant is >= 0 (for
+    xi > 1 the points beyond the image's fold have no preimage: not ok, values meaningless).
+    Field-of-view limits are the caller's (:attr:`CentralCamera.cos_view_limit`)."""
+    r2 = np.sum(xy * xy, axis=-1)
+    disc = 1.0 + (1.0 - xi**2) * r2
+    ok = np.isfinite(r2) & (disc >= 0)
+    eta = (xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
+    return np.concatenate([eta[..., None] * xy, (eta - xi)[..., None]], axis=-1), ok
 
 
 def _radial_r2_max(k1: float, k2: float) -> float:
