@@ -1,5 +1,6 @@
 """Benchmarks behind ``catavs bench ...``: figures to print, never asserted.
 
-control (``bench control``/study), tracker (``bench tracker``), loop (``bench loop``/``record``),
-view (``bench loop --view``), faults (``bench faults``, network namespaces).
+control (``bench control``: one control step, the batched study), tracker (``bench tracker``),
+loop (``bench loop`` and ``bench record``), view (``bench loop --view``), shm (``bench shm``),
+faults (``bench faults``, network namespaces); stats: the one statistics helper they all use.
 """
