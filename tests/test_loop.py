@@ -157,7 +157,7 @@ def test_the_simulator_service_in_real_time_is_the_driver():
 
 
 def test_in_process_benchmark_runs_the_loop():
-    from catavs.runtime.bench import _in_process
+    from catavs.bench.loop import _in_process
 
     out = _in_process(load_scenario("arm-eye-in-hand"), 3)
     assert out["steps"] == 3

@@ -13,7 +13,7 @@ from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.geometry import pose_from_translation_rotvec
 from catavs.image import me_core, me_jit
-from catavs.image.bench import _camera, _scene
+from catavs.bench.tracker import _camera, _scene
 from catavs.image.me import MEConfig, MultiLineTracker
 from catavs.image.render import RenderOptions, render
 

@@ -10,7 +10,7 @@ import pytest
 
 from catavs.geometry import pose_from_translation_rotvec
 from catavs.image import render as rn
-from catavs.image.bench import _camera, _scene
+from catavs.bench.tracker import _camera, _scene
 
 
 def _int16_noise_frame(scene, camera, T, opts, seed):

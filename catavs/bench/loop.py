@@ -33,17 +33,18 @@ import numpy as np
 import psutil
 import zenoh
 
+from catavs.bench.stats import percentile as _pct  # the one helper; _pct keeps _in_process as it is
+from catavs.bench.stats import summary
 from catavs.errors import CatavsError
 from catavs.recording import pipeline_keys
 from catavs.runner.robots import robot_of
+from catavs.runtime.config import free_port, loopback, zenoh_config
+from catavs.runtime.launch import default_launch
+from catavs.runtime.router import RouterProcess, wait_for_router
+from catavs.runtime.run import run_launch
+from catavs.runtime.wire import encode
 from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
-
-from .config import free_port, loopback, zenoh_config
-from .launch import default_launch
-from .router import RouterProcess, wait_for_router
-from .run import run_launch
-from .wire import encode
 
 __all__ = ["bench_loop", "bench_record"]
 
@@ -56,10 +57,6 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
     except OSError:
         return None
     return None
-
-
-def _pct(x: list[float], q: float) -> float | None:
-    return float(np.percentile(x, q)) if x else None
 
 
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
@@ -104,7 +101,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
             holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
-        if during_extra is not None:  # e.g. a live viewer (catavs.view.bench)
+        if during_extra is not None:  # e.g. a live viewer (catavs.bench.view)
             during_extra(lx, step)
         now = time.monotonic()
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
@@ -139,7 +136,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     for a, b in (("view", "image"), ("image", "sites"), ("sites", "estimate"), ("estimate", "command"),
                  ("command", "executed")):
         d = [1e3 * (t[b][k] - t[a][k]) for k in t[b] if k in t[a]]
-        hops[f"{a}_to_{b}"] = {"p50_ms": _pct(d, 50), "p99_ms": _pct(d, 99), "n": len(d)}
+        hops[f"{a}_to_{b}"] = summary(d)
     driver = [m for m in t["driver_ms"] if m is not None]
     inproc = _in_process(sc, len(steps))
     out = {
@@ -250,7 +247,7 @@ def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str |
                                 "--set", f"out={out}"])
         try:
             with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
-                from .service import wait_alive
+                from catavs.runtime.service import wait_alive
 
                 wait_alive(session, ["recorder"], threading.Event(), 30.0)
                 status = {}
@@ -303,7 +300,7 @@ def bench_record(rates=(50, 100, 200, 400), seconds: float = 3.0, workdir: str |
         finally:
             rec.send_signal(2)
             rec.wait(60)
-        from .replay import replay
+        from catavs.runtime.replay import replay
 
         with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as session:
             got, last = [0], [0.0]
