@@ -134,14 +134,13 @@ def _limit_file_size() -> None:  # the child's files stop growing at 64 kB (EFBI
     resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
 
 
-@pytest.mark.xfail(strict=False, reason="after merging the services' log bridge (foxglove.Log) the recorder's status "
-                   "under RLIMIT_FSIZE never reports every sample received; passes on its own branch; open in issue 12")
 def test_a_disk_that_fills_up_mid_run_is_one_line_and_a_readable_file(tmp_path):
     out = tmp_path / "full.mcap"
     n = 300
     with RouterProcess() as router:
-        # only the test's topic: the services' own log lines (foxglove.Log on catavs/log/*) are not counted
-        rec = _recorder(router.port, out, "--set", "chunk_kb=4", "--set", f"topics={json.dumps([TOPIC])}",
+        # only the test's topic: the recorder's own log lines (foxglove.Log on catavs/log/rec, its "File too large"
+        # line among them) would be received and counted too (received == n + 1; the cause of the merge's failure)
+        rec = _recorder(router.port, out, "--set", "chunk_kb=4", "--set", f"key_expr={json.dumps(TOPIC)}",
                         preexec=_limit_file_size)
         try:
             with zenoh.open(zenoh_config("client", connect=[loopback(router.port)])) as session:
@@ -162,7 +161,8 @@ def test_a_disk_that_fills_up_mid_run_is_one_line_and_a_readable_file(tmp_path):
                 rec.kill()
     assert rec.returncode == 0, err
     assert "Traceback" not in err
-    assert len([line for line in err.splitlines() if "File too large" in line]) == 1, err
+    # one error line (the service's closing INFO summary of its counters repeats the error: not counted)
+    assert len([line for line in err.splitlines() if "File too large" in line and " INFO " not in line]) == 1, err
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         got = [m for m in read_run(out) if m.topic == TOPIC]
