@@ -21,6 +21,13 @@ def _event_printer():
     return printer()
 
 
+def _console():
+    import time
+
+    t0 = time.monotonic()
+    return lambda line: typer.echo(f"[{time.monotonic() - t0:7.2f} s] {line}", err=True)
+
+
 def deploy(
     target: str = typer.Argument(..., help="MANIFEST to deploy, or 'check' followed by MANIFEST."),
     manifest: Path = typer.Argument(None, help="With 'check': the manifest to validate."),
@@ -78,11 +85,11 @@ def deploy(
         with shutdown_signals():
             if until_end:
                 run = deploy_host(m, base, host, rd, until_end=True, on_event=_event_printer(),
-                                  allow_plain=allow_plain)
+                                  allow_plain=allow_plain, console=_console())
                 typer.echo(f"run ended: {run.end.status}" if run.end else "run did not end", err=True)
                 raise typer.Exit(0 if run.end is not None and run.end.converged else 1)
             typer.echo(f"deploying the {host} of {m.name}; Ctrl-C stops it", err=True)
-            deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain)
+            deploy_host(m, base, host, rd, on_event=_event_printer(), allow_plain=allow_plain, console=_console())
     except Shutdown as sig:
         typer.echo(f"stopped on {sig} (robot first, then every service)", err=True)
 

@@ -115,10 +115,21 @@ def _run(launch, label: str, budget: int | None, log_dir: Path | None, enabled: 
                 during(lx, step)
 
         run = run_launch(launch, robot, on_event=rp.event, log_dir=log_dir, progress=rp.step, during=both,
-                         **run_options)
+                         console=rp.say, **run_options)
         rp.done(f"services stopped; run {run.end.status if run.end else 'did not end'}"
                 f"{f' after {run.end.steps} steps' if run.end else ''}")
     return run, rp
+
+
+def _console_watch(launch, port: int, config_json5: str | None = None):
+    """The loop's load and the robot's watchdog on stderr (:mod:`catavs.runtime.overload`)."""
+    from catavs.runtime.overload import console_watch
+    from catavs.runtime.run import realtime_launch
+
+    t0 = time.monotonic()
+    return console_watch(port, _robot(launch), lambda line: typer.echo(f"[{time.monotonic() - t0:7.2f} s] {line}",
+                                                                        err=True),
+                         namespace=launch.namespace, config_json5=config_json5, realtime=realtime_launch(launch))
 
 
 def _lost(run) -> dict[str, int]:
@@ -196,7 +207,8 @@ def up(
 
             with Registered(launch.router.port, launch.name, launch.namespace, launch_params(launch)), \
                     Launch(launch, _event_printer(), log_dir=log_dir, **options) as lx, \
-                    live_view(view, lx.port, namespace=launch.namespace, scenario=sc):
+                    live_view(view, lx.port, namespace=launch.namespace, scenario=sc), \
+                    _console_watch(launch, lx.port, probe):
                 typer.echo(f"{len(lx.procs)} services on {where}, logs in {log_dir}/; look with `catavs topic list` "
                            f"or `catavs status` (or --port {lx.port}); Ctrl-C stops them", err=True)
                 while True:

@@ -219,6 +219,27 @@ def _messages(path: Path, topic: str):
     return [m for m in read_run(path) if m.topic == topic]
 
 
+# deadlines only (the waits return as soon as what they wait for is seen): on a machine at load ~15 a
+# deployment's nine Python processes take minutes to start, and a restart tens of seconds
+START_S, RESTART_S, END_S = 900.0, 300.0, 900.0
+
+
+def _long_run_manifest(tmp_path: Path, gain: float = 0.2) -> Path:
+    """The example deployment, on a copy of arm-eye-in-hand whose run cannot end before a test's faults
+    are done, however slow the machine: gain 0.2 instead of 0.5 (~2.5 times as many moving ticks,
+    ~1200: the robot moves between the faults while the test looks for its next victim, so a gain of
+    0.5 let the run converge before the last kill at load ~15) and a tick budget that the stopped
+    ticks of six restarts cannot use up (the driver ticks at dt in real time, moving or stopped)."""
+    from importlib import resources
+
+    text = (resources.files("catavs") / "scenarios" / "arm-eye-in-hand.yaml").read_text(encoding="utf-8")
+    assert "gain: {kind: constant, value: 0.5}" in text and "max_steps: 3000" in text
+    text = text.replace("value: 0.5}", f"value: {gain}}}").replace("max_steps: 3000", "max_steps: 200000")
+    scenario = tmp_path / "arm-eye-in-hand-slow.yaml"
+    scenario.write_text(text, encoding="utf-8")
+    return write_manifest(tmp_path, manifest_dict(params={"scenario": str(scenario)}))
+
+
 @needs_netns
 def test_split_pipeline_converges(pair, tmp_path):
     from sockets import descendants, listening, sockets
@@ -275,15 +296,15 @@ def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04
 
 @needs_netns
 def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
-    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
     try:
-        dep.wait_step(80)
+        dep.wait_step(80, timeout_s=START_S)
         t_cut = time.time_ns()
         pair.cut()
         cut_at = dep.robot_state()["step"]
-        dep.wait_step(cut_at + 40)  # 1.6 s of driver ticks without the base
+        dep.wait_step(cut_at + 40, timeout_s=RESTART_S)  # 1.6 s of driver ticks without the base
         pair.restore()
-        codes = dep.wait()
+        codes = dep.wait(END_S)
     finally:
         pair.restore()
         dep.stop()
@@ -300,25 +321,25 @@ def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
 
 @needs_netns
 def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pair, tmp_path):
-    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
     order = [("base", "tracker"), ("robot", "camera"), ("base", "features"), ("base", "controller-arm"),
              ("robot", "simulator"), ("base", "recorder")]
     killed = {}
     try:
-        step = dep.wait_step(40)["step"]
+        step = dep.wait_step(40, timeout_s=START_S)["step"]
         for host, name in order:
             pid = dep.pid(host, name)
             assert pid is not None, f"no process for {name}"
             os.kill(pid, signal.SIGKILL)
             killed[name] = (pid, time.time_ns())
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + RESTART_S
             while (dep.pid(host, name) in (None, pid)) and time.monotonic() < deadline:
                 time.sleep(0.05)  # poll interval of a deadline-bounded wait for the restart
             assert dep.pid(host, name) not in (None, pid), f"{name} was not restarted"
             if name != "recorder":  # the loop broke: the robot stops, then moves again once it is back
-                step = dep.wait_step(step, timeout_s=90, watchdog="stopped")["step"]
-            step = dep.wait_step(step + 10, timeout_s=90, watchdog="running")["step"]
-        codes = dep.wait()
+                step = dep.wait_step(step, timeout_s=RESTART_S, watchdog="stopped")["step"]
+            step = dep.wait_step(step + 10, timeout_s=RESTART_S, watchdog="running")["step"]
+        codes = dep.wait(END_S)
     finally:
         dep.stop()
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")

@@ -95,9 +95,11 @@ def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path) -> Ho
 
 def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, until_end: bool = False,
                 on_event: Callable[[str, str, str], None] | None = None, log_dir: Path | None = None,
-                timeout_s: float = 900.0, stop_event=None, allow_plain: bool = False):
+                timeout_s: float = 900.0, stop_event=None, allow_plain: bool = False,
+                console: Callable[[str], None] | None = None):
     """Run ``host``'s part; with ``until_end`` returns the :class:`~catavs.runtime.run.DistributedRun`
-    once the simulator's RunEnd arrives (CatavsError on a problem in the manifest)."""
+    once the simulator's RunEnd arrives (CatavsError on a problem in the manifest). ``console(line)``
+    hears the loop's load and the robot's watchdog (:mod:`catavs.runtime.overload`)."""
     import time
 
     from catavs.errors import CatavsError
@@ -118,8 +120,15 @@ def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, *, 
     log_dir = log_dir or run_dir / "logs"
     if until_end:
         return run_launch(plan.launch, m.robot_kind, on_event=on_event, log_dir=log_dir, timeout_s=timeout_s,
-                          launch_options=options, session_json5=probe)
-    with Launch(plan.launch, on_event, log_dir=log_dir, **options) as lx:
+                          launch_options=options, session_json5=probe, console=console)
+    from contextlib import nullcontext
+
+    from catavs.runtime.overload import console_watch
+    from catavs.runtime.run import realtime_launch
+
+    with Launch(plan.launch, on_event, log_dir=log_dir, **options) as lx, \
+            (console_watch(lx.port, m.robot_kind, console, config_json5=probe, realtime=realtime_launch(plan.launch))
+             if console is not None else nullcontext()):
         while stop_event is None or not stop_event.is_set():
             lx.poll()
             time.sleep(0.1)  # supervision period

@@ -20,7 +20,7 @@ from .keys import pipeline_keys
 from .launch import Launch, LaunchFile
 from .wire import DecodeError, decode
 
-__all__ = ["DistributedRun", "run_launch"]
+__all__ = ["DistributedRun", "realtime_launch", "run_launch"]
 
 log = logging.getLogger(__name__)
 
@@ -54,11 +54,13 @@ def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
                progress: Callable[[int, float], None] | None = None,
                on_event: Callable[[str, str, str], None] | None = None,
                during: Callable[[Launch, int], None] | None = None, log_dir=None,
-               launch_options: dict | None = None, session_json5: str | None = None) -> DistributedRun:
+               launch_options: dict | None = None, session_json5: str | None = None,
+               console: Callable[[str], None] | None = None) -> DistributedRun:
     """Start ``launch``, wait for ``catavs/<robot>/sim/end`` (CatavsError after ``timeout_s`` or
     when a service fails for good), stop it; ``progress(step, error)`` per controller status;
     ``during(launch, step)`` after each (fault injection in tests). ``launch_options`` go to
-    :class:`Launch` and ``session_json5`` is the watching session's config (a deployment's host)."""
+    :class:`Launch` and ``session_json5`` is the watching session's config (a deployment's host).
+    ``console(line)`` hears the loop's load and the robot's watchdog (:mod:`catavs.runtime.overload`)."""
     keys = pipeline_keys(robot)
     events: list = []
 
@@ -76,6 +78,11 @@ def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
         with zenoh.open(config) as session:
             subs = [session.declare_subscriber(k, lambda s, k=k: inbox.put((k, s.payload.to_bytes(), str(s.encoding))))
                     for k in (keys.end, keys.controller_status, f"{ROOT}/@control/status/*")]
+            watch = None
+            if console is not None:
+                from .overload import ConsoleWatch
+
+                watch = ConsoleWatch(session, keys.watchdog, console, realtime=realtime_launch(launch))
             deadline = time.monotonic() + timeout_s
             try:
                 while run.end is None:
@@ -103,7 +110,14 @@ def run_launch(launch: LaunchFile, robot: str, *, timeout_s: float = 900.0,
                     _take(run, key, payload, enc, keys, None, None, lx)
                 for sub in subs:
                     sub.undeclare()
+                if watch is not None:
+                    watch.close()
     return run
+
+
+def realtime_launch(launch: LaunchFile) -> bool:
+    """Whether ``launch``'s driver (its simulator) runs in real time."""
+    return any(e.service == "simulator" and launch.params_of(e).get("mode") == "realtime" for e in launch.services)
 
 
 def _take(run, key, payload, enc, keys, progress, during, lx) -> None:
