@@ -86,7 +86,7 @@ def test_a_frozen_recorder_never_holds_the_producers_and_counts_every_gap(tmp_pa
                 burst(50)
                 os.kill(rec.pid, signal.SIGSTOP)
                 try:
-                    burst(500)  # 5 s frozen
+                    burst(1000)  # 10 s frozen (the attack)
                 finally:
                     os.kill(rec.pid, signal.SIGCONT)
                 burst(50)
@@ -109,9 +109,13 @@ def test_a_frozen_recorder_never_holds_the_producers_and_counts_every_gap(tmp_pa
     assert final.counters[f"gap:{TOPIC}"] == gap  # ...and counted exactly
     meta = read_metadata(out)["catavs.recorder"]
     assert json.loads(meta["gaps"]) == {TOPIC: gap} and int(meta["gap_total"]) == gap
-    print(f"recorder SIGSTOP 5 s at 100 VGA images/s: {sent} sent, {written} recorded, gap {gap} counted; "
-          f"longest put {max(blocked) * 1e3:.0f} ms, p99 {sorted(blocked)[int(0.99 * len(blocked))] * 1e3:.0f} ms")
-    assert max(blocked) < 1.0  # never held for seconds (was 4.8 s); one frame period is what the router aims for
+    ordered = sorted(blocked)
+    print(f"recorder SIGSTOP 10 s at 100 VGA images/s: {sent} sent, {written} recorded, gap {gap} counted; "
+          f"put median {ordered[len(ordered) // 2] * 1e3:.1f} ms, "
+          f"p99 {ordered[int(0.99 * len(ordered))] * 1e3:.0f} ms, longest {ordered[-1] * 1e3:.0f} ms")
+    # never held for seconds (was 4.8 s): the frozen recorder is not waited for; a put is held for less than a frame
+    # period (10 ms) but for the scheduler's pauses of a loaded machine (the longest one bounded, not the typical one)
+    assert ordered[len(ordered) // 2] < 0.010 and ordered[-1] < 1.0
 
 
 def test_disk_full_at_the_start_is_one_line(tmp_path):
