@@ -314,6 +314,8 @@ def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
     assert stops, events
     stop = stops[0]
     assert "no command for" in stop["reason"] or "controller-arm lost" in stop["reason"]
+    # the robot's console says why it stopped (before, only its simulator.log did)
+    assert f"robot stopped at step {stop['step']}: {stop['reason']}" in dep.output("robot"), dep.output("robot")
     assert any(e["state"] == "running" and e["step"] > stop["step"] for e in events), events
     (end,) = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
     assert end.data["converged"] is True and end.data["steps"] > stop["step"]
