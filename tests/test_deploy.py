@@ -245,11 +245,11 @@ def test_split_pipeline_converges(pair, tmp_path):
     from sockets import descendants, listening, sockets
 
     dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
-    dep.wait_step(20, watchdog="running")
+    dep.wait_step(20, timeout_s=START_S, watchdog="running")
     pids = [pid for proc in dep.procs.values() for pid in descendants(proc.pid)]
     audit = {pid: sockets(pid) for pid in pids}
     listeners = set().union(*(listening(pid) for pid in pids))
-    codes = dep.wait()
+    codes = dep.wait(END_S)
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
     assert "run ended: converged" in dep.output("base")
     (end,) = _messages(tmp_path / "base" / "base.mcap", "catavs/arm/sim/end")
@@ -380,7 +380,7 @@ class Routers:
                                                               "--zenoh-config", str(tmp / f"{h}-router.json")]),
                                                stderr=subprocess.DEVNULL))
         for h in ("robot", "base"):
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + START_S  # a deadline only (a loaded machine)
             while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
                 assert time.monotonic() < deadline, f"the {h} router did not start"
                 time.sleep(0.1)  # retry interval of a deadline-bounded wait
@@ -395,7 +395,7 @@ class Routers:
 
     def connect(self, host: str, config: Path) -> dict:
         out = subprocess.run(self.pair.exec(host, [*PROBE, "connect", str(config)]), capture_output=True, text=True,
-                             timeout=60)
+                             timeout=RESTART_S)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     def subscribe(self, host: str, session: str, key: str, n: int, timeout_s: float) -> subprocess.Popen:
@@ -433,7 +433,7 @@ def routers(pair, tmp_path):
 
 
 def _received(proc: subprocess.Popen) -> list[dict]:
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=RESTART_S)
     return [json.loads(line) for line in out.splitlines() if line.strip()]
 
 
@@ -471,7 +471,7 @@ def test_a_wrong_password_cannot_log_in(routers, tmp_path):
 @needs_netns
 def test_only_the_controller_can_command_the_robot(routers):
     key = "catavs/arm/controller/command"
-    sub = routers.subscribe("robot", "simulator", key, 40, timeout_s=60)
+    sub = routers.subscribe("robot", "simulator", key, 40, timeout_s=RESTART_S)
     # both publish at the same rate all along; an authenticated session that is not the controller is refused
     pubs = [routers.publish("base", "tracker", key), routers.publish("base", "controller-arm", key)]
     got = _received(sub)
@@ -482,7 +482,8 @@ def test_only_the_controller_can_command_the_robot(routers):
 
 @needs_netns
 def test_only_listed_topics_cross_the_link(routers):
-    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 40, timeout_s=60)
+    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 40,
+                            timeout_s=RESTART_S)
     pubs = [routers.publish("robot", "simulator", "catavs/arm/sim/pose"),  # not in link.topics
             routers.publish("robot", "simulator", "catavs/arm/sim/end")]
     got = _received(sub)

@@ -100,6 +100,16 @@ def test_keeping_up_again_after_a_period_without_drops_and_with_a_low_latency():
     assert m.check(30.0) == []  # said once
 
 
+def test_a_stale_latency_is_reported_once_and_a_stopped_driver_neither_overloads_nor_calms():
+    m = LoopMonitor(period_s=5.0)
+    assert m.status(_st("simulator", p99=600.0), 0.0)  # a running driver, slow: reported
+    for t in (1.0, 6.0, 11.0, 16.0):  # no new figure since: the same p99 is not news
+        assert m.check(t) == []
+    stopped = _st("simulator", p99=600.0).model_copy(update={"state": "stopped"})
+    assert m.status(stopped, 20.0) == [] and m.check(40.0) == []  # its last figures: neither overload nor calm
+    assert m.status(_st("simulator", p99=700.0), 41.0)[0].startswith("overloaded: 0 frames dropped, latency 700 ms")
+
+
 def test_every_change_of_the_watchdog_says_why():
     m = LoopMonitor()
     assert m.watchdog_message(_wd("running", 0, "commands are back")) == ["robot moving again at step 0: commands "

@@ -13,12 +13,14 @@ and ``_p99``, ms, over its last 2000 commands); the driver's
 seen (``now_s``, seconds on any monotonic clock), it returns the console lines to print:
 
 - ``overloaded: N frames dropped, latency X ms (frame->command p99; p50 Y ms), M in the last T s``
-  when frames were dropped since the last report, or (real-time runs only) the latency p99 is
-  above ``latency_limit_ms`` (default 200 ms: the driver's default command timeout, beyond which a
-  command arrives stale); at most one such line per ``period_s`` (default 5 s). ``N`` is the total
+  when frames were dropped since the last report, or (real-time runs only) the latency p99 of a
+  running driver's status received since the last report is above ``latency_limit_ms`` (default
+  200 ms: the driver's default command timeout, beyond which a command arrives stale); at most
+  one such line per ``period_s`` (default 5 s). ``N`` is the total
   of frames dropped so far (every service's ``superseded``), ``X`` the driver's p99.
 - ``keeping up again: no frame dropped for T s, latency X ms`` after an overloaded report, once a
-  period passed without drops and with the latency under the limit.
+  period passed without drops and (real time) with fresh latency figures under the limit. A
+  stopped driver's figures are stale: they neither report overload nor calm.
 - ``robot stopped at step S: <reason>`` / ``robot moving again at step S: <reason>`` at each change
   of the driver's watchdog (``<reason>`` is the driver's: "no command for 480 ms (timeout 200 ms)",
   "controller-arm lost (it stopped, or the link is down)", "shutdown", ...).
@@ -66,6 +68,7 @@ class LoopMonitor:
         self._calm_since_s: float | None = None
         self.p50_ms: float | None = None
         self.p99_ms: float | None = None
+        self._fresh = False  # a latency figure from a running driver arrived since the last report
         self.watchdog: str | None = None
 
     def status(self, st: ServiceStatus, now_s: float) -> list[str]:
@@ -74,8 +77,9 @@ class LoopMonitor:
         before = self._last_count.get(st.name)
         self.dropped += n - before if before is not None and n >= before else n
         self._last_count[st.name] = n
-        if P99 in st.figures:
+        if P99 in st.figures and st.state == "running":
             self.p99_ms, self.p50_ms = st.figures[P99], st.figures.get(P50)
+            self._fresh = True
         return self.check(now_s)
 
     def watchdog_message(self, wd: Watchdog) -> list[str]:
@@ -87,7 +91,13 @@ class LoopMonitor:
         return [f"robot {verb} at step {wd.step}: {wd.reason}"]
 
     def _slow(self) -> bool:
-        return self.realtime and self.p99_ms is not None and self.p99_ms > self.latency_limit_ms
+        """A fresh latency figure (from a running driver, since the last report) above the limit."""
+        return self.realtime and self._fresh and self.p99_ms is not None and self.p99_ms > self.latency_limit_ms
+
+    def _calm(self) -> bool:
+        """Positive evidence of keeping up: (real time) a fresh latency figure under the limit."""
+        return not self.realtime or (self._fresh and self.p99_ms is not None
+                                     and self.p99_ms <= self.latency_limit_ms)
 
     def _latency(self) -> str:
         if self.p99_ms is None:
@@ -103,9 +113,9 @@ class LoopMonitor:
         if new > 0 or self._slow():
             since = "" if self._last_report_s is None else f", {new} in the last {now_s - self._last_report_s:.0f} s"
             self._reported_dropped, self._last_report_s = self.dropped, now_s
-            self._overloaded, self._calm_since_s = True, None
+            self._overloaded, self._calm_since_s, self._fresh = True, None, False
             return [f"overloaded: {self.dropped} frames dropped, {self._latency()}{since}"]
-        if self._overloaded:
+        if self._overloaded and self._calm():
             if self._calm_since_s is None:
                 self._calm_since_s = now_s
             elif now_s - self._calm_since_s >= self.period_s:
