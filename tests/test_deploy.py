@@ -379,11 +379,15 @@ class Routers:
             self.procs.append(subprocess.Popen(pair.exec(h, [sys.executable, "-m", "catavs.cli", "router",
                                                               "--zenoh-config", str(tmp / f"{h}-router.json")]),
                                                stderr=subprocess.DEVNULL))
-        for h in ("robot", "base"):
-            deadline = time.monotonic() + START_S  # a deadline only (a loaded machine)
-            while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
-                assert time.monotonic() < deadline, f"the {h} router did not start"
-                time.sleep(0.1)  # retry interval of a deadline-bounded wait
+        try:
+            for h in ("robot", "base"):
+                deadline = time.monotonic() + START_S  # a deadline only (a loaded machine)
+                while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
+                    assert time.monotonic() < deadline, f"the {h} router did not start"
+                    time.sleep(0.1)  # retry interval of a deadline-bounded wait
+        except BaseException:  # the fixture never yields: stop the routers here (they were left running)
+            self.close()
+            raise
 
     def config(self, host: str, session: str) -> Path:
         return self.plans[host].client_files()[session]
