@@ -145,6 +145,7 @@ class SimulatorService(Service):
         self._pending: tuple[list, float] | None = None  # lockstep: the last view sent, and when
         self.resent = self.duplicates = 0  # lockstep: views re-sent, late duplicate answers ignored
         self.future_messages = 0  # commands or statuses for a step whose view was not sent yet (refused)
+        self.stops = self.resumes = 0  # realtime: watchdog changes to stopped / running (in the state file)
         if params.mode == "lockstep":
             self.tick_period_s = min(1.0, params.resend_after_s / 2)
         if params.mode == "realtime":
@@ -355,6 +356,7 @@ class SimulatorService(Service):
         if state == self._watchdog:
             return []
         self._watchdog = state
+        self.stops, self.resumes = self.stops + (state == "stopped"), self.resumes + (state != "stopped")
         (log.warning if state == "stopped" else log.info)("simulator: watchdog %s: %s", state, reason)
         return [(self.keys.watchdog, Watchdog(timestamp=sim_time(self.step, self.dt), step=self.step, state=state,
                                               reason=reason, command_age_s=age, wall_time_ns=time.time_ns()))]
@@ -470,7 +472,8 @@ class SimulatorService(Service):
         if path is None:
             return
         state = {"step": self.step, "last_error": self.last_error, "finished": self.finished,
-                 "watchdog": self._watchdog, "stale_commands": self.stale_commands}
+                 "watchdog": self._watchdog, "stale_commands": self.stale_commands, "stops": self.stops,
+                 "resumes": self.resumes}
         if self.arm:
             state["arm"] = self.plant.snapshot()
         else:
@@ -495,6 +498,7 @@ class SimulatorService(Service):
         try:
             self.step, self.last_error = int(state["step"]), float(state["last_error"])
             self.finished, self.stale_commands = bool(state["finished"]), int(state.get("stale_commands", 0))
+            self.stops, self.resumes = int(state.get("stops", 0)), int(state.get("resumes", 0))
             if self.arm:
                 self.plant.restore(state["arm"])
             else:

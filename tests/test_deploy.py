@@ -321,6 +321,18 @@ def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
     assert end.data["converged"] is True and end.data["steps"] > stop["step"]
 
 
+def _wait_state(dep: Deployment, pred, timeout_s: float = RESTART_S) -> dict:
+    """The driver's state once ``pred(state)`` holds (deadline-bounded poll of its state file)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = dep.robot_state()
+        if st is not None and pred(st):
+            return st
+        assert all(p.poll() is None for p in dep.procs.values()), dep.output("robot")[-800:]
+        time.sleep(0.05)  # poll interval of a deadline-bounded wait
+    raise AssertionError(f"the driver's state did not get there in {timeout_s} s: {dep.robot_state()}")
+
+
 @needs_netns
 def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pair, tmp_path):
     dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
@@ -332,6 +344,7 @@ def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pa
         for host, name in order:
             pid = dep.pid(host, name)
             assert pid is not None, f"no process for {name}"
+            stops = dep.robot_state()["stops"]  # the driver counts its watchdog's changes (a stop may be brief)
             os.kill(pid, signal.SIGKILL)
             killed[name] = (pid, time.time_ns())
             deadline = time.monotonic() + RESTART_S
@@ -339,8 +352,9 @@ def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pa
                 time.sleep(0.05)  # poll interval of a deadline-bounded wait for the restart
             assert dep.pid(host, name) not in (None, pid), f"{name} was not restarted"
             if name != "recorder":  # the loop broke: the robot stops, then moves again once it is back
-                step = dep.wait_step(step, timeout_s=RESTART_S, watchdog="stopped")["step"]
-            step = dep.wait_step(step + 10, timeout_s=RESTART_S, watchdog="running")["step"]
+                _wait_state(dep, lambda st, n=stops: st["stops"] > n)  # however briefly (at load ~30 a poll missed it)
+                step = _wait_state(dep, lambda st, n=stops: st["resumes"] > n)["step"]  # the resume after that stop
+            step = dep.wait_step(step + 10, timeout_s=RESTART_S)["step"]
         codes = dep.wait(END_S)
     finally:
         dep.stop()
