@@ -337,22 +337,6 @@ class CentralCamera:
         )
 
 
-def lift_normalized(xy: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Undistorted normalised image points to the unit sphere: the inverse of eq. (1)'s projection
-    ``x = X / (Z + xi)`` of unit vectors (Section II-A; :meth:`CentralCamera.lift` after ``K^-1``).
-
-    ``X_s = (eta x, eta y, eta - xi)``, ``eta = (xi + sqrt(1 + (1 - xi^2) r^2)) / (r^2 + 1)``,
-    ``r^2 = x^2 + y^2``. Parameters: xy (..., 2) (not validated: the hot paths call it); xi >= 0.
-    Returns (X_s (..., 3), ok (...,)): ok where r^2 is finite and the discriminant is >= 0 (for
-    xi > 1 the points beyond the image's fold have no preimage: not ok, values meaningless).
-    Field-of-view limits are the caller's (:attr:`CentralCamera.cos_view_limit`)."""
-    r2 = np.sum(xy * xy, axis=-1)
-    disc = 1.0 + (1.0 - xi**2) * r2
-    ok = np.isfinite(r2) & (disc >= 0)
-    eta = (xi + np.sqrt(np.where(ok, disc, 1.0))) / (r2 + 1.0)
-    return np.concatenate([eta[..., None] * xy, (eta - xi)[..., None]], axis=-1), ok
-
-
 def _radial_r2_max(k1: float, k2: float) -> float:
     """Smallest r^2 > 0 where ``d/dr [r (1 + k1 r^2 + k2 r^4)] = 1 + 3 k1 r^2 + 5 k2 r^4`` vanishes
     (inf if never): the radial distortion is invertible for r^2 below it."""

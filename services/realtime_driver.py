@@ -59,6 +59,7 @@ class RealtimeDriverService(SimulatorService):
         self._lag = max(1, math.ceil(params.command_timeout_s / self.dt))
         self._view_sent: dict[int, float] = {}  # step -> when its view left (frame-to-command latency)
         self._latency_s: list[float] = []
+        self.stops = self.resumes = 0  # watchdog changes to stopped / running (in the state file)
         if params.state_file and Path(params.state_file).is_file():
             self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
 
@@ -113,6 +114,7 @@ class RealtimeDriverService(SimulatorService):
         if state == self._watchdog:
             return []
         self._watchdog = state
+        self.stops, self.resumes = self.stops + (state == "stopped"), self.resumes + (state != "stopped")
         (log.warning if state == "stopped" else log.info)("simulator: watchdog %s: %s", state, reason)
         return [(self.keys.watchdog, Watchdog(timestamp=sim_time(self.step, self.dt), step=self.step, state=state,
                                               reason=reason, command_age_s=age, wall_time_ns=time.time_ns()))]
@@ -209,8 +211,8 @@ class RealtimeDriverService(SimulatorService):
         if path is None:
             return
         state = {"step": self.step, "last_error": self.last_error, "finished": self.finished,
-                 "watchdog": self._watchdog, "stale_commands": self.stale_commands,
-                 self.robot_spec.name: self.plant.snapshot()}
+                 "watchdog": self._watchdog, "stale_commands": self.stale_commands, "stops": self.stops,
+                 "resumes": self.resumes, self.robot_spec.name: self.plant.snapshot()}
         try:
             tmp = f"{path}.tmp"
             Path(tmp).write_text(json.dumps(state), encoding="utf-8")
@@ -228,6 +230,7 @@ class RealtimeDriverService(SimulatorService):
         try:
             self.step, self.last_error = int(state["step"]), float(state["last_error"])
             self.finished, self.stale_commands = bool(state["finished"]), int(state.get("stale_commands", 0))
+            self.stops, self.resumes = int(state.get("stops", 0)), int(state.get("resumes", 0))
             if self.arm:
                 self.plant.restore(state["arm"])
             else:

@@ -220,16 +220,37 @@ def _messages(path: Path, topic: str):
     return [m for m in read_run(path) if m.topic == topic]
 
 
+# deadlines only (the waits return as soon as what they wait for is seen): on a machine at load ~15 a
+# deployment's nine Python processes take minutes to start, and a restart tens of seconds
+START_S, RESTART_S, END_S = 900.0, 300.0, 900.0
+
+
+def _long_run_manifest(tmp_path: Path, gain: float = 0.2) -> Path:
+    """The example deployment, on a copy of arm-eye-in-hand whose run cannot end before a test's faults
+    are done, however slow the machine: gain 0.2 instead of 0.5 (~2.5 times as many moving ticks,
+    ~1200: the robot moves between the faults while the test looks for its next victim, so a gain of
+    0.5 let the run converge before the last kill at load ~15) and a tick budget that the stopped
+    ticks of six restarts cannot use up (the driver ticks at dt in real time, moving or stopped)."""
+    from importlib import resources
+
+    text = (resources.files("catavs") / "scenarios" / "arm-eye-in-hand.yaml").read_text(encoding="utf-8")
+    assert "gain: {kind: constant, value: 0.5}" in text and "max_steps: 3000" in text
+    text = text.replace("value: 0.5}", f"value: {gain}}}").replace("max_steps: 3000", "max_steps: 200000")
+    scenario = tmp_path / "arm-eye-in-hand-slow.yaml"
+    scenario.write_text(text, encoding="utf-8")
+    return write_manifest(tmp_path, manifest_dict(params={"scenario": str(scenario)}))
+
+
 @needs_netns
 def test_split_pipeline_converges(pair, tmp_path):
     from sockets import descendants, listening, sockets
 
     dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
-    dep.wait_step(20, watchdog="running")
+    dep.wait_step(20, timeout_s=START_S, watchdog="running")
     pids = [pid for proc in dep.procs.values() for pid in descendants(proc.pid)]
     audit = {pid: sockets(pid) for pid in pids}
     listeners = set().union(*(listening(pid) for pid in pids))
-    codes = dep.wait()
+    codes = dep.wait(END_S)
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
     assert "run ended: converged" in dep.output("base")
     (end,) = _messages(tmp_path / "base" / "base.mcap", "catavs/arm/sim/end")
@@ -276,15 +297,15 @@ def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04
 
 @needs_netns
 def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
-    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
     try:
-        dep.wait_step(80)
+        dep.wait_step(80, timeout_s=START_S)
         t_cut = time.time_ns()
         pair.cut()
         cut_at = dep.robot_state()["step"]
-        dep.wait_step(cut_at + 40)  # 1.6 s of driver ticks without the base
+        dep.wait_step(cut_at + 40, timeout_s=RESTART_S)  # 1.6 s of driver ticks without the base
         pair.restore()
-        codes = dep.wait()
+        codes = dep.wait(END_S)
     finally:
         pair.restore()
         dep.stop()
@@ -294,32 +315,48 @@ def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
     assert stops, events
     stop = stops[0]
     assert "no command for" in stop["reason"] or "controller-arm lost" in stop["reason"]
+    # the robot's console says why it stopped (before, only its simulator.log did)
+    assert f"robot stopped at step {stop['step']}: {stop['reason']}" in dep.output("robot"), dep.output("robot")
     assert any(e["state"] == "running" and e["step"] > stop["step"] for e in events), events
     (end,) = _messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/sim/end")
     assert end.data["converged"] is True and end.data["steps"] > stop["step"]
 
 
+def _wait_state(dep: Deployment, pred, timeout_s: float = RESTART_S) -> dict:
+    """The driver's state once ``pred(state)`` holds (deadline-bounded poll of its state file)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = dep.robot_state()
+        if st is not None and pred(st):
+            return st
+        assert all(p.poll() is None for p in dep.procs.values()), dep.output("robot")[-800:]
+        time.sleep(0.05)  # poll interval of a deadline-bounded wait
+    raise AssertionError(f"the driver's state did not get there in {timeout_s} s: {dep.robot_state()}")
+
+
 @needs_netns
 def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pair, tmp_path):
-    dep = Deployment(pair, write_manifest(tmp_path), tmp_path).start()
+    dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
     order = [("base", "tracker"), ("robot", "camera"), ("base", "features"), ("base", "controller-arm"),
              ("robot", "simulator"), ("base", "recorder")]
     killed = {}
     try:
-        step = dep.wait_step(40)["step"]
+        step = dep.wait_step(40, timeout_s=START_S)["step"]
         for host, name in order:
             pid = dep.pid(host, name)
             assert pid is not None, f"no process for {name}"
+            stops = dep.robot_state()["stops"]  # the driver counts its watchdog's changes (a stop may be brief)
             os.kill(pid, signal.SIGKILL)
             killed[name] = (pid, time.time_ns())
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + RESTART_S
             while (dep.pid(host, name) in (None, pid)) and time.monotonic() < deadline:
                 time.sleep(0.05)  # poll interval of a deadline-bounded wait for the restart
             assert dep.pid(host, name) not in (None, pid), f"{name} was not restarted"
             if name != "recorder":  # the loop broke: the robot stops, then moves again once it is back
-                step = dep.wait_step(step, timeout_s=90, watchdog="stopped")["step"]
-            step = dep.wait_step(step + 10, timeout_s=90, watchdog="running")["step"]
-        codes = dep.wait()
+                _wait_state(dep, lambda st, n=stops: st["stops"] > n)  # however briefly (at load ~30 a poll missed it)
+                step = _wait_state(dep, lambda st, n=stops: st["resumes"] > n)["step"]  # the resume after that stop
+            step = dep.wait_step(step + 10, timeout_s=RESTART_S)["step"]
+        codes = dep.wait(END_S)
     finally:
         dep.stop()
     assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
@@ -357,11 +394,15 @@ class Routers:
             self.procs.append(subprocess.Popen(pair.exec(h, [sys.executable, "-m", "catavs.cli", "router",
                                                               "--zenoh-config", str(tmp / f"{h}-router.json")]),
                                                stderr=subprocess.DEVNULL))
-        for h in ("robot", "base"):
-            deadline = time.monotonic() + 30
-            while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
-                assert time.monotonic() < deadline, f"the {h} router did not start"
-                time.sleep(0.1)  # retry interval of a deadline-bounded wait
+        try:
+            for h in ("robot", "base"):
+                deadline = time.monotonic() + START_S  # a deadline only (a loaded machine)
+                while not self.connect(h, self.config(h, f"supervisor-{h}"))["ok"]:
+                    assert time.monotonic() < deadline, f"the {h} router did not start"
+                    time.sleep(0.1)  # retry interval of a deadline-bounded wait
+        except BaseException:  # the fixture never yields: stop the routers here (they were left running)
+            self.close()
+            raise
 
     def config(self, host: str, session: str) -> Path:
         return self.plans[host].client_files()[session]
@@ -373,7 +414,7 @@ class Routers:
 
     def connect(self, host: str, config: Path) -> dict:
         out = subprocess.run(self.pair.exec(host, [*PROBE, "connect", str(config)]), capture_output=True, text=True,
-                             timeout=60)
+                             timeout=RESTART_S)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     def subscribe(self, host: str, session: str, key: str, n: int, timeout_s: float) -> subprocess.Popen:
@@ -411,7 +452,7 @@ def routers(pair, tmp_path):
 
 
 def _received(proc: subprocess.Popen) -> list[dict]:
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=RESTART_S)
     return [json.loads(line) for line in out.splitlines() if line.strip()]
 
 
@@ -449,7 +490,7 @@ def test_a_wrong_password_cannot_log_in(routers, tmp_path):
 @needs_netns
 def test_only_the_controller_can_command_the_robot(routers):
     key = "catavs/arm/controller/command"
-    sub = routers.subscribe("robot", "simulator", key, 40, timeout_s=60)
+    sub = routers.subscribe("robot", "simulator", key, 40, timeout_s=RESTART_S)
     # both publish at the same rate all along; an authenticated session that is not the controller is refused
     pubs = [routers.publish("base", "tracker", key), routers.publish("base", "controller-arm", key)]
     got = _received(sub)
@@ -460,7 +501,8 @@ def test_only_the_controller_can_command_the_robot(routers):
 
 @needs_netns
 def test_only_listed_topics_cross_the_link(routers):
-    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 40, timeout_s=60)
+    sub = routers.subscribe("base", "supervisor-base", "catavs/arm/sim/pose,catavs/arm/sim/end", 40,
+                            timeout_s=RESTART_S)
     pubs = [routers.publish("robot", "simulator", "catavs/arm/sim/pose"),  # not in link.topics
             routers.publish("robot", "simulator", "catavs/arm/sim/end")]
     got = _received(sub)

@@ -15,8 +15,6 @@ import ast
 import re
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 #: package folder -> its import name (pyproject's package-dir: services/, cli/, schemas/ install inside catavs)
 PACKAGES = {"catavs": "catavs", "services": "catavs.services", "cli": "catavs.cli", "schemas": "catavs.schemas"}

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from catavs.bench.tracker import _camera, _scene
 from catavs.geometry import pose_from_translation_rotvec
 from catavs.image import render as rn
-from catavs.bench.tracker import _camera, _scene
 
 
 def _int16_noise_frame(scene, camera, T, opts, seed):

@@ -43,7 +43,7 @@ from catavs.runtime.launch import default_launch
 from catavs.runtime.router import RouterProcess, wait_for_router
 from catavs.runtime.run import run_launch
 from catavs.runtime.wire import encode
-from catavs.scenario import ArmScenario, cameras, load_scenario, scenario_to_json
+from catavs.scenario import ArmScenario, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
 
 __all__ = ["bench_loop", "bench_record"]
