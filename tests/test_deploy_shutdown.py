@@ -16,7 +16,7 @@ import time
 import psutil
 import pytest
 
-from catavs.bench.faults import write_manifest
+from catavs.deploy.example import write_manifest
 from catavs.deploy.netns import Deployment, NetnsPair, skip_reason
 from catavs.recording import bag_info, read_run
 
