@@ -911,15 +911,27 @@ def write_study_plot(result: StudyResult, path: str | Path) -> Path:
         ax.plot(centres, b["lost"], "x", color="tab:red", label="lost")
         for x, y, nrun in zip(centres, conv, b["runs"], strict=True):
             ax.annotate(str(int(nrun)), (x, min(y, 0.95)), ha="center", va="bottom", fontsize=7)
-        ax.set_ylim(0.0, 1.05)
-        ax.set_xlabel(FACTORS[name])
-        ax.set_ylabel("fraction of runs")
-        ax.grid(alpha=0.3)
+        _fraction_axis(ax, name)
     for ax in axes.ravel()[len(names):]:
         ax.set_visible(False)
+    return _save_plot(fig, axes, f"convergence study: {result.scenario} ({result.samples} runs, "
+                      f"{result.settings['steps']} steps)", path)
+
+
+def _fraction_axis(ax, name: str) -> None:
+    """A study plot's axis: a fraction of runs against the factor ``name``."""
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xlabel(FACTORS[name])
+    ax.set_ylabel("fraction of runs")
+    ax.grid(alpha=0.3)
+
+
+def _save_plot(fig, axes, title: str, path: str | Path) -> Path:
+    """The legend on the first axis, the title, the PNG written at ``path`` (returned)."""
+    import matplotlib.pyplot as plt
+
     axes[0, 0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"convergence study: {result.scenario} ({result.samples} runs, "
-                 f"{result.settings['steps']} steps)")
+    fig.suptitle(title)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=100)
@@ -943,19 +955,10 @@ def write_comparison_plot(results: dict, path: str | Path) -> Path:
             centres = b["edges"][:-1] + 0.5 * np.diff(b["edges"])
             ax.plot(centres, b["converged"], "o-", label=f"{fs}: converged")
             ax.plot(centres, b["lost"], "x--", alpha=0.6, label=f"{fs}: lost")
-        ax.set_ylim(0.0, 1.05)
-        ax.set_xlabel(FACTORS[name])
-        ax.set_ylabel("fraction of runs")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="lower left")
+        _fraction_axis(ax, name)
     first = next(iter(results.values()))
-    fig.suptitle(f"convergence study: {first.scenario} ({first.samples} runs, {first.settings['steps']} steps, "
-                 f"seed {first.settings['seed']})")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save_plot(fig, axes, f"convergence study: {first.scenario} ({first.samples} runs, "
+                      f"{first.settings['steps']} steps, seed {first.settings['seed']})", path)
 
 
 __all__ = [
