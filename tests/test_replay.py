@@ -54,7 +54,7 @@ def test_record_replay_rerecord_gives_the_same_messages(tmp_path):
     with RouterProcess() as router:
         with Recorder(tmp_path / "again.mcap", router.port, namespace="replay-test") as rec:
             with zenoh.open(zenoh_config("client", connect=[loopback(router.port)], namespace="replay-test")) as s:
-                wait_alive(s, ["recorder"], threading.Event(), 10.0)
+                wait_alive(s, ["recorder"], threading.Event(), 300.0)  # a deadline (load), not a timing
             sent = replay(SMALL, router.port, rate=0, namespace="replay-test")
             assert sent.total == sum(len(v) for v in original.values())
             _wait(lambda: rec.counters["written"] >= sent.total)
@@ -111,7 +111,7 @@ def test_topics_echo_status(tmp_path):
         msg = RunEnd(timestamp=Timestamp.from_ns(0), steps=3, converged=True, status="ok", final_feature_error=0.0)
         payload, encoding = encode(msg)
         with zenoh.open(zenoh_config("client", connect=[loopback(router.port)])) as s:
-            wait_alive(s, ["probe"], threading.Event(), 10.0)
+            wait_alive(s, ["probe"], threading.Event(), 300.0)  # a deadline (load), not a timing
             pub = s.declare_publisher("catavs/test/in/x")
             done = threading.Event()
 

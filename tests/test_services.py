@@ -74,9 +74,13 @@ def _launch(port: int, out: Path) -> LaunchFile:
                                                                   "params": {"out": str(out)}}]})
 
 
+#: deadlines only (a loaded machine, a first numba compile in the tracker: minutes), never timings
+DEADLINE_S = 600.0
+
+
 def _alive(port: int, names) -> None:
     with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as s:
-        wait_alive(s, names, threading.Event(), 60.0)
+        wait_alive(s, names, threading.Event(), DEADLINE_S)
 
 
 def test_supervisor_restarts_a_killed_service(tmp_path):
@@ -85,7 +89,7 @@ def test_supervisor_restarts_a_killed_service(tmp_path):
         _alive(lx.port, ["tracker", "recorder"])
         pid = lx.pid("tracker")
         subprocess.run(["kill", "-9", str(pid)], check=True)
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + DEADLINE_S
         while not any(e[0] == "tracker" and e[1] == "restarted" for e in events):
             assert time.monotonic() < deadline, events
             lx.poll()
@@ -103,10 +107,10 @@ def test_catavs_up_stops_everything_on_ctrl_c(tmp_path):
     path.write_text(yaml.safe_dump(_launch(port, tmp_path / "r.mcap").model_dump(mode="json")))
     proc = subprocess.Popen([sys.executable, "-m", "catavs.cli", "up", str(path)], stderr=subprocess.PIPE, text=True)
     try:
-        wait_for_router(port, 60)
+        wait_for_router(port, DEADLINE_S)
         _alive(port, ["tracker", "recorder"])
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=DEADLINE_S)
     finally:
         if proc.poll() is None:
             proc.kill()
