@@ -202,3 +202,30 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_import_cycle_at_module_level():
     assert _cycles(module_graph()) == []
+
+
+def test_every_import_in_the_tree_resolves_those_inside_functions_too():
+    """A lazy import of a moved or deleted module fails only when its function runs (a refactor's
+    trap): every ``from catavs... import name`` anywhere in the tree must resolve now."""
+    import importlib
+
+    bad = []
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            target = _resolve(module, path.name == "__init__.py", node)
+            if not _under(target, "catavs"):
+                continue
+            try:
+                mod = importlib.import_module(target)
+            except ImportError as exc:
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {target} ({exc})")
+                continue
+            for alias in node.names:
+                if alias.name != "*" and not hasattr(mod, alias.name):
+                    try:
+                        importlib.import_module(f"{target}.{alias.name}")
+                    except ImportError:
+                        bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {target}.{alias.name} is missing")
+    assert bad == []

@@ -197,7 +197,7 @@ class console_watch:  # noqa: N801  (used as a context manager, like ``open``)
         import zenoh
 
         from .config import loopback, zenoh_config
-        from .keys import pipeline_keys
+        from catavs.recording import pipeline_keys
 
         port, robot, say, namespace, config_json5, realtime = self.args
         config = zenoh.Config.from_json5(config_json5) if config_json5 is not None else \
