@@ -230,7 +230,7 @@ def test_websocket_client_during_a_replay(tmp_path):
     with RouterProcess() as router:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         view = subprocess.Popen([sys.executable, "-m", "catavs.cli", "view", "--port", str(ws_port),
-                                 "--router-port", str(router.port), "--image-rate", "20"],
+                                 "--router-port", str(router.port), "--image-rate", "5"],
                                 stderr=subprocess.PIPE, text=True, env=env)
         try:
             line = view.stderr.readline()
@@ -274,7 +274,8 @@ def test_websocket_client_during_a_replay(tmp_path):
     assert by_topic["catavs/arm/camera/image"]["schemaName"] == "foxglove.CompressedImage"
     assert by_topic["catavs/arm/view/scene"]["schemaName"] == "foxglove.SceneUpdate"
     assert by_topic["catavs/arm/view/annotations"]["schemaName"] == "foxglove.ImageAnnotations"
-    # images throttled (20 Hz at most, of a 60 Hz stream) and scaled by 0.5
+    # images throttled (5 Hz at most, of the dataset's 25 Hz stream: a limit far enough below the
+    # stream that a replay slowed by a loaded machine still exceeds it) and scaled by 0.5
     import cv2
 
     frame = received["catavs/arm/camera/image"][0]
