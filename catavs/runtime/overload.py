@@ -196,8 +196,9 @@ class console_watch:  # noqa: N801  (used as a context manager, like ``open``)
     def __enter__(self) -> ConsoleWatch:
         import zenoh
 
-        from .config import loopback, zenoh_config
         from catavs.recording import pipeline_keys
+
+        from .config import loopback, zenoh_config
 
         port, robot, say, namespace, config_json5, realtime = self.args
         config = zenoh.Config.from_json5(config_json5) if config_json5 is not None else \
