@@ -605,22 +605,12 @@ def simulate_runs(
             elif sphere:
                 e[:] = (n_hat.reshape(R, 3 * k) - s_star)
             e[~active] = 0.0
-            newly = active & ~ok_now
-            if newly.any():
-                lost_step[newly] = step
-                lost_reason[newly] = 4
-                active &= ~newly
-                e[~active] = 0.0
+            _lose_rank(active & ~ok_now, step, lost_step, lost_reason, active, e)
         if invariant:
             task, ok_now = _invariant_task(np.where(active[:, None, None], n_hat, s_star.reshape(R, k, 3)),
                                            s_star.reshape(R, k, 3), e[:, :P], interaction, LI_star,
                                            LI_star_pinv, model_now)
-            newly = active & ~ok_now
-            if newly.any():
-                lost_step[newly] = step
-                lost_reason[newly] = 4
-                active &= ~newly
-                e[~active] = 0.0
+            _lose_rank(active & ~ok_now, step, lost_step, lost_reason, active, e)
             task[~active] = 0.0
         else:
             task = np.einsum("rij,rj->ri", L_pinv, e)
@@ -886,6 +876,17 @@ def study_table(result: StudyResult) -> list[dict]:
             })
     return rows
 
+
+
+def _lose_rank(newly: np.ndarray, step: int, lost_step: np.ndarray, lost_reason: np.ndarray,
+               active: np.ndarray, e: np.ndarray) -> None:
+    """Runs ``newly`` (R,) whose interaction matrix lost rank at ``step``: marked lost (reason 4),
+    deactivated, their error zeroed (all arrays updated in place)."""
+    if newly.any():
+        lost_step[newly] = step
+        lost_reason[newly] = 4
+        active &= ~newly
+        e[~active] = 0.0
 
 def write_study_plot(result: StudyResult, path: str | Path) -> Path:
     """One panel per factor: fraction of runs converged (bars) against the factor's bins, with the
