@@ -248,6 +248,7 @@ def status(port: int = PORT, namespace: str = NAMESPACE, as_json: bool = typer.O
         typer.echo(f"{r['name']:22s} {r['state']:9s} received {c.get('received', 0):7d}  "
                    f"published {c.get('published', 0):7d}  dropped {c.get('dropped', 0):5d}"
                    + (f"  superseded {c['superseded']:5d}" if c.get("superseded") else "")
+                   + (f"  ticks late {c['ticks_late']:5d}" if c.get("ticks_late") else "")
                    + "".join(f"  {k} {v:.3g}" for k, v in sorted(r.get("figures", {}).items())))
     if not rows:
         typer.echo(f"no live service on tcp/127.0.0.1:{port}")

@@ -189,6 +189,8 @@ class RunEnd(CatavsMessage):
     commanded_frames: Annotated[int, Field(ge=0)] = 0
     stale_commands: Annotated[int, Field(ge=0)] = Field(0, description="Real time: commands ignored as older "
                                                         "than the watchdog timeout.")
+    run_time_s: float | None = Field(None, ge=0.0, description="Real time: wall-clock s from the driver's first "
+                                     "run tick (since its last start) to the end.")
 
 
 class Watchdog(StepMessage):

@@ -59,6 +59,7 @@ class RealtimeDriverService(SimulatorService):
         self._lag = max(1, math.ceil(params.command_timeout_s / self.dt))
         self._view_sent: dict[int, float] = {}  # step -> when its view left (frame-to-command latency)
         self._latency_s: list[float] = []
+        self._run_started: float | None = None  # monotonic time of the first run tick (since the last start)
         self.stops = self.resumes = 0  # watchdog changes to stopped / running (in the state file)
         if params.state_file and Path(params.state_file).is_file():
             self._restore(json.loads(Path(params.state_file).read_text(encoding="utf-8")))
@@ -67,6 +68,7 @@ class RealtimeDriverService(SimulatorService):
         self.driver.open()
         out = self._scenario_message()
         if self._restored:  # a driver restarted mid-run: stopped until commands come
+            self._run_started = time.monotonic()
             out += self._watch("stopped", f"driver restarted at step {self.step}: waiting for commands", None)
         return out
 
@@ -100,6 +102,8 @@ class RealtimeDriverService(SimulatorService):
 
     def _end(self, converged: bool, status: str, **timing) -> list:
         timing = {"stale_commands": self.stale_commands}
+        if self._run_started is not None:
+            timing["run_time_s"] = time.monotonic() - self._run_started
         if self._latency_s:  # since the driver's last start
             ms = np.array(self._latency_s) * 1e3
             timing.update(frame_to_command_p50_ms=float(np.percentile(ms, 50)),
@@ -153,6 +157,7 @@ class RealtimeDriverService(SimulatorService):
                 self._tick_i += 1
                 return self._view(self._tick_i - 1, "teach")
             self._tick_phase = "run"
+            self._run_started = time.monotonic()
             return self._view(0, "run")
         camera = self._robot_camera() if self.params.driver == "ros2" else []
         now = time.monotonic()

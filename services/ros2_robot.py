@@ -1,8 +1,9 @@
 """ros2-robot: the simulator presenting itself as a ROS 2 robot over rmw_zenoh's wire format, so
 the whole ROS 2 path (``driver: ros2``) runs end to end without a ROS installation.
 
-Every ``dt_s`` of wall-clock time it applies the latest command and publishes its state, as a
-ros2_control / Pioneer driver would:
+Every ``dt_s`` of wall-clock time it applies the latest command for the time elapsed since its
+previous tick (a real robot moves in physical time: a late tick moves it further) and publishes
+its state, as a ros2_control / Pioneer driver would:
 
 * arm (UR10 of the scenario): ``arm_command: joint_velocities`` (default) integrates the joint
   velocities of ``std_msgs/msg/Float64MultiArray`` on ``joint_velocity_topic`` (ros2_control's
@@ -74,6 +75,7 @@ class Ros2RobotService(Service):
             self.start = self.robot.state[0].copy()
         self.velocity = np.zeros(len(robot.velocity_fields))  # joint velocities / twist (arm), (v, omega) (Pioneer)
         self._last_command: float | None = None
+        self._last_tick: float | None = None  # monotonic time of the previous tick
         self.dropped: Counter[str] = Counter()
         self.commands_received = 0
         self.session = self.node = None
@@ -147,22 +149,32 @@ class Ros2RobotService(Service):
             self.velocity, self._last_command = v, time.monotonic()
             self.commands_received += 1
 
+    def _elapsed_s(self, now: float) -> float:
+        """The wall-clock time the robot moved for since its previous tick (a real robot moves in
+        physical time, so a tick that came late moves it further): ``dt_s`` on the first tick, at
+        most ``command_timeout_ms`` (its watchdog would have stopped it by then)."""
+        last, self._last_tick = self._last_tick, now
+        if last is None:
+            return self.dt
+        return min(now - last, self.params.command_timeout_ms / 1000.0)
+
     def tick(self) -> list:
         self._take_command()
-        stale = self._last_command is None or \
-            time.monotonic() - self._last_command > self.params.command_timeout_ms / 1000.0
+        now = time.monotonic()
+        dt = self._elapsed_s(now)
+        stale = self._last_command is None or now - self._last_command > self.params.command_timeout_ms / 1000.0
         command = np.zeros_like(self.velocity) if stale else self.velocity
         if self.arm:
             q0 = self.plant.joint_state()
             if self.params.arm_command == "joint_velocities":
                 lim = self.plant.robot.arm.q_limits
-                q1 = np.clip(q0 + command * self.dt, lim[:, 0], lim[:, 1])
+                q1 = np.clip(q0 + command * dt, lim[:, 0], lim[:, 1])
                 self.plant.restore({"q": q1.tolist(), "limits": self.plant.limits})
             else:
-                self.plant.apply(command, self.dt)
-            applied = (self.plant.joint_state() - q0) / self.dt
+                self.plant.apply(command, dt)
+            applied = (self.plant.joint_state() - q0) / dt
         else:
-            rep = self.robot.step(command[0], command[1], self.dt)
+            rep = self.robot.step(command[0], command[1], dt)
             applied = np.array([rep.applied_v[0], rep.applied_omega[0]])
         self._publish_state(applied)
         return []

@@ -35,6 +35,7 @@ def _session(files: dict, name: str):
     return zenoh.open(zenoh.Config.from_json5(Path(files[name]).read_text()))
 
 
+@pytest.mark.slow
 def test_only_the_controller_may_end_the_run_and_strangers_cannot_connect(tmp_path):
     launch = default_launch("arm-eye-in-hand", record="run.mcap")
     port = free_port()

@@ -295,6 +295,7 @@ def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04
     return events, cmds
 
 
+@pytest.mark.slow
 @needs_netns
 def test_a_cut_link_stops_the_robot_and_the_run_resumes_after(pair, tmp_path):
     dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()
@@ -334,6 +335,7 @@ def _wait_state(dep: Deployment, pred, timeout_s: float = RESTART_S) -> dict:
     raise AssertionError(f"the driver's state did not get there in {timeout_s} s: {dep.robot_state()}")
 
 
+@pytest.mark.slow
 @needs_netns
 def test_kill_9_of_each_service_in_turn_stops_the_robot_and_the_run_completes(pair, tmp_path):
     dep = Deployment(pair, _long_run_manifest(tmp_path), tmp_path).start()

@@ -40,7 +40,7 @@ def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
     return run, result_from_recording(rec)
 
 
-@pytest.mark.parametrize("scenario", ["arm-eye-in-hand", "arm-eye-to-hand"])
+@pytest.mark.parametrize("scenario", [pytest.param("arm-eye-in-hand", marks=pytest.mark.slow), "arm-eye-to-hand"])
 def test_distributed_arm_equals_in_process(tmp_path, scenario):
     from catavs.runner import simulate
 
@@ -67,6 +67,7 @@ def test_distributed_arm_equals_in_process(tmp_path, scenario):
         assert addrs and addrs <= {"127.0.0.1", "0.0.0.0"}, (name, addrs)
 
 
+@pytest.mark.slow
 def test_distributed_pioneer_matches_in_process(tmp_path):
     """A shortened pioneer-para (2 m of line) through the services, against the same in process."""
     from catavs.runner import simulate

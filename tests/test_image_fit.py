@@ -135,6 +135,7 @@ def test_great_circle_beats_conic_route_other_mirrors(name):
     assert _rms(eg) <= 0.5 * _rms(ec) and _rms(eg) < 0.02
 
 
+@pytest.mark.slow
 def test_perspective_routes_agree():
     """xi = 0: the conic route is a straight-line (double line) fit, itself a 2-parameter fit."""
     rng = np.random.default_rng(SEED)

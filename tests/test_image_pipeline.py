@@ -11,8 +11,11 @@ from catavs.image.evaluate import evaluate
 from catavs.runner import simulate
 from catavs.scenario import builtin_names, load_scenario
 
+_SLOW = {"pioneer-hyper", "pioneer-para"}  # long runs; in `make test-all` (CI) with the reference summaries
 
-@pytest.mark.parametrize("name", builtin_names())
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in _SLOW else n
+                                  for n in builtin_names()])
 def test_every_builtin_scenario_converges_through_images(name):
     s = simulate(load_scenario(name), "image").summary()
     assert s["converged"], s["status"]

@@ -138,6 +138,7 @@ def _limit_file_size() -> None:  # the child's files stop growing at 64 kB (EFBI
     resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
 
 
+@pytest.mark.slow
 def test_a_disk_that_fills_up_mid_run_is_one_line_and_a_readable_file(tmp_path):
     out = tmp_path / "full.mcap"
     n = 300

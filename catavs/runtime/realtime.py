@@ -3,7 +3,10 @@ in real time the steps before the first command, and those the watchdog held, ca
 so the lock-step reader (:func:`catavs.recording.runs.result_from_recording`) does not apply.
 
 What it reports: the run's end (converged, steps, status, final |s - s*|, the driver's timing),
-the watchdog's stops, and the final error of the robot's true pose (arm: translation m and
+``run_time_s`` (the driver's wall-clock s from its first run tick to the end, since its last
+start; None in older recordings: a real robot moves in physical time, so this, not the driver's
+step count, is what compares with a lock-step run's steps x dt when the loop ran slower than its
+rate), the watchdog's stops, and the final error of the robot's true pose (arm: translation m and
 rotation deg of the moving frame from its desired pose; Pioneer: y - y* and theta from its last
 state), from ``sim/pose`` and ``sim/state``.
 """
@@ -46,7 +49,7 @@ def realtime_summary(path: str | Path) -> dict:
            "final_feature_error": end["final_feature_error"],
            "stale_commands": end.get("stale_commands"), "frame_to_command_p50_ms": end.get("frame_to_command_p50_ms"),
            "frame_to_command_p99_ms": end.get("frame_to_command_p99_ms"),
-           "watchdog_stops": sum(1 for w in watchdog if w["state"] == "stopped")}
+           "watchdog_stops": sum(1 for w in watchdog if w["state"] == "stopped"), "run_time_s": end.get("run_time_s")}
     if robot == "arm":
         poses = by_topic.get(keys.pose, [])
         if not poses:

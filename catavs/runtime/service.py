@@ -7,8 +7,9 @@ images as a JSON header plus raw bytes).
 A :class:`Service` names its ``inputs`` [(key expression, message class or classes)] and
 ``outputs`` (keys), and implements ``handle(key, message) -> [(key, message), ...]``. Optional
 hooks: ``on_start()`` (outputs once everything is subscribed and the services named in
-``wait_for`` are alive), ``tick()`` every ``tick_period_s`` (sources, real-time clocks,
-watchdogs), ``on_liveliness(name, alive)`` for the services named in ``watch`` (their liveliness
+``wait_for`` are alive), ``tick()`` every ``tick_period_s`` on a fixed-rate schedule (sources,
+real-time clocks, watchdogs; a tick that overruns skips the deadlines it missed, counted as
+``ticks_late``), ``on_liveliness(name, alive)`` for the services named in ``watch`` (their liveliness
 token appeared or went: the service stopped, or the link to its host is down), ``on_stop()``.
 :class:`StepService` builds one from a pure ``step(key, message, state, config) -> (outputs,
 state)``.
@@ -315,6 +316,19 @@ def wait_alive(session: zenoh.Session, names: Sequence[str], stop_event, timeout
         stop_event.wait(0.05)  # poll interval of a deadline-bounded wait
 
 
+def _next_deadline(deadline: float, period_s: float, now: float, counters: Counter) -> float:
+    """The next tick's time on a fixed-rate schedule (ticks at ``deadline + k period_s``, so the
+    rate does not drift by the tick's own duration). A tick that ran past one or more later
+    deadlines skips them: each skipped tick is counted as ``ticks_late`` (the service could not
+    hold its rate), never run in a burst to catch up."""
+    nxt = deadline + period_s
+    if now > nxt:
+        missed = int((now - nxt) // period_s) + 1
+        counters["ticks_late"] += missed
+        nxt += missed * period_s
+    return nxt
+
+
 def run_service(service: Service, connect_port: int, stop_event, namespace: str | None = None,
                 *, status_period_s: float = 1.0, fifo_capacity: int = 256,
                 wait_timeout_s: float = 60.0, config: zenoh.Config | None = None) -> dict[str, int]:
@@ -352,17 +366,19 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
             runner.publish_status("running")
             period = service.tick_period_s
             next_status = time.monotonic() + status_period_s
+            next_tick = time.monotonic()
             while not stop_event.is_set() and not service.done:
                 if runner.fatal is not None:
                     raise CatavsError(f"service {service.name}: {runner.fatal}")
                 now = time.monotonic()
-                if period is not None:
+                if period is not None and now >= next_tick:
                     runner.call(service.tick, "tick")
+                    next_tick = _next_deadline(next_tick, period, time.monotonic(), runner.counters)
                 if now >= next_status:
                     runner.publish_status("running")
                     next_status = now + status_period_s
-                stop_event.wait(min(period if period is not None else status_period_s,
-                                    max(0.0, next_status - time.monotonic())) or 0.001)
+                wake = next_status if period is None else min(next_tick, next_status)
+                stop_event.wait(max(0.0, wake - time.monotonic()) or 0.001)
         finally:
             token.undeclare()
             for sub in subs:
