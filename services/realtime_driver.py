@@ -12,7 +12,7 @@ than the timeout (a backlog flushed after a link came back) is ignored and count
 track in ``<state_file>.states``, one line per applied step): a driver restarted in the middle of
 a run puts the robot back where it was (hardware would not have moved) and carries on with the run.
 
-``driver: ros2``: a ROS 2 robot over rmw_zenoh (:mod:`catavs.services.ros2_driver`); the watchdog
+``driver: ros2``: a ROS 2 robot over rmw_zenoh (:mod:`catavs.ros2.driver`); the watchdog
 above applies unchanged and also stops the robot when its state stops coming; with an image topic,
 the robot's camera is the pipeline's camera.
 """
@@ -231,11 +231,11 @@ class RealtimeDriverService(SimulatorService):
             self.step, self.last_error = int(state["step"]), float(state["last_error"])
             self.finished, self.stale_commands = bool(state["finished"]), int(state.get("stale_commands", 0))
             self.stops, self.resumes = int(state.get("stops", 0)), int(state.get("resumes", 0))
-            if self.arm:
-                self.plant.restore(state["arm"])
-            else:
-                self.plant.restore(state["pioneer"], _track(Path(f"{path}.states")))
-                self.driver = self._make_driver()
+            snap = state[self.robot_spec.name]
+            if getattr(self.plant, "states", None) is None:
+                self.plant.restore(snap)
+            else:  # a plant that keeps its track of states (the Pioneer's): the track file too
+                self.plant.restore(snap, _track(Path(f"{path}.states")))
                 self._states_saved = len(self.plant.states)
         except (KeyError, TypeError, ValueError) as err:
             raise CatavsError(f"simulator: the state file {path} is damaged ({type(err).__name__}: {err}); "

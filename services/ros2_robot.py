@@ -16,8 +16,9 @@ ros2_control / Pioneer driver would:
 * ``images: true``: ``sensor_msgs/msg/Image`` (mono8) on ``image_topic`` (default ``camera/image_raw``)
   rendered through the scenario's true camera from the true pose.
 
-Its own firmware watchdog: no command for ``command_timeout_ms`` -> it stops (zero velocity). A
-sample without rmw_zenoh's attachment, or that does not decode, is dropped, counted and logged.
+Each robot's side (topics, command decoding, motion, state) is :mod:`catavs.ros2.robot`, named by
+the robot's registry entry. Its own firmware watchdog: no command for ``command_timeout_ms`` -> it
+stops (zero velocity). A sample without rmw_zenoh's attachment, or that does not decode, is dropped, counted and logged.
 Stamps are wall-clock ns (header stamps and attachments).
 """
 
@@ -31,15 +32,13 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from catavs.geometry import pose_inverse
-from catavs.pipeline.pioneer import camera_pose_world
 from catavs.ros2 import messages as M
 from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 from catavs.scenario import Scenario
 
 from .common import ServiceParams
-from .ros2_driver import Ros2Params, odometry_from_world, ros2_session
+from .ros2_driver import Ros2Params, ros2_session
 
 __all__ = ["Ros2RobotParams", "Ros2RobotService"]
 
@@ -61,23 +60,23 @@ class Ros2RobotService(Service):
         self.params = params
         self.scenario, self.seed, self.keys = params.load(scenario)
         sc = self.scenario
-        robot = robot_for(sc)  # the registry's entry: the plant (ArmPlant, PioneerPlant), the velocity
-        self.arm = robot.name == "arm"
+        robot = robot_for(sc)  # the registry's entry: the plant, the robot's ROS 2 side, the velocity fields
         self.dt = sc.control.dt_s
         self.tick_period_s = self.dt
         self.router_port: int | None = None  # set by the service runner
         self.plant = robot.plant(sc)
-        if self.arm:
-            self.task = self.plant.task
-        else:
-            self.robot = self.plant.robot
-            self.start = self.robot.state[0].copy()
+        self.side = robot.ros2_robot(self.plant, params.ros2, params.arm_command)  # catavs.ros2.robot
         self.velocity = np.zeros(len(robot.velocity_fields))  # joint velocities / twist (arm), (v, omega) (Pioneer)
         self._last_command: float | None = None
         self.dropped: Counter[str] = Counter()
         self.commands_received = 0
         self.session = self.node = None
         self._stage = None
+
+    @property
+    def robot(self):
+        """The simulated robot (the plant's: the arm or free flyer, or the unicycle)."""
+        return self.plant.robot
 
     # --- wiring -------------------------------------------------------------------------------------
     def on_start(self) -> list:
@@ -86,20 +85,7 @@ class Ros2RobotService(Service):
         p = self.params.ros2
         self.session = ros2_session(p, self.router_port)
         self.node = RosNode(self.session, p.node_name, p.namespace, p.domain_id, p.distro)
-        if self.arm:
-            if self.params.arm_command == "joint_velocities":
-                self._cmd_type = M.FLOAT64_MULTI_ARRAY
-                self._cmd = self.node.subscription(p.joint_velocity_topic or "forward_velocity_controller/commands",
-                                                   M.FLOAT64_MULTI_ARRAY, depth=1)
-            else:
-                self._cmd_type = M.TWIST_STAMPED if (p.command_type or "TwistStamped") == "TwistStamped" else M.TWIST
-                self._cmd = self.node.subscription(p.command_topic or "servo_node/delta_twist_cmds", self._cmd_type,
-                                                   depth=1)
-            self._state = self.node.publisher(p.joint_state_topic, M.JOINT_STATE, depth=1)
-        else:
-            self._cmd_type = M.TWIST_STAMPED if p.command_type == "TwistStamped" else M.TWIST
-            self._cmd = self.node.subscription(p.command_topic or "cmd_vel", self._cmd_type, depth=1)
-            self._state = self.node.publisher(p.odometry_topic, M.ODOMETRY, depth=1)
+        self.side.open(self.node)
         if self.params.images:
             from catavs.pipeline.camera import CameraStage
             from catavs.pipeline.streams import render_rng
@@ -109,7 +95,7 @@ class Ros2RobotService(Service):
             true, est = cameras(self.scenario)
             self._stage = CameraStage(setup.scene, true, est, setup.spec, render_rng(self.seed), setup.lines_scene)
             self._image = self.node.publisher(p.image_topic or "camera/image_raw", M.IMAGE, depth=1)
-        self._publish_state(np.zeros(6 if self.arm else 2))
+        self._publish_state(np.zeros_like(self.velocity))
         return []
 
     def on_stop(self) -> list:
@@ -126,18 +112,12 @@ class Ros2RobotService(Service):
 
     # --- the robot ----------------------------------------------------------------------------------
     def _take_command(self) -> None:
-        for s in self._cmd.take():
+        for s in self.side.command.take():
             if s.attachment is None:
                 self._drop("no_attachment", s.key)
                 continue
             try:
-                if self._cmd_type == M.FLOAT64_MULTI_ARRAY:
-                    v = M.read_float64_multi_array(s.payload)
-                    if v.shape != (6,):
-                        raise M.Ros2DecodeError(f"{len(v)} joint velocities, the UR10 has 6")
-                else:
-                    tw = M.read_twist(s.payload, self._cmd_type).twist_vw
-                    v = tw if self.arm else np.array([tw[0], tw[5]])
+                v = self.side.read_command(s.payload)
             except M.Ros2DecodeError as exc:
                 self._drop("bad_command", str(exc))
                 continue
@@ -152,30 +132,11 @@ class Ros2RobotService(Service):
         stale = self._last_command is None or \
             time.monotonic() - self._last_command > self.params.command_timeout_ms / 1000.0
         command = np.zeros_like(self.velocity) if stale else self.velocity
-        if self.arm:
-            q0 = self.plant.joint_state()
-            if self.params.arm_command == "joint_velocities":
-                lim = self.plant.robot.arm.q_limits
-                q1 = np.clip(q0 + command * self.dt, lim[:, 0], lim[:, 1])
-                self.plant.restore({"q": q1.tolist(), "limits": self.plant.limits})
-            else:
-                self.plant.apply(command, self.dt)
-            applied = (self.plant.joint_state() - q0) / self.dt
-        else:
-            rep = self.robot.step(command[0], command[1], self.dt)
-            applied = np.array([rep.applied_v[0], rep.applied_omega[0]])
-        self._publish_state(applied)
+        self._publish_state(self.side.move(command, self.dt))
         return []
 
     def _publish_state(self, applied: np.ndarray) -> None:
         now = time.time_ns()
-        p = self.params.ros2
-        if self.arm:
-            self._state.publish(M.joint_state(p.joint_names, self.plant.joint_state(), applied, now), now)
-            T_camera_scene = self.plant.T_camera_target()
-        else:
-            x, y, th = odometry_from_world(self.start, self.robot.state[0])
-            self._state.publish(M.odometry(x, y, th, applied[0], applied[1], now), now)
-            T_camera_scene = pose_inverse(camera_pose_world(self.robot.state[0]))
+        self.side.publish_state(applied, now)
         if self._stage is not None:
-            self._image.publish(M.image(self._stage.render(T_camera_scene).image, now), now)
+            self._image.publish(M.image(self._stage.render(self.plant.T_camera_scene()).image, now), now)

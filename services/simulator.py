@@ -17,9 +17,11 @@ robot's state kept on disk for a restart mid-run.
 
 ``driver`` picks the robot (:mod:`catavs.pipeline.driver`): ``simulator`` (default: the simulated
 arm or Pioneer) or ``ros2`` (real time only: a ROS 2 robot over rmw_zenoh, parameters ``ros2``,
-:mod:`catavs.services.ros2_driver`). The plant (:class:`~catavs.pipeline.arm.ArmPlant`,
+:mod:`catavs.ros2.driver`). The plant (:class:`~catavs.pipeline.arm.ArmPlant`,
 :class:`~catavs.pipeline.pioneer.PioneerPlant`) comes from the robot registry
-(:mod:`catavs.runner.robots`) and owns the robot's state and its snapshot.
+(:mod:`catavs.runner.robots`) and owns the robot's state and its snapshot; the same entry names
+the robot's drivers and its step (a command applied, the executed command and the state
+message), so nothing here asks which robot it has.
 
 Frame-to-command latency (both modes): a command carrying its frame's ``capture_ns`` is timed on
 arrival (wall clock, ms); the executed command reports it (``frame_to_command_ms``) and the status
@@ -37,18 +39,13 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from catavs import __version__
-from catavs.pipeline.driver import SimulatedArmDriver, SimulatedPioneerDriver
 from catavs.pipeline.loop import TEACH_FRAMES
 from catavs.runner.robots import robot_for
 from catavs.runtime.service import Service
 from catavs.scenario import scenario_to_json
 from catavs.schemas import (
-    ArmCommandMessage,
-    ArmStateMessage,
     ControllerStatus,
     FeaturesMessage,
-    PioneerCommandMessage,
-    PioneerStateMessage,
     PoseInFrame,
     RunEnd,
     ScenarioMessage,
@@ -57,7 +54,7 @@ from catavs.schemas import (
 from catavs.schemas.sim import pose_from_matrix
 
 from .common import ServiceParams, sim_time
-from .ros2_driver import Ros2ArmDriver, Ros2Params, Ros2PioneerDriver
+from .ros2_driver import Ros2Params
 
 __all__ = ["SimulatorParams", "SimulatorService"]
 
@@ -104,11 +101,9 @@ class SimulatorService(Service):
         self.scenario, self.seed, self.keys = params.load()
         sc = self.scenario
         self.robot_spec = robot_for(sc)  # the robot registry's entry (catavs.runner.robots)
-        self.arm = self.robot_spec.name == "arm"
         self.dt = sc.control.dt_s
         self.wait_for = list(params.wait_for)
-        self.inputs = [(self.keys.controller_all, (ArmCommandMessage, PioneerCommandMessage, ControllerStatus,
-                                                   FeaturesMessage))]
+        self.inputs = [(self.keys.controller_all, (self.robot_spec.command_type, ControllerStatus, FeaturesMessage))]
         self.outputs = [self.keys.scenario, self.keys.view, self.keys.pose, self.keys.state, self.keys.command,
                         self.keys.end]
         self.plant = self.robot_spec.plant(sc)
@@ -141,10 +136,10 @@ class SimulatorService(Service):
         return self.plant.distance
 
     def _make_driver(self):
+        """The robot's driver (its registry entry's): simulated, or the ROS 2 robot."""
         if self.params.driver == "ros2":
-            return Ros2ArmDriver(self.plant, self.params.ros2) if self.arm else \
-                Ros2PioneerDriver(self.plant.robot, self.params.ros2, start=self.robot_spec.plant(self.scenario).state)
-        return SimulatedArmDriver(self.plant) if self.arm else SimulatedPioneerDriver(self.plant.robot)
+            return self.robot_spec.ros2_driver(self.plant, self.params.ros2)
+        return self.robot_spec.simulated_driver(self.plant)
 
     def figures(self) -> dict[str, float]:
         if not self._f2c_ms:
@@ -190,7 +185,7 @@ class SimulatorService(Service):
             log.warning("simulator: ignored a %s for step %d at step %d (from the future; %d so far)",
                         type(message).__name__, message.step, self.step, self.future_messages)
             return []
-        if isinstance(message, (ArmCommandMessage, PioneerCommandMessage)):
+        if isinstance(message, self.robot_spec.command_type):
             if message.capture_ns is not None:  # frame-to-command latency, reported per command
                 ms = max(0.0, (time.time_ns() - message.capture_ns) / 1e6)
                 message = message.model_copy(update={"frame_to_command_ms": ms})
@@ -237,28 +232,9 @@ class SimulatorService(Service):
         return None if ended is None else (self.plant.converged_at_end(ended), ended)
 
     def _apply(self, cmd) -> list:
-        stamp = sim_time(cmd.step, self.dt)
-        if self.arm:
-            q0 = self.plant.joint_state()
-            te, re = self.plant.pose_error()
-            twist = cmd.twist_vw()
-            a = self.driver.apply_velocity(twist, self.dt).applied
-            executed = cmd.with_applied(a)
-            out = [(self.keys.command, executed)]
-            if q0 is not None:
-                qd = (self.plant.joint_state() - q0) / self.dt
-                out.append((self.keys.state, ArmStateMessage(
-                    timestamp=stamp, step=cmd.step, joint_positions=q0.tolist(), joint_velocities=qd.tolist(),
-                    translation_error_m=te, rotation_error_deg=re)))
-            return out
-        x, y, th = self.plant.state
-        distance = self.plant.distance
-        rep = self.driver.apply_velocity(np.array([cmd.v, cmd.omega]), self.dt)
-        av, aw = float(rep.applied[0]), float(rep.applied[1])
-        self.plant.account(av, aw, rep.wheel_limited, self.dt)
-        return [(self.keys.command, cmd.model_copy(update={"applied_v": av, "applied_omega": aw})),
-                (self.keys.state, PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y),
-                                                      theta=float(th), distance_travelled=distance))]
+        """``cmd`` executed (the robot's step, its registry entry's): the executed command, the state."""
+        executed, state = self.robot_spec.execute(self.plant, self.driver, cmd, self.dt, sim_time(cmd.step, self.dt))
+        return [(self.keys.command, executed)] + ([(self.keys.state, state)] if state is not None else [])
 
     def _end(self, converged: bool, status: str, **timing) -> list:
         self.finished = True

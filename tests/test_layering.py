@@ -229,3 +229,90 @@ def test_every_import_in_the_tree_resolves_those_inside_functions_too():
                     except ImportError:
                         bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {target}.{alias.name} is missing")
     assert bad == []
+
+
+# --- the robot switch, read from the syntax tree ---------------------------------------------------
+
+#: The one place that decides by the robot's kind (the registry) and the tables that name the kinds:
+#: the scenario schema (its ``kind`` tags) and the topic table (the key spaces ``catavs/<robot>``).
+SWITCH_HOME = {"catavs/runner/robots.py", "catavs/scenario.py", "catavs/recording/topics.py"}
+#: Tools that take one robot only: a precondition with its own error, not a branch (file: the line).
+ONE_ROBOT_TOOLS = {"catavs/bench/loop.py": 'if robot_of(sc) != "arm":',  # the arm's tracker path, its lines
+                   "catavs/study.py": 'if robot_of(scenario) != "arm":'}  # the convergence study of the arm
+ROBOT_NAMES = {"arm", "pioneer"}
+PER_ROBOT_TYPES = {"ArmScenario", "PioneerScenario", "ArmPlant", "PioneerPlant", "ArmRunResult", "PioneerRunResult",
+                   "ArmCommandMessage", "PioneerCommandMessage", "ArmStateMessage", "PioneerStateMessage"}
+
+
+def _names_in(node: ast.AST) -> set[str]:
+    return {n.id if isinstance(n, ast.Name) else n.attr for n in ast.walk(node)
+            if isinstance(n, (ast.Name, ast.Attribute))}
+
+
+def _robot_name(node: ast.AST) -> bool:
+    return isinstance(node, ast.Constant) and node.value in ROBOT_NAMES
+
+
+def robot_switches(source: str) -> list[tuple[int, str]]:
+    """Where ``source`` decides by the robot's kind: a comparison with a robot's name (``== "arm"``,
+    ``!= "pioneer"``, ``in ("arm", "pioneer")``), a hand-written table of robot names (a dict keyed
+    by them, a tuple or set of them), an ``isinstance`` test against a per-robot type."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Compare):
+            sides = [node.left, *node.comparators]
+            listed = [e for s in sides if isinstance(s, (ast.Tuple, ast.List, ast.Set)) for e in s.elts]
+            if any(_robot_name(s) for s in sides + listed):
+                out.append((node.lineno, "compares with a robot's name"))
+        elif isinstance(node, ast.Dict) and sum(_robot_name(k) for k in node.keys if k is not None) >= 2:
+            out.append((node.lineno, "a table keyed by robot names"))
+        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)) and sum(_robot_name(e) for e in node.elts) >= 2:
+            out.append((node.lineno, "a hand-written list of robot names"))
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+              and node.func.id in ("isinstance", "issubclass") and len(node.args) == 2
+              and _names_in(node.args[1]) & PER_ROBOT_TYPES):
+            out.append((node.lineno, "an isinstance test of a per-robot type"))
+    return sorted(set(out))
+
+
+def test_the_switch_finder_finds_every_form_of_the_switch():
+    forms = ['if robot == "arm":\n    pass', 'x = 6 if self.robot != "pioneer" else 2',
+             'ok = kind in ("arm", "pioneer")', 'f = {"arm": a, "pioneer": p}[k]',
+             'for r in ("arm", "pioneer"):\n    pass',
+             'if isinstance(sc, ArmScenario):\n    pass', 'arm = isinstance(sc, (schemas.PioneerScenario, X))']
+    for form in forms:
+        assert robot_switches(form), form
+    assert robot_switches('topic = depth_topic("pioneer")\nrobot = robot_for(sc).name\nok = kind in ROBOTS') == []
+
+
+def test_the_robot_switch_appears_once():
+    """Only the registry decides by the robot's kind (its entry names everything that differs);
+    the scenario schema and the topic table name the kinds; every other module of the library,
+    the services and the CLI asks the entry (:func:`catavs.runner.robots.robot_for`)."""
+    bad = []
+    for path in MODULES.values():
+        rel = str(path.relative_to(ROOT))
+        if rel in SWITCH_HOME:
+            continue
+        text = path.read_text(encoding="utf-8")
+        lines = text.splitlines()
+        for lineno, what in robot_switches(text):
+            if ONE_ROBOT_TOOLS.get(rel) == lines[lineno - 1].strip():
+                continue
+            bad.append(f"{rel}:{lineno}: {what}: {lines[lineno - 1].strip()}")
+    assert bad == []
+
+
+def test_the_registry_the_topic_table_and_the_scenario_kinds_name_the_same_robots():
+    import typing
+
+    from catavs.recording.topics import ROBOTS as KEY_SPACES
+    from catavs.runner.robots import ROBOTS
+    from catavs.scenario import ArmScenario, PioneerScenario
+
+    kinds = {typing.get_args(t.model_fields["kind"].annotation)[0] for t in (ArmScenario, PioneerScenario)}
+    assert tuple(ROBOTS) == KEY_SPACES
+    assert set(ROBOTS) == kinds
+    assert all(typing.get_args(r.scenario_type.model_fields["kind"].annotation) == (name,)
+               for name, r in ROBOTS.items())
+    assert all(name == robot.name for name, robot in ROBOTS.items())

@@ -77,7 +77,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     if variant:
         path = Path(workdir) / f"bench-loop-{os.getpid()}.json"
         path.write_text(scenario_to_json(sc), encoding="utf-8")
-    robot = "arm"
+    robot = robot_of(sc)
     keys = pipeline_keys(robot)
     sim_params = {"mode": mode, "command_timeout_s": max(0.2, 5 * sc.control.dt_s)} if mode == "realtime" else None
     launch = default_launch(str(path) if path else scenario, record=None, max_steps=max_steps,

@@ -39,7 +39,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from catavs.errors import CatavsError
-from catavs.recording import read_run
+from catavs.recording import ROBOTS, read_run
 from catavs.schemas.runtime import MESSAGE_REGISTRY
 
 __all__ = ["CUSTOM_TYPES", "UR10_JOINTS", "Ros2Export", "export_ros2", "ros2_typestore"]
@@ -208,7 +208,7 @@ def export_ros2(source: str | Path, out: str | Path) -> Ros2Export:
         for m in read_run(source):
             typename = _ROS_TYPE.get(m.schema_name)
             parts = m.topic.split("/", 2)
-            robot = parts[1] if len(parts) == 3 and parts[0] == "catavs" and parts[1] in ("arm", "pioneer") else None
+            robot = parts[1] if len(parts) == 3 and parts[0] == "catavs" and parts[1] in ROBOTS else None
             if robot is not None and m.schema_name in MESSAGE_REGISTRY:
                 builder = builders.setdefault(robot, SceneBuilder(robot, scene_every=0))
                 kind = parts[2]

@@ -116,6 +116,11 @@ class ArmTask:
         return pose_inverse(self.T_w_c_star) @ self.T_w_o_star
 
     @property
+    def T_w_moving_star(self) -> np.ndarray:
+        """The desired pose of the frame the robot moves: the camera (eye-in-hand) or the target."""
+        return self.T_w_c_star if self.eye_in_hand else self.T_w_o_star
+
+    @property
     def twist_frame(self) -> str:
         """The frame of the controller's twist: the camera (eye-in-hand) or the base."""
         return "camera" if self.eye_in_hand else "base"
@@ -240,10 +245,7 @@ class ArmPlant:
 
     def pose_error(self) -> tuple[float, float]:
         """(translation m, rotation deg) of the moving frame from its desired pose."""
-        if self.task.eye_in_hand:
-            te, re = pose_error(self.T_world_camera()[None], self.task.T_w_c_star[None])
-        else:
-            te, re = pose_error(self.T_world_target()[None], self.task.T_w_o_star[None])
+        te, re = pose_error(self.T_world_moving()[None], self.task.T_w_moving_star[None])
         return float(te[0]), float(re[0])
 
     def snapshot(self) -> dict:

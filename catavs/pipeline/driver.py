@@ -1,7 +1,7 @@
 """The robot side of the loop, one interface for every robot: apply a velocity, read the state,
 stop, keep alive. The simulator implements it here (:class:`SimulatedArmDriver`,
 :class:`SimulatedPioneerDriver`, no I/O); a ROS 2 robot implements it over rmw_zenoh
-(``catavs.services.ros2_driver``). The simulator service (``services/simulator.py``, in real
+(:mod:`catavs.ros2.driver`). The simulator service (``services/simulator.py``, in real
 time ``services/realtime_driver.py``) drives whichever one its ``driver`` parameter names.
 
 Velocities: the arm's is the controller's twist ``(v, w)`` (6,) (camera frame eye-in-hand, base
@@ -19,6 +19,7 @@ import numpy as np
 from catavs.sim.pioneer import SimulatedPioneer
 
 from .arm import ArmPlant
+from .pioneer import PioneerPlant
 
 __all__ = ["DriverStep", "RobotDriver", "SimulatedArmDriver", "SimulatedPioneerDriver"]
 
@@ -95,11 +96,17 @@ class SimulatedArmDriver(_Simulated):
 
 
 class SimulatedPioneerDriver(_Simulated):
-    """The simulated Pioneer (:class:`~catavs.sim.pioneer.SimulatedPioneer`, wheel limits; the
-    :class:`~catavs.pipeline.pioneer.PioneerPlant`'s robot, which books the steps)."""
+    """The simulated Pioneer: the :class:`~catavs.pipeline.pioneer.PioneerPlant`'s robot
+    (:class:`~catavs.sim.pioneer.SimulatedPioneer`, wheel limits), moved here; the plant books the
+    steps (:meth:`~catavs.pipeline.pioneer.PioneerPlant.account`)."""
 
-    def __init__(self, robot: SimulatedPioneer) -> None:
-        self.robot = robot
+    def __init__(self, plant: PioneerPlant) -> None:
+        self.plant = plant
+
+    @property
+    def robot(self) -> SimulatedPioneer:
+        """The plant's unicycle (a restored plant has a new one)."""
+        return self.plant.robot
 
     def apply_velocity(self, velocity: np.ndarray, dt_s: float) -> DriverStep:
         v, omega = np.asarray(velocity, float).reshape(2)

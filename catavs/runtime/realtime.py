@@ -15,12 +15,9 @@ from pathlib import Path
 from pydantic import TypeAdapter
 
 from catavs.errors import RecordingError
-from catavs.geometry import pose_error
-from catavs.pipeline.arm import arm_task
 from catavs.recording import pipeline_keys, read_run
-from catavs.runner.robots import robot_of
+from catavs.runner.robots import robot_for
 from catavs.scenario import Scenario
-from catavs.schemas import PoseInFrame
 
 __all__ = ["realtime_summary"]
 
@@ -34,7 +31,7 @@ def realtime_summary(path: str | Path) -> dict:
     if not scen:
         raise RecordingError(f"{path}: no scenario message: not a run recording")
     sc = TypeAdapter(Scenario).validate_json(scen[0]["scenario_json"])
-    robot = robot_of(sc)
+    robot = robot_for(sc).name
     keys = pipeline_keys(robot)
     ends = by_topic.get(keys.end, [])
     if not ends:
@@ -47,20 +44,5 @@ def realtime_summary(path: str | Path) -> dict:
            "stale_commands": end.get("stale_commands"), "frame_to_command_p50_ms": end.get("frame_to_command_p50_ms"),
            "frame_to_command_p99_ms": end.get("frame_to_command_p99_ms"),
            "watchdog_stops": sum(1 for w in watchdog if w["state"] == "stopped")}
-    if robot == "arm":
-        poses = by_topic.get(keys.pose, [])
-        if not poses:
-            raise RecordingError(f"{path}: no {keys.pose} message")
-        T = PoseInFrame.model_validate(poses[-1]).to_matrix()
-        task = arm_task(sc)
-        desired = task.T_w_c_star if task.eye_in_hand else task.T_w_o_star
-        te, re = pose_error(T[None], desired[None])
-        out.update(final_translation_error_m=float(te[0]), final_rotation_error_deg=float(re[0]))
-    else:
-        states = by_topic.get(keys.state, [])
-        if not states:
-            raise RecordingError(f"{path}: no {keys.state} message")
-        last = states[-1]
-        out.update(final_lateral_error_m=float(last["y"] - sc.target.y_star_m),
-                   final_angular_error_rad=float(last["theta"]), distance_travelled_m=float(last["distance_travelled"]))
+    out.update(robot_for(sc).final_errors(sc, by_topic, keys, path))
     return out

@@ -72,7 +72,7 @@ import zenoh
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from catavs.errors import CatavsError, RecordingError
-from catavs.recording import McapSink
+from catavs.recording import ROBOTS, McapSink
 from catavs.schemas.base import Message
 from catavs.schemas.generate import schema_json
 from catavs.schemas.runtime import MESSAGE_REGISTRY, ServiceStatus
@@ -515,7 +515,7 @@ class _ViewDeriver:
         from catavs.view.scene import SceneBuilder
 
         parts = topic.split("/", 2)
-        if len(parts) != 3 or parts[0] != "catavs" or parts[1] not in ("arm", "pioneer"):
+        if len(parts) != 3 or parts[0] != "catavs" or parts[1] not in ROBOTS:
             return []
         robot, kind = parts[1], parts[2]
         if kind.startswith("view/"):

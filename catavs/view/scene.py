@@ -38,6 +38,8 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.errors import CatavsError
 from catavs.features import normal_from_features
+from catavs.runner.robots import ROBOTS, robot_for
+from catavs.runner.views import SceneLayout
 from catavs.schemas import PoseInFrame, Timestamp
 from catavs.schemas.base import Message
 from catavs.schemas.runtime import CameraInfo, FrameTransform
@@ -202,8 +204,8 @@ class SceneBuilder:
     _scenario: object = field(default=None, init=False)
     _camera: CentralCamera | None = field(default=None, init=False)
     _info: CameraInfo | None = field(default=None, init=False)
-    _task: object = field(default=None, init=False)
-    _arm: object = field(default=None, init=False)
+    _layout: SceneLayout = field(init=False)  # the robot's frames, lines, axes (its registry entry's)
+    _arm: object = field(default=None, init=False)  # the arm model whose joints place the tool (UR10), or None
     _trajectory: list = field(default_factory=list, init=False)
     _poses: int = field(default=0, init=False)
     _sites: object = field(default=None, init=False)
@@ -211,6 +213,7 @@ class SceneBuilder:
 
     def __post_init__(self) -> None:
         self.topics = view_topics(self.robot)
+        self._layout = ROBOTS[self.robot].scene_layout(None)
 
     # ------------------------------------------------------------------ dispatch
     def feed(self, kind: str, message: Message) -> list[tuple[str, Message]]:
@@ -231,15 +234,13 @@ class SceneBuilder:
         self._scenario = scenario
         if self._camera is None:
             self._camera = cameras(scenario)[1]
-        if scenario.kind == "arm":
-            from catavs.pipeline.arm import ArmPlant, arm_task
-
-            self._task = arm_task(scenario)
-            try:
-                robot = ArmPlant(self._task).robot
-                self._arm = robot if hasattr(robot, "T_flange_tool") else None
-            except CatavsError:
-                self._arm = None
+        robot = robot_for(scenario)
+        self._layout = robot.scene_layout(scenario)
+        try:
+            model = robot.plant(scenario).robot
+            self._arm = model if hasattr(model, "T_flange_tool") else None  # joints to draw the arm by
+        except CatavsError:
+            self._arm = None
         return [(self.topics.scene, self._static_scene(Timestamp(sec=0, nsec=0)))]
 
     def _on_info(self, msg: CameraInfo) -> list[tuple[str, Message]]:
@@ -282,7 +283,7 @@ class SceneBuilder:
         from catavs.sim.arm import forward_kinematics
 
         T_base_flange = forward_kinematics(self._arm.arm, np.array(msg.joint_positions, dtype=float))
-        tool = "camera" if self._task.eye_in_hand else "target"
+        tool = self._layout.moving  # the tool carries the frame the robot moves
         return [(self.topics.tf, FrameTransforms.model_construct(transforms=(
             _transform(msg.timestamp, "world", "base", self._arm.T_world_base),
             _transform(msg.timestamp, "base", "flange", T_base_flange),
@@ -328,49 +329,24 @@ class SceneBuilder:
         return ImageAnnotations(points=tuple(points), circles=tuple(circles))
 
     def _transforms(self, t: Timestamp, T_world_x: Pose) -> tuple[FrameTransform, ...]:
-        if self.robot == "pioneer":
-            return (_transform(t, "world", "base", T_world_x), _transform(t, "base", "camera", _IDENTITY))
-        task = self._task
-        if task is None:  # the scenario not seen (yet): the pose as it comes
-            return (_transform(t, "world", "camera", T_world_x),)
-        desired = (_transform(t, "world", "camera_desired", task.T_w_c_star) if task.eye_in_hand
-                   else _transform(t, "world", "target_desired", task.T_w_o_star))
-        if task.eye_in_hand:
-            out = [_transform(t, "world", "target", _IDENTITY), desired]
-            if self._arm is None:
-                out.append(_transform(t, "world", "camera", T_world_x))
-            return tuple(out)
-        out = [_transform(t, "world", "camera", task.T_w_c_star), desired]
+        """The fixed frames, the moving one at ``T_world_x`` (unless the arm's joints place it:
+        :meth:`_on_state`), the frames it carries."""
+        lay = self._layout
+        out = [_transform(t, parent, child, T) for parent, child, T in lay.fixed]
         if self._arm is None:
-            out.append(_transform(t, "world", "target", T_world_x))
+            out.append(_transform(t, "world", lay.moving, T_world_x))
+        out += [_transform(t, parent, child, T) for parent, child, T in lay.carried]
         return tuple(out)
 
     def _static_scene(self, t: Timestamp) -> SceneUpdate:
-        scenario = self._scenario
-        entities = []
-        if scenario.kind == "arm":
-            from catavs.pipeline.arm import build_lines
-
-            lines = build_lines(scenario)
-            extent = min(float(scenario.render.strip_extent_m), 1.5)
-            entities.append(SceneEntity(timestamp=t, frame_id="target", id="lines", lines=(LinePrimitive(
-                type=LineType.LINE_LIST, pose=_IDENTITY, thickness=3.0, points=_segments(lines, extent),
-                color=YELLOW),)))
-            desired = "camera_desired" if self._task.eye_in_hand else "target_desired"
-            entities.append(_axes(t, desired, "desired", 0.15, "desired"))
-            entities.append(_axes(t, "camera" if self._task.eye_in_hand else "target", "current", 0.1, ""))
-        else:
-            from catavs.pipeline.scene import pioneer_line
-
-            line = pioneer_line(scenario)
-            extent = float(scenario.distance_m) + 2.0
-            y_star = float(scenario.target.y_star_m)
-            entities.append(SceneEntity(timestamp=t, frame_id="world", id="lines", lines=(
-                LinePrimitive(type=LineType.LINE_LIST, pose=_IDENTITY, thickness=3.0,
-                              points=_segments(line, extent), color=YELLOW),
-                LinePrimitive(type=LineType.LINE_STRIP, pose=_IDENTITY, thickness=2.0, color=RED,
-                              points=(Point3(x=-2.0, y=y_star, z=0.0), Point3(x=extent, y=y_star, z=0.0))))))
-            entities.append(_axes(t, "base", "current", 0.3, ""))
+        lay = self._layout
+        prims = [LinePrimitive(type=LineType.LINE_LIST, pose=_IDENTITY, thickness=3.0,
+                               points=_segments(lay.lines, lay.lines_extent_m), color=YELLOW)]
+        if lay.path is not None:
+            path = tuple(Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in lay.path)
+            prims.append(LinePrimitive(type=LineType.LINE_STRIP, pose=_IDENTITY, thickness=2.0, color=RED, points=path))
+        entities = [SceneEntity(timestamp=t, frame_id=lay.lines_frame, id="lines", lines=tuple(prims))]
+        entities += [_axes(t, frame, entity_id, length, label) for frame, entity_id, length, label in lay.axes]
         return SceneUpdate(entities=tuple(entities))
 
     def _trajectory_scene(self, t: Timestamp) -> SceneUpdate:

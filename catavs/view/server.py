@@ -38,6 +38,7 @@ from collections import Counter
 import zenoh
 
 from catavs.errors import CatavsError
+from catavs.recording.topics import ROBOTS
 from catavs.runtime.config import loopback, zenoh_config
 from catavs.runtime.wire import BINARY, JSON, decode_any, parse_encoding
 from catavs.schemas.base import Message
@@ -137,7 +138,7 @@ class LiveView:
             raise CatavsError(f"cannot start the Foxglove server on {HOST}:{self._requested_port}: {exc}") from None
         from .scene import view_topics
 
-        for robot in ("arm", "pioneer"):  # advertised from the start: a viewer sees them at once
+        for robot in ROBOTS:  # advertised from the start: a viewer sees them at once
             topics = view_topics(robot)
             for topic, schema_name in ((topics.tf, "foxglove.FrameTransforms"), (topics.scene, "foxglove.SceneUpdate"),
                                        (topics.annotations, "foxglove.ImageAnnotations"),
@@ -226,7 +227,7 @@ class LiveView:
             return
         wants = channel.has_sinks()
         message = None
-        if robot is not None and robot in ("arm", "pioneer"):
+        if robot is not None and robot in ROBOTS:
             builder = self._builders.get(robot)
             if builder is None:
                 builder = self._builders[robot] = SceneBuilder(robot)
