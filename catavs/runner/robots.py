@@ -101,9 +101,10 @@ def _pioneer_execute(plant: PioneerPlant, driver: RobotDriver, cmd: PioneerComma
 @dataclass(frozen=True)
 class Robot:
     """What one kind of robot brings: its name (the scenario's ``kind``, the services' key space),
-    its scenario type, its loop side, its plant, its camera's scene, its command's velocity
-    fields, how a run is cut to a number of steps; the simulator service's drivers and step, the
-    ROS 2 robot's side."""
+    its scenario type, its loop side, its plant, its camera's scene, its command's type and
+    velocity fields, how a run is cut to a number of steps; the simulator service's drivers and
+    step, the ROS 2 robot's side; what a viewer draws, its run file's steps and result, a
+    real-time run's final error, its report's figures."""
 
     name: str
     scenario_type: type
@@ -131,7 +132,7 @@ ROBOTS: dict[str, Robot] = {
     "arm": Robot(
         name="arm", scenario_type=ArmScenario, loop=ArmLoop, result_type=ArmRunResult,
         plant=lambda sc: ArmPlant(arm_task(sc)), image_setup=_arm_image_setup,
-        velocity_fields=("v_x", "v_y", "v_z", "w_x", "w_y", "w_z"), command_type=ArmCommandMessage,
+        velocity_fields=ArmCommandMessage.TWIST_FIELDS, command_type=ArmCommandMessage,
         cut=_arm_max_steps, step_budget=lambda sc: sc.control.max_steps, progress_steps=lambda sc: sc.control.max_steps,
         simulated_driver=SimulatedArmDriver, ros2_driver=Ros2ArmDriver, execute=_arm_execute,
         ros2_robot=ArmRos2Robot, scene_layout=arm_scene_layout, write_steps=write_arm_steps,
