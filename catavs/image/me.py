@@ -59,8 +59,8 @@ from scipy.optimize import linear_sum_assignment
 from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal, normal_from_features
-from catavs.image import me_core, me_jit
-from catavs.image.me_conic import fit_spheres, resample, robust_fit, robust_start, usable
+from catavs.image import me_conic, me_conic_jit, me_core, me_jit
+from catavs.image.me_conic import robust_start, usable
 from catavs.image.me_core import (
     TWO_PI,
     cross,
@@ -172,6 +172,7 @@ class MultiLineTracker:
     def __init__(self, camera_est: CentralCamera, config: MEConfig = MEConfig()):
         self.camera, self.config, self._kern = camera_est, config, mask_kernel(config.mask, config.mask_width_px)
         self._k = me_jit if config.kernels == "compiled" else me_core  # the kernels (module doc)
+        self._c = me_conic_jit if config.kernels == "compiled" else me_conic  # the pixel-conic model's
         self._plan = me_jit.SearchPlan(self._kern, config.tangent_offsets_px) if config.kernels == "compiled" else None
         self._set(np.zeros((0, 3)))
 
@@ -322,11 +323,11 @@ class MultiLineTracker:
                 lg /= np.maximum(np.hypot(lg[:, 0], lg[:, 1]), 1e-300)[:, None]
                 O0[lost], l0[lost], st0[lost] = robust_start(Pf[lost], F[lost],
                                                              conic_pixels(self.n[lost], cam.xi, cam.K), lg, force)
-            O, l, st, w, rms = robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter, cfg.min_scale_px,
+            O, l, st, w, rms = self._c.robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter, cfg.min_scale_px,
                                           cfg.simpler_f)
         inl = w > 0
         n_in = inl.sum(axis=1)
-        n, cov, ok = fit_spheres(cam, Pf, inl, self.n, lost, 4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
+        n, cov, ok = self._c.fit_spheres(cam, Pf, inl, self.n, lost, 4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
                                  cfg.feature_fit == "robust")
         ok &= (n_in >= cfg.min_sites) & (rms <= cfg.max_rms_px) & np.isfinite(O).all(axis=(1, 2))
         o1 = ok[:, None]
@@ -349,7 +350,7 @@ class MultiLineTracker:
         great circle (re-initialisation, as the sphere model)."""
         cfg, ok = self.config, ~self.lost
         tr, ls = np.flatnonzero(ok), np.flatnonzero(self.lost)
-        p1, n1, i1 = resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok], cfg.sample_step_px,
+        p1, n1, i1 = self._c.resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok], cfg.sample_step_px,
                               cfg.margin_steps, self.camera)
         if ls.size:
             a, b = plane_basis(self.n[ls])

@@ -530,6 +530,9 @@ def warm_up() -> float:
             image, SearchPlan(mask_kernel(mask, 4.0), (-2.0, 0.0, 2.0)), (p, nr, line, psi, speed),
             np.full(line.size, 4), 1, cam, np.zeros(1), n, a, b, 20.0, 0.3, 2, 0.1)
         update_sphere_state(D, F, nf, cov, inl, rms, okf, n, a, np.ones(1, bool), 8, 3.0, 20.0)
+    from catavs.image import me_conic_jit  # the pixel-conic model's kernels
+
+    me_conic_jit.warm_up()
     return time.perf_counter() - t0
 
 

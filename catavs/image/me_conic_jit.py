@@ -1,0 +1,606 @@
+"""Compiled (numba, ``cache=True``) kernels of the moving-edge tracker's pixel-conic model: the
+same functions as :mod:`catavs.image.me_conic` (:func:`robust_fit`, :func:`fit_spheres`,
+:func:`resample`, with :func:`march` and the Sampson :func:`distances` inside them), same
+arguments and results, one loop over lines and sites instead of ~300 small numpy operations per
+frame (whose dispatch cost dominated: ~3.4 ms per VGA four-line frame unloaded).
+
+The numpy functions of :mod:`catavs.image.me_conic` stay the reference; ``MEConfig(kernels="numpy")``
+selects them. The arithmetic follows the reference operation by operation: the Sampson distances
+``d = x^T O x / (2 |(O x)_12|)``, the IRLS Tukey conic/circle/line fits with their F test, the
+least-squares great-circle fit of s (eq. (6)) and its covariance, the walks along the curves and
+the redistribution of the sites every ``step_px`` (including the reference's shift of each line's
+arc lengths by ``big`` before the search, so that the same chord is found). The eigenvectors are
+LAPACK's ``syevd`` in both (numba's ``np.linalg.eigh``), on the same lower triangles; the only
+differences are the order of summation of reductions and BLAS's fused multiply-adds in the
+reference's small matrix products (~1e-16 relative), and the 2x2 inverse of the covariance
+(adjugate here, LU in numpy). ``tests/test_me_conic_jit.py`` compares them kernel by kernel on
+random cases and ``tests/test_me_jit.py`` on every built-in scenario, to 1e-9.
+
+Cameras with lens distortion take the numpy reference (their lifting and field-of-view test are
+numpy's ``CentralCamera.lift``; not compiled here).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from catavs.camera import CentralCamera
+from catavs.image import me_conic
+from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, MIN_INLIERS, MIN_SCALE_PX, TUKEY_C
+from catavs.image.me_conic import BREAK_STEPS, MAX_FILL, SIMPLER_FLOOR_PX
+from catavs.lines import DEGENERATE_NZ
+
+_SQRT2 = math.sqrt(2.0)
+
+
+# --- curves: Sampson distances, field of view --------------------------------------------------------
+@njit(cache=True, error_model="numpy")
+def _dist(O, l, st, x, y):
+    """me_conic.distances for one point (x, y) and one curve: (d, normal_u, normal_v)."""
+    if st:
+        return x * l[0] + y * l[1] + l[2], l[0], l[1]
+    o0 = x * O[0, 0] + y * O[1, 0] + O[2, 0]
+    o1 = x * O[0, 1] + y * O[1, 1] + O[2, 1]
+    o2 = x * O[0, 2] + y * O[1, 2] + O[2, 2]
+    gn = max(math.sqrt(o0 * o0 + o1 * o1), 1e-300)
+    return (x * o0 + y * o1 + o2) / (2.0 * gn), o0 / gn, o1 / gn
+
+
+@njit(cache=True, error_model="numpy")
+def _usable(u, v, cam):
+    """me_conic.usable for one pixel, a camera without lens distortion; cam = (ki00, ki01, ki02, ki10,
+    ki11, ki12, xi, cos_lim, width, height)."""
+    if not (u >= 0 and u <= cam[8] - 1 and v >= 0 and v <= cam[9] - 1):
+        return False
+    x = u * cam[0] + v * cam[1] + cam[2]
+    y = u * cam[3] + v * cam[4] + cam[5]
+    xi = cam[6]
+    r2 = x * x + y * y
+    z = (xi + math.sqrt(1.0 + (1.0 - xi * xi) * r2)) / (1.0 + r2) - xi
+    return z > cam[7] + 1e-12
+
+
+@njit(cache=True)
+def _median(v, mask, buf):
+    """me_core.masked_median of one row: the median where mask, 1e30 if none (NaN sorted last)."""
+    m, c = v.shape[0], 0
+    for j in range(m):
+        buf[j] = v[j] if mask[j] else 1e30
+        c += mask[j]
+    srt = np.sort(buf)
+    c = max(c, 1)
+    return 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
+
+
+@njit(cache=True)
+def _smallest_eigvec(S):
+    """np.linalg.eigh(S)[1][:, 0] (LAPACK syevd, lower triangle); NaN when S is not finite (numpy
+    would raise there; the reference never reaches it with finite sites)."""
+    n = S.shape[0]
+    if not np.isfinite(S).all():
+        return np.full(n, np.nan), np.full(n, np.nan)
+    lam, V = np.linalg.eigh(S)
+    return V[:, 0].copy(), lam
+
+
+# --- the IRLS fit of the pixel curves (me_conic.robust_fit, fit_conics, fit_lines) -----------------------
+@njit(cache=True, error_model="numpy")
+def _fit_conic_circle(P, w, Oc, Ok):
+    """me_conic.fit_conics of one point set P (m, 2), weights w (m,): writes the conic Oc and circle Ok."""
+    m = P.shape[0]
+    sw = 0.0
+    for j in range(m):
+        sw += w[j]
+    sw = max(sw, 1e-300)
+    c0 = c1 = 0.0
+    for j in range(m):
+        c0 += w[j] * P[j, 0]
+        c1 += w[j] * P[j, 1]
+    c0, c1 = c0 / sw, c1 / sw
+    md = 0.0
+    for j in range(m):
+        d0, d1 = P[j, 0] - c0, P[j, 1] - c1
+        md += w[j] * math.sqrt(d0 * d0 + d1 * d1)
+    s = _SQRT2 / max(md / sw, 1e-12)
+    D = np.empty((m, 6))
+    for j in range(m):
+        x, y = (P[j, 0] - c0) * s, (P[j, 1] - c1) * s
+        D[j, 0], D[j, 1], D[j, 2], D[j, 3], D[j, 4], D[j, 5] = x * x, y * y, 2 * x * y, 2 * x, 2 * y, 1.0
+    S = np.zeros((6, 6))
+    for a in range(6):
+        for b in range(6):
+            acc = 0.0
+            for j in range(m):
+                acc += (D[j, a] * w[j]) * D[j, b]
+            S[a, b] = acc
+    tr = max(S[0, 0] + S[1, 1] + S[5, 5], 1e-300)
+    for a in range(6):
+        for b in range(6):
+            S[a, b] /= tr
+    vc = _smallest_eigvec(S)[0]
+    # _CIRCLE^T S _CIRCLE, (A, D, E, F) -> (A, A, 0, D, E, F), as the reference's two products
+    T = np.empty((4, 6))
+    for b in range(6):
+        T[0, b] = S[0, b] + S[1, b]
+        T[1, b], T[2, b], T[3, b] = S[3, b], S[4, b], S[5, b]
+    Sk = np.empty((4, 4))
+    for a in range(4):
+        Sk[a, 0] = T[a, 0] + T[a, 1]
+        Sk[a, 1], Sk[a, 2], Sk[a, 3] = T[a, 3], T[a, 4], T[a, 5]
+    u = _smallest_eigvec(Sk)[0]
+    vk = np.array([u[0], u[0], 0.0, u[1], u[2], u[3]])
+    H = np.zeros((3, 3))
+    H[0, 0] = H[1, 1] = s
+    H[0, 2], H[1, 2], H[2, 2] = -s * c0, -s * c1, 1.0
+    for v, O in ((vc, Oc), (vk, Ok)):
+        On = np.array([[v[0], v[2], v[3]], [v[2], v[1], v[4]], [v[3], v[4], v[5]]])
+        HtOn = np.zeros((3, 3))
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for i in range(3):
+                    acc += H[i, a] * On[i, b]
+                HtOn[a, b] = acc
+        fro = 0.0
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for i in range(3):
+                    acc += HtOn[a, i] * H[i, b]
+                O[a, b] = acc
+                fro += acc * acc
+        f = (-1.0 if O[2, 2] < 0 else 1.0) / max(math.sqrt(fro), 1e-300)
+        for a in range(3):
+            for b in range(3):
+                O[a, b] *= f
+
+
+@njit(cache=True, error_model="numpy")
+def _fit_line(P, w, l):
+    """me_conic.fit_lines of one point set: writes l (3,), returns the weighted rms px."""
+    m = P.shape[0]
+    sw = 0.0
+    for j in range(m):
+        sw += w[j]
+    sw = max(sw, 1e-300)
+    c0 = c1 = 0.0
+    for j in range(m):
+        c0 += w[j] * P[j, 0]
+        c1 += w[j] * P[j, 1]
+    c0, c1 = c0 / sw, c1 / sw
+    C = np.zeros((2, 2))
+    for j in range(m):
+        d0, d1 = P[j, 0] - c0, P[j, 1] - c1
+        C[0, 0] += w[j] * d0 * d0
+        C[0, 1] += w[j] * d0 * d1
+        C[1, 0] += w[j] * d1 * d0
+        C[1, 1] += w[j] * d1 * d1
+    for a in range(2):
+        for b in range(2):
+            C[a, b] /= sw
+    nv, lam = _smallest_eigvec(C)
+    l[0], l[1], l[2] = nv[0], nv[1], -(nv[0] * c0 + nv[1] * c1)
+    return math.sqrt(max(lam[0], 0.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _line_conic(l, O):
+    n2 = max(l[0] * l[0] + l[1] * l[1] + l[2] * l[2], 1e-300)
+    for a in range(3):
+        for b in range(3):
+            O[a, b] = l[a] * l[b] / n2
+
+
+@njit(cache=True, error_model="numpy")
+def _robust_fit(P, mask, O0, l0, st0, centred, force, iterations, min_scale, simpler_f, tukey_c, mad, floor_px):
+    k, m = mask.shape
+    O_out, l_out, st_out = O0.copy(), l0.copy(), st0.copy()
+    W, rms = np.zeros((k, m)), np.empty(k)
+    d, c, w, wg, buf = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    Oc, Ok, Ol, lt = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    zero3 = np.zeros(3)
+    for i in range(k):
+        O, l, st = O_out[i], l_out[i], st0[i]
+        for it in range(iterations + 1):
+            for j in range(m):
+                d[j] = _dist(O, l, st, P[i, j, 0], P[i, j, 1])[0]
+            if it == 0 and centred[i]:
+                med = _median(d, mask[i], buf)
+                for j in range(m):
+                    c[j] = d[j] - med
+            else:
+                for j in range(m):
+                    c[j] = d[j]
+            floor = (1.0 if centred[i] else min_scale) if it == 0 else min_scale
+            for j in range(m):
+                wg[j] = abs(c[j])
+            scale = max(mad * _median(wg, mask[i], buf), floor)
+            for j in range(m):
+                u2 = (c[j] / (tukey_c * scale)) ** 2
+                w[j] = (1.0 - u2) ** 2 if (mask[i, j] and u2 < 1.0) else 0.0
+            if it == iterations:
+                break
+            gmax = 0.0
+            for j in range(m):
+                x, y = P[i, j, 0], P[i, j, 1]
+                g0, g1 = x * O[0, 0] + y * O[1, 0] + O[2, 0], x * O[0, 1] + y * O[1, 1] + O[2, 1]
+                wg[j] = g0 * g0 + g1 * g1
+                if mask[i, j]:
+                    gmax = max(gmax, wg[j])
+            lo = 1e-12 * gmax + 1e-300
+            for j in range(m):
+                wg[j] = w[j] if st else w[j] / max(wg[j], lo)
+            _fit_conic_circle(P[i], wg, Oc, Ok)
+            rms_l = _fit_line(P[i], w, lt)
+            sw, rss_c, rss_k = 0.0, 0.0, 0.0
+            for j in range(m):
+                sw += w[j]
+                dc = _dist(Oc, zero3, False, P[i, j, 0], P[i, j, 1])[0]
+                dk = _dist(Ok, zero3, False, P[i, j, 0], P[i, j, 1])[0]
+                rss_c += w[j] * dc ** 2
+                rss_k += w[j] * dk ** 2
+            sw = max(sw, 1e-300)
+            rss_l, rss_f = rms_l ** 2 * sw, min(rss_c, rss_k)
+            tol = simpler_f * rss_f / max(sw - 5.0, 1.0) + floor_px ** 2 * sw
+            st = force or (rss_l - rss_f <= 3.0 * tol)
+            for r in range(3):
+                l[r] = lt[r]
+            if st:
+                _line_conic(l, Ol)
+                O[:, :] = Ol
+            elif rss_k - rss_c <= 2.0 * tol:
+                O[:, :] = Ok
+            else:
+                O[:, :] = Oc
+        st_out[i] = st
+        n_in, s2 = 0, 0.0
+        for j in range(m):
+            W[i, j] = w[j]
+            if w[j] > 0:
+                n_in += 1
+                s2 += d[j] * d[j]
+        rms[i] = math.sqrt(s2 / max(n_in, 1))
+    return O_out, l_out, st_out, W, rms
+
+
+def robust_fit(P: np.ndarray, mask: np.ndarray, O0: np.ndarray, l0: np.ndarray, st0: np.ndarray,
+               centred: np.ndarray, force_straight: bool, iterations: int = 3, min_scale_px: float = 0.1,
+               simpler_f: float = 4.0):
+    """:func:`catavs.image.me_conic.robust_fit`, compiled (same arguments and results)."""
+    return _robust_fit(np.ascontiguousarray(P, float), np.ascontiguousarray(mask, np.bool_),
+                       np.ascontiguousarray(O0, float), np.ascontiguousarray(l0, float),
+                       np.ascontiguousarray(st0, np.bool_), np.ascontiguousarray(centred, np.bool_),
+                       bool(force_straight), int(iterations), float(min_scale_px), float(simpler_f), TUKEY_C,
+                       MAD_TO_SIGMA, SIMPLER_FLOOR_PX)
+
+
+# --- s from the inliers (me_conic.fit_spheres, a camera without lens distortion) -------------------------
+@njit(cache=True, error_model="numpy")
+def _fit_spheres(P, mask_in, n0, start, iterations, robust, ki00, ki01, ki02, ki10, ki11, ki12, xi, cos_lim,
+                 cu, cv, tukey_c, mad, min_scale, min_inliers, min_eig, nz_min):
+    k, m = mask_in.shape
+    n_out, cov, valid = np.empty((k, 3)), np.empty((k, 2, 2)), np.zeros(k, np.bool_)
+    X, L = np.empty((m, 3)), np.empty((m, 3, 2))
+    mask, e, w, t, buf, g = (np.empty(m, np.bool_), np.empty(m), np.empty(m), np.empty(m), np.empty(m),
+                             np.empty(m))
+    for i in range(k):
+        for j in range(m):  # lift (CentralCamera.lift) and its Jacobian (fit.lift_jacobian)
+            u, v = P[i, j, 0], P[i, j, 1]
+            x, y = ki00 * u + ki01 * v + ki02, ki11 * v + ki12
+            r2 = x * x + y * y
+            disc = 1.0 + (1.0 - xi ** 2) * r2
+            okl = math.isfinite(r2) and disc >= 0
+            eta = (xi + math.sqrt(disc if okl else 1.0)) / (r2 + 1.0)
+            mask[j] = mask_in[i, j] and okl and (eta - xi) > cos_lim + 1e-12
+            if mask[j]:
+                X[j, 0], X[j, 1], X[j, 2] = eta * x, eta * y, eta - xi
+            else:
+                X[j, 0] = X[j, 1] = X[j, 2] = 0.0
+                u, v = cu, cv
+                x, y = ki00 * u + ki01 * v + ki02, ki11 * v + ki12
+                r2 = x * x + y * y
+            q = math.sqrt(1.0 + (1.0 - xi * xi) * r2)
+            et = (xi + q) / (1.0 + r2)
+            deta = ((1.0 - xi * xi) / (2.0 * q) - et) / (1.0 + r2)
+            col = (x, y, 1.0)
+            for r in range(3):
+                j0 = (et if r == 0 else 0.0) + 2.0 * deta * col[r] * x
+                j1 = (et if r == 1 else 0.0) + 2.0 * deta * col[r] * y
+                L[j, r, 0] = j0 * ki00 + j1 * ki10
+                L[j, r, 1] = j0 * ki01 + j1 * ki11
+        n = n0[i].copy()
+        if start[i]:  # the total-least-squares plane
+            S = np.zeros((3, 3))
+            for a in range(3):
+                for b in range(3):
+                    acc = 0.0
+                    for j in range(m):
+                        acc += X[j, a] * X[j, b]
+                    S[a, b] = acc
+            tls = _smallest_eigvec(S)[0]
+            sg = -1.0 if tls[0] * n0[i, 0] + tls[1] * n0[i, 1] + tls[2] * n0[i, 2] < 0 else 1.0
+            for r in range(3):
+                n[r] = tls[r] * sg
+        scale = 0.0
+        for it in range(iterations + 1):
+            for j in range(m):
+                l0 = L[j, 0, 0] * n[0] + L[j, 1, 0] * n[1] + L[j, 2, 0] * n[2]
+                l1 = L[j, 0, 1] * n[0] + L[j, 1, 1] * n[1] + L[j, 2, 1] * n[2]
+                g[j] = max(math.sqrt(l0 * l0 + l1 * l1), 1e-300)
+                e[j] = (X[j, 0] * n[0] + X[j, 1] * n[1] + X[j, 2] * n[2]) / g[j]
+            med = _median(e, mask, buf)
+            for j in range(m):
+                t[j] = abs(e[j] - med)
+            scale = max(mad * _median(t, mask, buf), min_scale)
+            for j in range(m):
+                if robust:
+                    u2 = (e[j] / (tukey_c * scale)) ** 2
+                    w[j] = (1.0 - u2) ** 2 if (mask[j] and u2 < 1.0) else 0.0
+                else:
+                    w[j] = 1.0 if mask[j] else 0.0
+            if it == iterations:
+                break
+            S = np.zeros((3, 3))
+            for a in range(3):
+                for b in range(3):
+                    acc = 0.0
+                    for j in range(m):
+                        acc += (X[j, a] * (w[j] / (g[j] * g[j]))) * X[j, b]
+                    S[a, b] = acc
+            nn = _smallest_eigvec(S)[0]
+            sg = -1.0 if nn[0] * n[0] + nn[1] * n[1] + nn[2] * n[2] < 0 else 1.0
+            for r in range(3):
+                n[r] = nn[r] * sg
+        n_in, sw = 0, 0.0
+        for j in range(m):
+            n_in += w[j] > 0
+            sw += w[j]
+        S = np.zeros((3, 3))
+        sw = max(sw, 1e-300)
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for j in range(m):
+                    acc += (X[j, a] * w[j]) * X[j, b]
+                S[a, b] = acc / sw
+        lam = np.linalg.eigvalsh(S) if np.isfinite(S).all() else np.full(3, np.nan)
+        ok = (n_in >= min_inliers and lam[1] >= 1e-12 and lam[1] >= min_eig * lam[0] and abs(n[2]) > nz_min)
+        # covariance: cov_d = kappa (sum_in J J^T)^-1, J = E^T X / g, E a basis of the tangent space at n
+        if abs(n[0]) < 0.9:
+            e0, e1, e2 = 1.0, 0.0, 0.0
+        else:
+            e0, e1, e2 = 0.0, 1.0, 0.0
+        a0, a1, a2 = n[1] * e2 - n[2] * e1, n[2] * e0 - n[0] * e2, n[0] * e1 - n[1] * e0
+        an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        a0, a1, a2 = a0 / an, a1 / an, a2 / an
+        b0, b1, b2 = n[1] * a2 - n[2] * a1, n[2] * a0 - n[0] * a2, n[0] * a1 - n[1] * a0
+        N00 = N01 = N10 = N11 = 0.0
+        sp, sd = 0.0, 0.0
+        for j in range(m):
+            inl = w[j] > 0
+            if not inl:
+                continue
+            J0 = (X[j, 0] * a0 + X[j, 1] * a1 + X[j, 2] * a2) / g[j]
+            J1 = (X[j, 0] * b0 + X[j, 1] * b1 + X[j, 2] * b2) / g[j]
+            N00 += J0 * J0
+            N01 += J0 * J1
+            N10 += J1 * J0
+            N11 += J1 * J1
+            if robust:
+                u2 = (e[j] / (tukey_c * scale)) ** 2
+                psi, dpsi = e[j] * (1.0 - u2) ** 2, (1.0 - u2) * (1.0 - 5.0 * u2)
+            else:
+                psi, dpsi = w[j] * e[j], w[j]
+            sp += psi * psi
+            sd += dpsi
+        dpsi_m = max(sd / max(n_in, 1), 1e-3)
+        kappa = sp / max(n_in - 2, 1) / dpsi_m ** 2
+        if not ok:
+            N00 += 1.0
+            N11 += 1.0
+        det = N00 * N11 - N01 * N10
+        i00, i01, i10, i11 = N11 / det, -N01 / det, -N10 / det, N00 / det
+        nz = n[2] if ok else 1.0
+        jd, j0s, j1s = 1.0 / nz, -(n[0] / nz) / nz, -(n[1] / nz) / nz  # Jsn = [[1, 0, -s0], [0, 1, -s1]] / nz
+        M00 = jd * a0 + 0.0 * a1 + j0s * a2  # M = Jsn @ E
+        M01 = jd * b0 + 0.0 * b1 + j0s * b2
+        M10 = 0.0 * a0 + jd * a1 + j1s * a2
+        M11 = 0.0 * b0 + jd * b1 + j1s * b2
+        K00, K01, K10, K11 = kappa * M00, kappa * M01, kappa * M10, kappa * M11
+        T00, T01 = K00 * i00 + K01 * i10, K00 * i01 + K01 * i11
+        T10, T11 = K10 * i00 + K11 * i10, K10 * i01 + K11 * i11
+        if ok:
+            cov[i, 0, 0], cov[i, 0, 1] = T00 * M00 + T01 * M01, T00 * M10 + T01 * M11
+            cov[i, 1, 0], cov[i, 1, 1] = T10 * M00 + T11 * M01, T10 * M10 + T11 * M11
+        else:
+            cov[i, :, :] = np.nan
+        n_out[i] = n
+        valid[i] = ok
+    return n_out, cov, valid
+
+
+def fit_spheres(camera: CentralCamera, P: np.ndarray, mask: np.ndarray, n0: np.ndarray, start: np.ndarray,
+                iterations: int, robust: bool = False):
+    """:func:`catavs.image.me_conic.fit_spheres`, compiled (the numpy reference with lens distortion)."""
+    if camera.has_distortion:
+        return me_conic.fit_spheres(camera, P, mask, n0, start, iterations, robust)
+    Ki, K = camera.K_inv, camera.K
+    return _fit_spheres(np.ascontiguousarray(P, float), np.ascontiguousarray(mask, np.bool_),
+                        np.ascontiguousarray(n0, float), np.ascontiguousarray(start, np.bool_), int(iterations),
+                        bool(robust), Ki[0, 0], Ki[0, 1], Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], float(camera.xi),
+                        float(camera.cos_view_limit), float(K[0, 2]), float(K[1, 2]), TUKEY_C, MAD_TO_SIGMA,
+                        MIN_SCALE_PX, MIN_INLIERS, MIN_EIG_RATIO, DEGENERATE_NZ)
+
+
+# --- resampling along the pixel curves (me_conic.resample, march) ------------------------------------------
+@njit(cache=True, error_model="numpy")
+def _march(O, l, st, x0, y0, t0, t1, n_steps, step, cam, out, n0):
+    """me_conic.march of one walk: appends its alive points to out from row n0; returns the new row."""
+    x, y = x0, y0
+    for _ in range(n_steps):
+        py, px = y + step * t1, x + step * t0
+        d, nu, nv = _dist(O, l, st, px, py)
+        px, py = px - d * nu, py - d * nv
+        d, nu, nv = _dist(O, l, st, px, py)
+        tn0, tn1 = -nv, nu
+        if tn0 * t0 + tn1 * t1 < 0:
+            tn0, tn1 = -tn0, -tn1
+        if not (abs(d) < 0.1 and (px - x) * t0 + (py - y) * t1 > 0.5 * step and tn0 * t0 + tn1 * t1 > 0.5
+                and _usable(px, py, cam)):
+            break
+        out[n0, 0], out[n0, 1] = px, py
+        n0 += 1
+        x, y, t0, t1 = px, py, tn0, tn1
+    return n0
+
+
+@njit(cache=True, error_model="numpy")
+def _resample(O, l, st, P, inl, step_px, margin_steps, cam, max_fill, break_steps):
+    k, m = inl.shape
+    n_ext = int(math.ceil(margin_steps))
+    ext_step = margin_steps * step_px / max(n_ext, 1)
+    polys = np.empty((k, 2 * n_ext + m * (1 + max_fill) + 1, 2))
+    npts, length = np.zeros(k, np.int64), np.zeros(k)
+    Q, nr, chord = np.empty((m, 2)), np.empty((m, 2)), np.empty(m)
+    Qr, nrr = np.empty((m, 2)), np.empty((m, 2))
+    ext = np.empty((max(n_ext, 1), 2))
+    for i in range(k):
+        Oi, li, sti = O[i], l[i], st[i]
+        cnt = 0
+        for j in range(m):  # the inliers in their order, one Newton step onto the curve
+            if inl[i, j]:
+                d, nu, nv = _dist(Oi, li, sti, P[i, j, 0], P[i, j, 1])
+                Q[cnt, 0], Q[cnt, 1] = P[i, j, 0] - d * nu, P[i, j, 1] - d * nv
+                nr[cnt, 0], nr[cnt, 1] = nu, nv
+                cnt += 1
+        if cnt == 0:
+            continue
+        gi, gmax = 0, -1.0
+        for j in range(cnt):  # the largest gap between consecutive ones (cyclically)
+            q = j + 1 if j + 1 < cnt else 0
+            c0, c1 = Q[q, 0] - Q[j, 0], Q[q, 1] - Q[j, 1]
+            ch = math.sqrt(c0 * c0 + c1 * c1)
+            if ch > gmax:
+                gi, gmax = j, ch
+        ellipse = (not sti) and (Oi[0, 0] * Oi[1, 1] - Oi[0, 1] ** 2 > 0)
+        closed = ellipse and gmax <= (2 * n_ext + 1) * step_px and cnt >= 3
+        for j in range(cnt):  # start after the largest gap
+            r = (j + gi + 1) % cnt
+            Qr[j, 0], Qr[j, 1], nrr[j, 0], nrr[j, 1] = Q[r, 0], Q[r, 1], nr[r, 0], nr[r, 1]
+        poly, n = polys[i], 0
+        if (not closed) and cnt >= 2:  # the start of an open curve, walked away from the inliers
+            te0, te1 = -nrr[0, 1], nrr[0, 0]
+            aw0, aw1 = Qr[0, 0] - Qr[1, 0], Qr[0, 1] - Qr[1, 1]
+            if te0 * aw0 + te1 * aw1 < 0:
+                te0, te1 = -te0, -te1
+            ne = _march(Oi, li, sti, Qr[0, 0], Qr[0, 1], te0, te1, n_ext, ext_step, cam, ext, 0)
+            for q in range(ne):
+                poly[n, 0], poly[n, 1] = ext[ne - 1 - q, 0], ext[ne - 1 - q, 1]
+                n += 1
+        for j in range(cnt):  # each inlier and the fill of the gap after it
+            poly[n, 0], poly[n, 1] = Qr[j, 0], Qr[j, 1]
+            n += 1
+            if j + 1 < cnt or closed:
+                q = j + 1 if j + 1 < cnt else 0
+                v0, v1 = Qr[q, 0] - Qr[j, 0], Qr[q, 1] - Qr[j, 1]
+                ch = math.sqrt(v0 * v0 + v1 * v1)
+                if ch > 1.4 * step_px:
+                    nf = int(min(max(math.floor(ch / step_px - 0.5), 0.0), max_fill))
+                    if nf > 0:
+                        t0, t1 = -nrr[j, 1], nrr[j, 0]
+                        if t0 * v0 + t1 * v1 < 0:
+                            t0, t1 = -t0, -t1
+                        n = _march(Oi, li, sti, Qr[j, 0], Qr[j, 1], t0, t1, nf, ch / (nf + 1), cam, poly, n)
+        if (not closed) and cnt >= 2:  # the other end
+            te0, te1 = -nrr[cnt - 1, 1], nrr[cnt - 1, 0]
+            aw0, aw1 = Qr[cnt - 1, 0] - Qr[max(cnt - 2, 0), 0], Qr[cnt - 1, 1] - Qr[max(cnt - 2, 0), 1]
+            if te0 * aw0 + te1 * aw1 < 0:
+                te0, te1 = -te0, -te1
+            n = _march(Oi, li, sti, Qr[cnt - 1, 0], Qr[cnt - 1, 1], te0, te1, n_ext, ext_step, cam, poly, n)
+        if closed:
+            poly[n, 0], poly[n, 1] = Qr[0, 0], Qr[0, 1]
+            n += 1
+        npts[i] = n
+        cum = 0.0
+        for q in range(n - 1):
+            c0, c1 = poly[q + 1, 0] - poly[q, 0], poly[q + 1, 1] - poly[q, 1]
+            sg = math.sqrt(c0 * c0 + c1 * c1)
+            if sg > break_steps * step_px:
+                sg = 0.0
+            cum += sg
+        length[i] = cum
+    # redistribution along the polylines (the reference's arc lengths shifted by big per line)
+    lmax = length.max() if k else 0.0
+    count = np.zeros(k, np.int64)
+    for i in range(k):
+        count[i] = 0 if length[i] < step_px else int(length[i] // step_px) + 1
+    total = count.sum()
+    sites, nrm, line = np.empty((total, 2)), np.empty((total, 2)), np.empty(total, np.int64)
+    keep = np.zeros(total, np.bool_)
+    q = 0
+    for i in range(k):
+        if count[i] == 0:
+            continue
+        poly, n = polys[i], npts[i]
+        big = i * (lmax + step_px + 1.0)
+        off = 0.5 * (length[i] % step_px) + big
+        seg, flat = np.empty(n - 1), np.empty(n - 1)
+        cum = 0.0
+        for c in range(n - 1):
+            c0, c1 = poly[c + 1, 0] - poly[c, 0], poly[c + 1, 1] - poly[c, 1]
+            sg = math.sqrt(c0 * c0 + c1 * c1)
+            if sg > break_steps * step_px:
+                sg = 0.0
+            cum += sg
+            seg[c], flat[c] = sg, cum + big
+        c = 0
+        for p in range(count[i]):
+            x = p * step_px + off
+            while c < n - 2 and not flat[c] > x:
+                c += 1
+            frac = min(max((x - flat[c]) / max(seg[c], 1e-12) + 1.0, 0.0), 1.0)
+            su = poly[c, 0] + frac * (poly[c + 1, 0] - poly[c, 0])
+            sv = poly[c, 1] + frac * (poly[c + 1, 1] - poly[c, 1])
+            d, nu, nv = _dist(O[i], l[i], st[i], su, sv)
+            su, sv = su - d * nu, sv - d * nv
+            sites[q, 0], sites[q, 1], nrm[q, 0], nrm[q, 1], line[q] = su, sv, nu, nv, i
+            keep[q] = _usable(su, sv, cam)
+            q += 1
+    return sites[keep], nrm[keep], line[keep]
+
+
+def _cam_tuple(camera: CentralCamera) -> np.ndarray:
+    Ki = camera.K_inv
+    return np.array([Ki[0, 0], Ki[0, 1], Ki[0, 2], Ki[1, 0], Ki[1, 1], Ki[1, 2], camera.xi, camera.cos_view_limit,
+                     camera.width_px, camera.height_px], dtype=float)
+
+
+def resample(O: np.ndarray, l: np.ndarray, straight: np.ndarray, P: np.ndarray, inl: np.ndarray,
+             step_px: float, margin_steps: float, camera: CentralCamera):
+    """:func:`catavs.image.me_conic.resample`, compiled (the numpy reference with lens distortion)."""
+    if camera.has_distortion:
+        return me_conic.resample(O, l, straight, P, inl, step_px, margin_steps, camera)
+    return _resample(np.ascontiguousarray(O, float), np.ascontiguousarray(l, float),
+                     np.ascontiguousarray(straight, np.bool_), np.ascontiguousarray(P, float),
+                     np.ascontiguousarray(inl, np.bool_), float(step_px), float(margin_steps), _cam_tuple(camera),
+                     MAX_FILL, BREAK_STEPS)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the pixel-conic kernels on a tiny case."""
+    cam = CentralCamera.from_generalized_focal(1.0, 161.0, 161.0, 320.0, 240.0, 640, 480)
+    ang = np.linspace(0.0, 2.0, 12)
+    P = np.stack([320 + 100 * np.cos(ang), 240 + 100 * np.sin(ang)], axis=1)[None]
+    mask = np.ones((1, 12), bool)
+    O = np.diag([1.0, 1.0, -1e4])[None]
+    O[0, 2, 0] = O[0, 0, 2] = -320.0
+    O[0, 2, 1] = O[0, 1, 2] = -240.0
+    O[0, 2, 2] = 320.0**2 + 240.0**2 - 1e4
+    for force in (False, True):
+        Of, lf, st, w, _ = robust_fit(P, mask, O, np.zeros((1, 3)), np.zeros(1, bool), np.ones(1, bool), force, 2)
+        resample(Of, lf, st, P, w > 0, 10.0, 2.0, cam)
+    fit_spheres(cam, P, mask, np.array([[0.0, 0.0, 1.0]]), np.ones(1, bool), 2, False)
+    fit_spheres(cam, P, mask, np.array([[0.0, 0.0, 1.0]]), np.zeros(1, bool), 2, True)
