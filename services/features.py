@@ -33,8 +33,16 @@ class FeaturesService(Service):
         sc, _, self.keys = params.load(scenario)
         setup = robot_for(sc).image_setup(sc)
         self.stage = FeatureStage(cameras(sc)[1], setup.me_config, setup.pairs)
+        self._figures: dict[str, float] = {}
+        if setup.n_dots is None and setup.me_config.kernels == "compiled":  # compiled before liveliness
+            from catavs.image.me_conic_jit import warm_up
+
+            self._figures["kernel_compile_s"] = warm_up()
         self.inputs = [(self.keys.tracker_all, (EdgeSites, Dots))]
         self.outputs = [self.keys.estimate]
+
+    def figures(self) -> dict[str, float]:
+        return self._figures
 
     def handle(self, key: str, message: EdgeSites | Dots) -> list:
         est = self.stage.estimate(tracks_from_message(message))

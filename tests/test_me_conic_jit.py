@@ -167,3 +167,73 @@ def test_a_distorted_camera_takes_the_reference():
     for x, y in zip(me_conic.resample(O, lg, st, P, mask, 10.0, 2.0, cam),
                     me_conic_jit.resample(O, lg, st, P, mask, 10.0, 2.0, cam), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+# --- whole frames: the fused compiled frame (me_conic_jit.track_conic_frame) against the reference -------
+def _frames(seed, opts, camera, jump):
+    from catavs.bench.tracker import _scene
+    from catavs.features import features_from_normal
+    from catavs.geometry import pose_from_translation_rotvec
+    from catavs.image.render import render
+
+    rng = np.random.default_rng(seed)
+    scene, lines = _scene(4, rng)
+    out = []
+    for i in range(14):
+        step = 0.03 if (jump and 5 <= i < 8) else 0.003  # a fast move for three frames: lines are lost
+        T = pose_from_translation_rotvec(np.array([step * i, 0.5 * step * i, 0.0]), np.array([0.0, 0.0, step * i]))
+        out.append(render(scene, camera, T, opts, rng).image)
+    return out, features_from_normal(lines.n)[0]
+
+
+def _conic_cases():
+    from catavs.image.me import MEConfig
+    from catavs.image.render import RenderOptions
+
+    yield 0, RenderOptions(), MEConfig(model="pixel-conic"), False
+    yield 1, RenderOptions(0.8, 3.0), MEConfig(model="pixel-conic", range_px=8), True
+    yield 2, RenderOptions(0.8, 6.0), MEConfig(model="pixel-conic", mask="edge", threshold=10.0), False
+    yield 3, RenderOptions(0.8, 3.0), MEConfig(model="pixel-conic", feature_fit="robust", simpler_f=0.0), True
+
+
+@pytest.mark.parametrize("seed, opts, cfg, jump", list(_conic_cases()))
+def test_fused_conic_frames_match_the_numpy_reference(seed, opts, cfg, jump, monkeypatch):
+    """VGA, four lines, clean and blurred/noisy frames, ridge and edge masks, least-squares and robust
+    s, a fast move that loses lines and re-initialises them: every field of every frame and the state
+    carried to the next one; the compiled tracker takes the fused frame whenever no line is lost."""
+    from catavs.bench.tracker import _camera
+    from catavs.image.me import MEConfig, MultiLineTracker
+
+    camera = _camera(640, 480)
+    frames, s0 = _frames(seed, opts, camera, jump)
+    calls = []
+    fused = MultiLineTracker._track_conic_fused
+    monkeypatch.setattr(MultiLineTracker, "_track_conic_fused", lambda self, im: calls.append(1) or fused(self, im))
+
+    def run(c):
+        tracker = MultiLineTracker(camera, c)
+        res = [tracker.init_from_features(frames[0], s0)] + [tracker.track(f) for f in frames[1:]]
+        return res, tracker
+
+    jit, tj = run(cfg)
+    assert len(calls) > len(frames) // 2
+    n_fused = len(calls)
+    ref, tr = run(MEConfig(**{**cfg.__dict__, "kernels": "numpy"}))
+    assert len(calls) == n_fused  # the reference does not
+    statuses = set()
+    for a, b in zip(ref, jit, strict=True):
+        np.testing.assert_array_equal(a.valid, b.valid)
+        np.testing.assert_array_equal(a.status, b.status)
+        for f in ("n_searched", "n_found", "n_inliers"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        for f in ("s", "cov_s", "n", "mean_response", "rms_px", "Omega_px"):
+            _close(getattr(a, f), getattr(b, f))
+        for p, q in zip(a.sites, b.sites, strict=True):
+            _close(p, q)
+        statuses |= set(a.status)
+    for f in ("n", "ref", "lost", "Omega_px", "straight"):  # the state carried to the next frame
+        _close(getattr(tr, f), getattr(tj, f))
+    for x, y in zip(tr._flat, tj._flat, strict=True):
+        _close(x, y)
+    if jump:
+        assert "lost" in statuses or "recovered" in statuses

@@ -305,6 +305,8 @@ class MultiLineTracker:
     def _track_conic(self, image: np.ndarray) -> TrackResult:
         """:meth:`track` in the calibration-free mode (module doc): pixel conics, s from the inliers."""
         cfg, cam, k, lost = self.config, self.camera, self.n.shape[0], self.lost
+        if self._plan is not None and not lost.any() and not cam.has_distortion:
+            return self._track_conic_fused(image)
         P, Nr, line, _, _ = self._flat
         count = np.bincount(line, minlength=k)
         pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
@@ -345,20 +347,44 @@ class MultiLineTracker:
                            np.where(ok, rms, np.nan), [Pf[i][inl[i]] for i in range(k)],
                            np.where(o1[..., None], O, np.nan))
 
-    def _resample_conic(self, Pf: np.ndarray, inl: np.ndarray) -> None:
+    def _track_conic_fused(self, image: np.ndarray) -> TrackResult:
+        """:meth:`_track_conic` (compiled kernels, no line (re)initialising, no lens distortion) in one
+        compiled call after OpenCV's ``remap``/``filter2D`` (:func:`catavs.image.me_conic_jit.track_conic_frame`):
+        the same steps and arithmetic."""
+        cfg, k = self.config, self.n.shape[0]
+        ranges = np.full(self._flat[2].shape[0], cfg.range_px, np.int64)
+        (count, Pf, inl, ok, self.n, self.Omega_px, self.l, self.straight, self.ref, n_out, s, cov_s, n_found, n_in,
+         mean_resp, rms_px, O_out, p1, n1, i1) = me_conic_jit.track_conic_frame(
+            image, self._plan, self._flat, ranges, k, self.camera, self.ref, self.Omega_px, self.l, self.straight,
+            self.n, cfg)
+        self.status, self.lost = STATUS[ok * 1], ~ok
+        if ok.all():
+            z = np.zeros(i1.size)
+            self._flat = (p1, n1, i1, z, z)
+        else:
+            self._resample_conic(Pf, inl, (p1, n1, i1))
+        return TrackResult(s, cov_s, ok, n_out, self.status, count, n_found, n_in, mean_resp, rms_px,
+                           [Pf[i][inl[i]] for i in range(k)], O_out)
+
+    def _resample_conic(self, Pf: np.ndarray, inl: np.ndarray, tracked: tuple | None = None) -> None:
         """Sites of the tracked lines along their pixel curves, of the lost ones on their last good
-        great circle (re-initialisation, as the sphere model)."""
+        great circle (re-initialisation, as the sphere model). ``tracked``: the tracked lines' sites,
+        normals and line indices when already resampled (the fused frame)."""
         cfg, ok = self.config, ~self.lost
         tr, ls = np.flatnonzero(ok), np.flatnonzero(self.lost)
-        p1, n1, i1 = self._c.resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok], cfg.sample_step_px,
-                              cfg.margin_steps, self.camera)
+        if tracked is None:
+            p1, n1, i1 = self._c.resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok],
+                                          cfg.sample_step_px, cfg.margin_steps, self.camera)
+            i1 = tr[i1]
+        else:
+            p1, n1, i1 = tracked
         if ls.size:
             a, b = plane_basis(self.n[ls])
             p2, n2, i2, _, _ = self._k.sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)),
                                                    cfg.sample_step_px, 1024)
         else:
             p2, n2, i2 = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
-        line = np.concatenate([tr[i1], ls[i2]])
+        line = np.concatenate([i1, ls[i2]])
         o = np.argsort(line, kind="stable")
         z = np.zeros(line.size)
         self._flat = (np.concatenate([p1, p2])[o], np.concatenate([n1, n2])[o], line[o], z, z)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from numba import njit
 
@@ -31,6 +32,7 @@ from catavs.camera import CentralCamera
 from catavs.image import me_conic
 from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, MIN_INLIERS, MIN_SCALE_PX, TUKEY_C
 from catavs.image.me_conic import BREAK_STEPS, MAX_FILL, SIMPLER_FLOOR_PX
+from catavs.image.me_jit import _detect, _maps, _profiles, _scatter_sites
 from catavs.lines import DEGENERATE_NZ
 
 _SQRT2 = math.sqrt(2.0)
@@ -589,8 +591,14 @@ def resample(O: np.ndarray, l: np.ndarray, straight: np.ndarray, P: np.ndarray, 
                      MAX_FILL, BREAK_STEPS)
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the pixel-conic kernels on a tiny case."""
+def warm_up() -> float:
+    """Compile (or load from numba's cache) the pixel-conic kernels on a tiny case; seconds it took."""
+    import time
+
+    from catavs.image.me_core import mask_kernel
+    from catavs.image.me_jit import SearchPlan
+
+    t0 = time.perf_counter()
     cam = CentralCamera.from_generalized_focal(1.0, 161.0, 161.0, 320.0, 240.0, 640, 480)
     ang = np.linspace(0.0, 2.0, 12)
     P = np.stack([320 + 100 * np.cos(ang), 240 + 100 * np.sin(ang)], axis=1)[None]
@@ -604,3 +612,113 @@ def warm_up() -> None:
         resample(Of, lf, st, P, w > 0, 10.0, 2.0, cam)
     fit_spheres(cam, P, mask, np.array([[0.0, 0.0, 1.0]]), np.ones(1, bool), 2, False)
     fit_spheres(cam, P, mask, np.array([[0.0, 0.0, 1.0]]), np.zeros(1, bool), 2, True)
+    from catavs.image.me import MEConfig
+
+    image = np.zeros((480, 640), np.uint8)
+    flat = (P[0], np.tile([[1.0, 0.0]], (12, 1)), np.zeros(12, np.int64), np.zeros(12), np.zeros(12))
+    for mask_name in ("ridge", "edge"):
+        track_conic_frame(image, SearchPlan(mask_kernel(mask_name, 4.0), (-2.0, 0.0, 2.0)), flat, np.full(12, 4), 1,
+                          cam, np.zeros(1), O, np.zeros((1, 3)), np.zeros(1, bool), np.array([[0.0, 0.0, 1.0]]),
+                          MEConfig(model="pixel-conic", mask=mask_name))
+    return time.perf_counter() - t0
+
+
+# --- one frame of the pixel-conic model, fused (MultiLineTracker._track_conic's compiled path) -----------
+@njit(cache=True, error_model="numpy")
+def _conic_frame(P, Nr, line, k, r0, r1, two, ranges, rmax, H, ref, thr, lr, O_prev, l_prev, st_prev, n_prev, cam,
+                 force, conic_iter, min_scale, simpler_f, feature_iter, robust_feat, min_sites, max_rms, step_px,
+                 margin_steps, cu, cv, tukey_c, mad, floor_px, min_scale_s, min_inliers, min_eig, nz_min, max_fill,
+                 break_steps):
+    N = line.shape[0]
+    off, resp = _detect(r0, r1, two, ranges, rmax, H)
+    found = np.empty(N, np.bool_)
+    for q in range(N):
+        found[q] = resp[q] >= thr and resp[q] >= lr * ref[line[q]]
+    z = np.zeros(N)
+    D, count = _scatter_sites(P, off, Nr, resp, found, z, z, line, k)
+    m = D.shape[1]
+    Pf, F = np.empty((k, m, 2)), np.empty((k, m), np.bool_)
+    for i in range(k):
+        for j in range(m):
+            Pf[i, j, 0], Pf[i, j, 1] = D[i, j, 0], D[i, j, 1]
+            F[i, j] = D[i, j, 3] > 0 and _usable(D[i, j, 0], D[i, j, 1], cam)
+    O, l, st, w, rms = _robust_fit(Pf, F, O_prev, l_prev, st_prev, np.ones(k, np.bool_), force, conic_iter,
+                                   min_scale, simpler_f, tukey_c, mad, floor_px)
+    inl = np.empty((k, m), np.bool_)
+    n_in, n_found = np.zeros(k, np.int64), np.zeros(k, np.int64)
+    for i in range(k):
+        for j in range(m):
+            inl[i, j] = w[i, j] > 0
+            n_in[i] += inl[i, j]
+            n_found[i] += F[i, j]
+    n, cov, ok = _fit_spheres(Pf, inl, n_prev, np.zeros(k, np.bool_), feature_iter, robust_feat, cam[0], cam[1],
+                              cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cu, cv, tukey_c, mad, min_scale_s,
+                              min_inliers, min_eig, nz_min)
+    n_new, O_new, l_new, st_new = n_prev.copy(), O_prev.copy(), l_prev.copy(), st_prev.copy()
+    ref_new, n_out, s_out = np.zeros(k), np.full((k, 3), np.nan), np.full((k, 2), np.nan)
+    cov_out, O_out = np.full((k, 2, 2), np.nan), np.full((k, 3, 3), np.nan)
+    mean_resp, rms_out = np.full(k, np.nan), np.full(k, np.nan)
+    R, buf = np.empty(m), np.empty(m)
+    for i in range(k):
+        o = ok[i] and n_in[i] >= min_sites and rms[i] <= max_rms and np.isfinite(O[i]).all()
+        ok[i] = o
+        if not o:
+            continue
+        n_new[i], O_new[i], l_new[i], st_new[i] = n[i], O[i], l[i], st[i]
+        sr = 0.0
+        for j in range(m):
+            R[j] = D[i, j, 2]
+            sr += inl[i, j] * D[i, j, 2]
+        ref_new[i] = _median(R, inl[i], buf)
+        sgn = -1.0 if n[i, 2] < 0 else 1.0
+        for r in range(3):
+            n_out[i, r] = sgn * n[i, r]
+        if abs(n_out[i, 2]) > nz_min:
+            s_out[i, 0], s_out[i, 1] = n_out[i, 0] / n_out[i, 2], n_out[i, 1] / n_out[i, 2]
+        cov_out[i] = cov[i]
+        O_out[i] = O[i]
+        mean_resp[i] = sr / max(n_in[i], 1)
+        rms_out[i] = rms[i]
+    # the tracked lines' new sites (me_conic.resample on the subset, its line indices mapped back)
+    tr = np.flatnonzero(ok)
+    t = tr.shape[0]
+    Ot, lt, stt, Pt, it = np.empty((t, 3, 3)), np.empty((t, 3)), np.empty(t, np.bool_), np.empty((t, m, 2)), \
+        np.empty((t, m), np.bool_)
+    for a in range(t):
+        Ot[a], lt[a], stt[a], Pt[a], it[a] = O_new[tr[a]], l_new[tr[a]], st_new[tr[a]], Pf[tr[a]], inl[tr[a]]
+    p1, n1, i1 = _resample(Ot, lt, stt, Pt, it, step_px, margin_steps, cam, max_fill, break_steps)
+    for q in range(i1.shape[0]):
+        i1[q] = tr[i1[q]]
+    return (count, Pf, inl, ok, n_new, O_new, l_new, st_new, ref_new, n_out, s_out, cov_out, n_found, n_in,
+            mean_resp, rms_out, O_out, p1, n1, i1)
+
+
+def track_conic_frame(image: np.ndarray, plan, flat: tuple, ranges: np.ndarray, k: int, camera: CentralCamera,
+                      ref: np.ndarray, O_prev: np.ndarray, l_prev: np.ndarray, st_prev: np.ndarray, n_prev: np.ndarray,
+                      cfg) -> tuple:
+    """One frame of the pixel-conic model when no line is being (re)initialised, a camera without
+    lens distortion: the search (:func:`catavs.image.me_jit.search_sites`), likelihood test, the
+    curve fit (:func:`robust_fit`), s (:func:`fit_spheres`), the state update and the tracked lines'
+    resampling (:func:`resample`) in one compiled call after OpenCV's ``remap``/``filter2D``; the same
+    steps and arithmetic as those kernels, hence as the reference. ``plan`` a
+    :class:`catavs.image.me_jit.SearchPlan`, ``cfg`` the :class:`catavs.image.me.MEConfig`.
+    Returns (n_searched, Pf, inl, ok, n, Omega_px, l, straight, ref, n_out, s, cov_s, n_found, n_inliers,
+    mean_response, rms_px, Omega_out, new sites (N, 2), their normals (N, 2), their lines (N,))."""
+    P, Nr, line, _, _ = flat
+    rmax, H = int(ranges.max(initial=0)), plan.H
+    if line.shape[0]:
+        mx, my = _maps(P, Nr, plan.j(rmax), plan.t)
+        vals = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        prof = _profiles(vals, line.shape[0], plan.t.size)
+        resp = [cv2.filter2D(prof, -1, kk, anchor=(H, 0)) for kk in plan.kks]
+    else:
+        resp = [np.zeros((0, 2 * (rmax + H) + 1), np.float32)]
+    K, c = camera.K, np.ascontiguousarray
+    return _conic_frame(P, Nr, line, int(k), resp[0], resp[-1], len(resp) == 2, ranges, rmax, H, ref,
+                        float(cfg.threshold), float(cfg.likelihood_ratio), c(O_prev, float), c(l_prev, float),
+                        c(st_prev, np.bool_), c(n_prev, float),
+                        _cam_tuple(camera), bool(camera.xi == 0), int(cfg.conic_iter), float(cfg.min_scale_px),
+                        float(cfg.simpler_f), int(cfg.feature_iter), cfg.feature_fit == "robust", int(cfg.min_sites),
+                        float(cfg.max_rms_px), float(cfg.sample_step_px), float(cfg.margin_steps), float(K[0, 2]),
+                        float(K[1, 2]), TUKEY_C, MAD_TO_SIGMA, SIMPLER_FLOOR_PX, MIN_SCALE_PX, MIN_INLIERS,
+                        MIN_EIG_RATIO, DEGENERATE_NZ, MAX_FILL, BREAK_STEPS)

@@ -2,7 +2,8 @@
 validity, through the ESTIMATED camera.
 
 Lines: a least-squares (or robust, ``feature_fit``) great-circle fit of each line's inlier sites
-lifted to the sphere (:func:`catavs.image.me_conic.fit_spheres`, Sampson pixel residuals),
+lifted to the sphere (:func:`catavs.image.me_conic.fit_spheres`, Sampson pixel residuals; compiled,
+:mod:`catavs.image.me_conic_jit`, unless ``MEConfig(kernels="numpy")``),
 warm-started from the tracker's curve; s from the fitted normal, cov_s (2, 2) from the fit.
 Dots: n = X1 x X2 of each pair of lifted dots (:func:`catavs.image.dots.features_from_dot_pairs`),
 no covariance (NaN).
@@ -18,8 +19,8 @@ from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.image.dots import features_from_dot_pairs, normal_from_dots
 from catavs.image.fit import MIN_INLIERS
+from catavs.image import me_conic, me_conic_jit
 from catavs.image.me import MEConfig
-from catavs.image.me_conic import fit_spheres
 
 from .tracking import DotTracks, LineTracks
 
@@ -68,6 +69,7 @@ class FeatureStage:
         n, cov, ok = np.full((k, 3), np.nan), np.full((k, 2, 2), np.nan), np.zeros(k, bool)
         if fit.size:
             cfg = self.me_config
+            fit_spheres = me_conic_jit.fit_spheres if cfg.kernels == "compiled" else me_conic.fit_spheres
             n[fit], cov[fit], ok[fit] = fit_spheres(self.camera, P[fit], mask[fit], tracks.n[fit],
                                                     np.zeros(fit.size, bool), cfg.feature_iter,
                                                     cfg.feature_fit == "robust")
