@@ -4,8 +4,9 @@ Render (true camera), track (moving edges, per line), estimate (great-circle fit
 640 x 480 with four lines of the paracatadioptric eye-to-hand camera; how the cost grows with the
 number of lines (1 to 32) and the resolution (up to 2048 x 2048); and the RMS feature error of the
 great-circle fit, the paper's conic fit and Canny + ``cv2.fitEllipse`` on 90-degree arcs.
-The sphere and pixel-conic rows use the compiled kernels (:mod:`catavs.image.me_jit`),
-``sphere_numpy_reference`` the numpy reference. Timings are medians of ``time.perf_counter``
+The sphere and pixel-conic rows use the compiled kernels (:mod:`catavs.image.me_jit`,
+:mod:`catavs.image.me_conic_jit`), ``sphere_numpy_reference`` and ``pixel_conic_numpy_reference``
+the numpy reference. Timings are medians of ``time.perf_counter``
 over repeated frames (a loaded machine inflates them).
 """
 
@@ -82,6 +83,7 @@ def bench_tracker(frames: int = 60, seed: int = 0, accuracy_trials: int = 20) ->
                           "sphere": _track(fr, cam, lines, "sphere"),
                           "pixel_conic": _track(fr, cam, lines, "pixel-conic"),
                           "sphere_numpy_reference": _track(fr, cam, lines, "sphere", "numpy"),
+                          "pixel_conic_numpy_reference": _track(fr, cam, lines, "pixel-conic", "numpy"),
                           "sites_per_frame": int(sum(len(p) for p in MultiLineTracker(cam).init_from_features(
                               fr[0].image, features_from_normal(lines.n)[0]).sites))}
     growth = []
