@@ -165,7 +165,8 @@ class _Runner:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 express=True)  # no batching: each hop ships at once
             self.publishers[key] = pub
         return pub
 
