@@ -88,7 +88,6 @@ def test_robust_fit_straight_lines_and_empty_lines():
     """Straight image curves (a perspective camera, or a plane through the mirror's axis: the F test
     picks the line), a line without sites (all weights 0) and one with five sites."""
     rng = np.random.default_rng(11)
-    cam = next(_cameras())
     u = np.linspace(100, 500, 40)
     P = np.zeros((3, 40, 2))
     P[0] = np.stack([u, 0.5 * u + 30], axis=1) + rng.normal(0, 0.3, (40, 2))

@@ -325,12 +325,13 @@ class MultiLineTracker:
                 lg /= np.maximum(np.hypot(lg[:, 0], lg[:, 1]), 1e-300)[:, None]
                 O0[lost], l0[lost], st0[lost] = robust_start(Pf[lost], F[lost],
                                                              conic_pixels(self.n[lost], cam.xi, cam.K), lg, force)
-            O, l, st, w, rms = self._c.robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter, cfg.min_scale_px,
-                                          cfg.simpler_f)
+            O, l, st, w, rms = self._c.robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter,
+                                                  cfg.min_scale_px, cfg.simpler_f)
         inl = w > 0
         n_in = inl.sum(axis=1)
-        n, cov, ok = self._c.fit_spheres(cam, Pf, inl, self.n, lost, 4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
-                                 cfg.feature_fit == "robust")
+        n, cov, ok = self._c.fit_spheres(cam, Pf, inl, self.n, lost,
+                                         4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
+                                         cfg.feature_fit == "robust")
         ok &= (n_in >= cfg.min_sites) & (rms <= cfg.max_rms_px) & np.isfinite(O).all(axis=(1, 2))
         o1 = ok[:, None]
         self.status = STATUS[ok * (1 + lost)]
@@ -353,10 +354,13 @@ class MultiLineTracker:
         the same steps and arithmetic."""
         cfg, k = self.config, self.n.shape[0]
         ranges = np.full(self._flat[2].shape[0], cfg.range_px, np.int64)
+        c = np.ascontiguousarray
+        P, Nr, line = c(self._flat[0], float), c(self._flat[1], float), c(self._flat[2], np.int64)
+        flat = (P, Nr, line) + tuple(self._flat[3:])  # the types warm_up compiled: no compile in a running loop
         (count, Pf, inl, ok, self.n, self.Omega_px, self.l, self.straight, self.ref, n_out, s, cov_s, n_found, n_in,
          mean_resp, rms_px, O_out, p1, n1, i1) = me_conic_jit.track_conic_frame(
-            image, self._plan, self._flat, ranges, k, self.camera, self.ref, self.Omega_px, self.l, self.straight,
-            self.n, cfg)
+            image, self._plan, flat, ranges, k, self.camera, c(self.ref, float), self.Omega_px,
+            self.l, self.straight, self.n, cfg)
         self.status, self.lost = STATUS[ok * 1], ~ok
         if ok.all():
             z = np.zeros(i1.size)

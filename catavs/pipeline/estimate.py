@@ -17,9 +17,9 @@ import numpy as np
 
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
+from catavs.image import me_conic, me_conic_jit
 from catavs.image.dots import features_from_dot_pairs, normal_from_dots
 from catavs.image.fit import MIN_INLIERS
-from catavs.image import me_conic, me_conic_jit
 from catavs.image.me import MEConfig
 
 from .tracking import DotTracks, LineTracks
