@@ -466,7 +466,7 @@ def _resample(O, l, st, P, inl, step_px, margin_steps, cam, max_fill, break_step
     ext_step = margin_steps * step_px / max(n_ext, 1)
     polys = np.empty((k, 2 * n_ext + m * (1 + max_fill) + 1, 2))
     npts, length = np.zeros(k, np.int64), np.zeros(k)
-    Q, nr, chord = np.empty((m, 2)), np.empty((m, 2)), np.empty(m)
+    Q, nr = np.empty((m, 2)), np.empty((m, 2))
     Qr, nrr = np.empty((m, 2)), np.empty((m, 2))
     ext = np.empty((max(n_ext, 1), 2))
     for i in range(k):
