@@ -59,8 +59,8 @@ from scipy.optimize import linear_sum_assignment
 from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal, normal_from_features
-from catavs.image import me_core, me_jit
-from catavs.image.me_conic import fit_spheres, resample, robust_fit, robust_start, usable
+from catavs.image import me_conic, me_conic_jit, me_core, me_jit
+from catavs.image.me_conic import robust_start, usable
 from catavs.image.me_core import (
     TWO_PI,
     cross,
@@ -172,6 +172,7 @@ class MultiLineTracker:
     def __init__(self, camera_est: CentralCamera, config: MEConfig = MEConfig()):
         self.camera, self.config, self._kern = camera_est, config, mask_kernel(config.mask, config.mask_width_px)
         self._k = me_jit if config.kernels == "compiled" else me_core  # the kernels (module doc)
+        self._c = me_conic_jit if config.kernels == "compiled" else me_conic  # the pixel-conic model's
         self._plan = me_jit.SearchPlan(self._kern, config.tangent_offsets_px) if config.kernels == "compiled" else None
         self._set(np.zeros((0, 3)))
 
@@ -304,6 +305,8 @@ class MultiLineTracker:
     def _track_conic(self, image: np.ndarray) -> TrackResult:
         """:meth:`track` in the calibration-free mode (module doc): pixel conics, s from the inliers."""
         cfg, cam, k, lost = self.config, self.camera, self.n.shape[0], self.lost
+        if self._plan is not None and not lost.any() and not cam.has_distortion:
+            return self._track_conic_fused(image)
         P, Nr, line, _, _ = self._flat
         count = np.bincount(line, minlength=k)
         pos = np.arange(line.size) - (np.cumsum(count) - count)[line]
@@ -322,12 +325,13 @@ class MultiLineTracker:
                 lg /= np.maximum(np.hypot(lg[:, 0], lg[:, 1]), 1e-300)[:, None]
                 O0[lost], l0[lost], st0[lost] = robust_start(Pf[lost], F[lost],
                                                              conic_pixels(self.n[lost], cam.xi, cam.K), lg, force)
-            O, l, st, w, rms = robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter, cfg.min_scale_px,
-                                          cfg.simpler_f)
+            O, l, st, w, rms = self._c.robust_fit(Pf, F, O0, l0, st0, ~lost, force, cfg.conic_iter,
+                                                  cfg.min_scale_px, cfg.simpler_f)
         inl = w > 0
         n_in = inl.sum(axis=1)
-        n, cov, ok = fit_spheres(cam, Pf, inl, self.n, lost, 4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
-                                 cfg.feature_fit == "robust")
+        n, cov, ok = self._c.fit_spheres(cam, Pf, inl, self.n, lost,
+                                         4 * cfg.feature_iter if lost.any() else cfg.feature_iter,
+                                         cfg.feature_fit == "robust")
         ok &= (n_in >= cfg.min_sites) & (rms <= cfg.max_rms_px) & np.isfinite(O).all(axis=(1, 2))
         o1 = ok[:, None]
         self.status = STATUS[ok * (1 + lost)]
@@ -344,20 +348,47 @@ class MultiLineTracker:
                            np.where(ok, rms, np.nan), [Pf[i][inl[i]] for i in range(k)],
                            np.where(o1[..., None], O, np.nan))
 
-    def _resample_conic(self, Pf: np.ndarray, inl: np.ndarray) -> None:
+    def _track_conic_fused(self, image: np.ndarray) -> TrackResult:
+        """:meth:`_track_conic` (compiled kernels, no line (re)initialising, no lens distortion) in one
+        compiled call after OpenCV's ``remap``/``filter2D`` (:func:`catavs.image.me_conic_jit.track_conic_frame`):
+        the same steps and arithmetic."""
+        cfg, k = self.config, self.n.shape[0]
+        ranges = np.full(self._flat[2].shape[0], cfg.range_px, np.int64)
+        c = np.ascontiguousarray
+        P, Nr, line = c(self._flat[0], float), c(self._flat[1], float), c(self._flat[2], np.int64)
+        flat = (P, Nr, line) + tuple(self._flat[3:])  # the types warm_up compiled: no compile in a running loop
+        (count, Pf, inl, ok, self.n, self.Omega_px, self.l, self.straight, self.ref, n_out, s, cov_s, n_found, n_in,
+         mean_resp, rms_px, O_out, p1, n1, i1) = me_conic_jit.track_conic_frame(
+            image, self._plan, flat, ranges, k, self.camera, c(self.ref, float), self.Omega_px,
+            self.l, self.straight, self.n, cfg)
+        self.status, self.lost = STATUS[ok * 1], ~ok
+        if ok.all():
+            z = np.zeros(i1.size)
+            self._flat = (p1, n1, i1, z, z)
+        else:
+            self._resample_conic(Pf, inl, (p1, n1, i1))
+        return TrackResult(s, cov_s, ok, n_out, self.status, count, n_found, n_in, mean_resp, rms_px,
+                           [Pf[i][inl[i]] for i in range(k)], O_out)
+
+    def _resample_conic(self, Pf: np.ndarray, inl: np.ndarray, tracked: tuple | None = None) -> None:
         """Sites of the tracked lines along their pixel curves, of the lost ones on their last good
-        great circle (re-initialisation, as the sphere model)."""
+        great circle (re-initialisation, as the sphere model). ``tracked``: the tracked lines' sites,
+        normals and line indices when already resampled (the fused frame)."""
         cfg, ok = self.config, ~self.lost
         tr, ls = np.flatnonzero(ok), np.flatnonzero(self.lost)
-        p1, n1, i1 = resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok], cfg.sample_step_px,
-                              cfg.margin_steps, self.camera)
+        if tracked is None:
+            p1, n1, i1 = self._c.resample(self.Omega_px[ok], self.l[ok], self.straight[ok], Pf[ok], inl[ok],
+                                          cfg.sample_step_px, cfg.margin_steps, self.camera)
+            i1 = tr[i1]
+        else:
+            p1, n1, i1 = tracked
         if ls.size:
             a, b = plane_basis(self.n[ls])
             p2, n2, i2, _, _ = self._k.sample_arcs(self.camera, a, b, np.tile(FULL, (ls.size, 1)),
                                                    cfg.sample_step_px, 1024)
         else:
             p2, n2, i2 = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
-        line = np.concatenate([tr[i1], ls[i2]])
+        line = np.concatenate([i1, ls[i2]])
         o = np.argsort(line, kind="stable")
         z = np.zeros(line.size)
         self._flat = (np.concatenate([p1, p2])[o], np.concatenate([n1, n2])[o], line[o], z, z)
