@@ -136,13 +136,20 @@ class Dots(FrameMessage):
 
 class FeatureEstimate(FrameMessage):
     """The feature stage's output for one frame: s = (B3, B4) per line (0 where not valid), its
-    covariance (4 per line, row-major; empty when unknown, e.g. from dots) and validity."""
+    covariance (4 per line, row-major; empty when unknown, e.g. from dots) and validity; and (optional
+    fields added within version 1, empty in older recordings) the fitted unit normal n of each
+    line's interpretation plane (3 per line, 0 where ``n_valid`` is false; n_z >= 0 as fitted),
+    defined where s is not (n_z = 0): what the ``sphere`` feature set servoes on."""
 
     SCHEMA_NAME = "catavs.FeatureEstimate"
 
     s: tuple[float, ...]
     covariance: tuple[float, ...] = ()
     valid: tuple[bool, ...]
+    n: tuple[float, ...] = Field((), description="Unit normal per line, n_x n_y n_z (0 where not n_valid); "
+                                 "empty when not sent.")
+    n_valid: tuple[bool, ...] = Field((), description="Per line: n was fitted (n_z = 0 included); same "
+                                      "presence as n.")
 
     @model_validator(mode="after")
     def _sizes(self) -> FeatureEstimate:
@@ -150,6 +157,9 @@ class FeatureEstimate(FrameMessage):
         if len(self.s) != 2 * k or (self.covariance and len(self.covariance) != 4 * k):
             raise ValueError(f"{k} lines: s needs {2 * k} values and covariance {4 * k} (or none); "
                              f"got {len(self.s)} and {len(self.covariance)}")
+        if (self.n or self.n_valid) and (len(self.n) != 3 * k or len(self.n_valid) != k):
+            raise ValueError(f"{k} lines: n needs {3 * k} values and n_valid {k} (or neither); "
+                             f"got {len(self.n)} and {len(self.n_valid)}")
         return self
 
 

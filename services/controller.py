@@ -11,6 +11,15 @@ Losing a line (or a degenerate one) ends the run (``on_loss: stop``, as in ``cat
 the lines are back. With ``feature_timeout_s``, features that stop coming for that long (a stalled
 tracker, a cut link) get the same zero command once, mode "hold". ``s_star_file`` keeps a taught
 s* on disk: a controller restarted in the middle of a run reads it back instead of stopping.
+
+controller-arm runs every feature set and interaction model of ``catavs sim``: ``control.features:
+sphere`` servoes on the fitted unit normals the features message carries (``n``, ``n_valid``), s*
+taught from them as in one process (frames oriented like the first, averaged, normalised); the
+models at the current pose (``current``, ``mean``, ``estimated``) and the sphere set's first
+orientation take the current pose of the lines from the simulator's ``sim/view`` of the same
+step (as the in-process run takes the plant's pose): features that arrive before their view wait
+for it. With ``interaction: estimated`` the online depth estimates (h-hat, sigma, and the true h
+the view gives) are published on ``controller/depth`` each step.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from pydantic import Field
 from catavs.control.pioneer import PioneerState, pioneer_control_step
 from catavs.depth import StateDepthEstimator, depth_topic, horizontal_line_direction
 from catavs.errors import ScenarioError
+from catavs.feature_sets import sphere_error
 from catavs.features import normal_from_features
 from catavs.measurement import FeatureMeasurer, FeatureMode
 from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
@@ -43,7 +53,9 @@ from catavs.schemas import (
     FeatureEstimate,
     FeaturesMessage,
     PioneerCommandMessage,
+    View,
 )
+from catavs.schemas.sim import matrix_from_pose
 
 from .common import ServiceParams
 
@@ -99,9 +111,16 @@ class _Controller(Service):
             timestamp=m.timestamp, step=m.step, phase=m.phase, mode=mode, error_norm=error, gain=gain,
             converged=converged, status=text))
 
+    def measured(self, m: FeatureEstimate) -> tuple[np.ndarray, np.ndarray]:
+        """(features (k, d), valid (k,)) of a features message: s = (B3, B4) (k, 2) here."""
+        return np.array(m.s, float).reshape(-1, 2), np.array(m.valid, bool)
+
+    def teach_mean(self) -> np.ndarray:
+        """s* (k, d) from the teach frames: their mean."""
+        return np.mean(self._teach, axis=0)
+
     def handle(self, key: str, m: FeatureEstimate) -> list:
-        s = np.array(m.s, float).reshape(-1, 2)
-        valid = np.array(m.valid, bool)
+        s, valid = self.measured(m)
         if m.phase == "teach":
             if self.s_star is not None:  # the run started: s* is fixed (a forged or stray teach frame)
                 raise ValueError(f"a teach frame (step {m.step}) after the run started: ignored")
@@ -124,13 +143,13 @@ class _Controller(Service):
         if self.params.s_star == "scenario":
             s_star = self.predicted_s_star()
         elif stored is not None:
-            s_star = stored.reshape(-1, 2)
+            s_star = stored.reshape(len(self._last.valid), -1)
         elif not self._teach:
             raise ScenarioError("s* not taught: no teach frame arrived before the first run frame")
         elif not self._teach_ok:
             raise ScenarioError("lines not visible (or degenerate) at the desired pose: s* cannot be taught")
         else:
-            s_star = np.mean(self._teach, axis=0)
+            s_star = self.teach_mean()
             self._store_s_star(s_star)
         self.build(s_star)
         return s_star.reshape(-1)
@@ -171,8 +190,13 @@ class _Controller(Service):
             error_norm=float(np.linalg.norm(err)), valid=valid.tolist(), phase=m.phase, covariance=m.covariance))
 
 
+#: controller-arm keeps the views of this many steps (the real-time simulator's frames lag theirs).
+VIEWS_KEPT = 50
+
+
 class ArmControllerService(_Controller):
-    """IBVS of a 6-DOF arm (eqs. 18-20): :class:`catavs.pipeline.arm.ArmController`."""
+    """IBVS of a 6-DOF arm (eqs. 18-20): :class:`catavs.pipeline.arm.ArmController`, every feature
+    set and interaction model (module doc)."""
 
     name = "controller-arm"
 
@@ -180,31 +204,107 @@ class ArmControllerService(_Controller):
         super().__init__(params, scenario)
         self.task = arm_task(self.scenario)
         self.controller: ArmController | None = None
+        ctrl = self.scenario.control
+        self.sphere = ctrl.features == "sphere"
+        # the current pose of the lines: the models at the current pose, the sphere set's first sign
+        self.needs_view = self.sphere or ctrl.interaction != "desired"
+        self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
+        self.waiting: dict[int, FeatureEstimate] = {}  # run features whose view has not arrived yet
+        self.depth_key = depth_topic("arm")
+        self.last_depth: DepthEstimateMessage | None = None
+        if self.needs_view:
+            self.inputs = [*self.inputs, (self.keys.view, View)]
+        if ctrl.interaction == "estimated":
+            self.outputs = [*self.outputs, self.depth_key]
+
+    # --- the sphere set's measurement: the fitted normals ------------------------------------------
+    def measured(self, m: FeatureEstimate) -> tuple[np.ndarray, np.ndarray]:
+        """s = (B3, B4) (k, 2); the sphere set: the unit normals n (k, 3) (0 where not ``n_valid``,
+        normalised as the in-process measurer does) and ``n_valid``."""
+        if not self.sphere:
+            return super().measured(m)
+        if not m.n:
+            raise ValueError(f"step {m.step}: control.features sphere needs the normals n in the features "
+                             "message (a features service that sends them)")
+        n = np.array(m.n, float).reshape(-1, 3)
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return n / np.where(norm > 0, norm, 1.0), np.array(m.n_valid, bool)
+
+    def teach_mean(self) -> np.ndarray:
+        """s* from the teach frames; normals: each frame oriented like the first, averaged,
+        normalised (:meth:`catavs.pipeline.loop.ImageMeasurer.measure_normals`)."""
+        if not self.sphere:
+            return super().teach_mean()
+        first = self._teach[0]
+        acc = [first] + [np.where(np.sum(n * first, axis=1, keepdims=True) < 0, -n, n) for n in self._teach[1:]]
+        n = acc[0] if len(acc) == 1 else np.mean(acc, axis=0)
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
 
     def predicted_s_star(self) -> np.ndarray:
         model = FeatureMeasurer(self.camera_true, self.camera_est, FeatureMode.EXACT)
-        s, ok, _ = model.measure(self.task.lines_o.transformed(self.task.T_c_o_star))
+        lines = self.task.lines_o.transformed(self.task.T_c_o_star)
+        s, ok, _ = model.measure_normals(lines) if self.sphere else model.measure(lines)
         if not ok.all():
             raise ScenarioError("lines not visible (or degenerate) at the desired pose")
         return s
 
     def build(self, s_star: np.ndarray) -> None:
-        if self.task.scenario.control.features != "paper":
-            raise ScenarioError(f"control.features {self.task.scenario.control.features!r}: the distributed "
-                                "pipeline carries s = (B3, B4) only; use 'paper' (or catavs sim)")
-        if self.task.scenario.control.interaction != "desired":
-            raise ScenarioError(f"control.interaction {self.task.scenario.control.interaction!r}: the distributed "
-                                "controller has no current pose of the lines; use 'desired' (or catavs sim)")
         self.controller = ArmController(self.task, s_star, camera_from_base(self.task), model_rng(self.seed), "image")
+        self.s_star = self.controller.s_star  # the sphere set's n* oriented like the model's lines
+
+    def _start(self) -> np.ndarray:
+        super()._start()
+        return self.controller.s_star
+
+    # --- the current pose of the lines (sim/view) --------------------------------------------------
+    def handle(self, key: str, m) -> list:
+        if isinstance(m, View):
+            return self._view(m)
+        if self.needs_view and m.phase == "run" and self.stopped is None and m.step not in self.views:
+            self.waiting[m.step] = m  # its view is on its way (another path through the router)
+            return []
+        return super().handle(key, m)
+
+    def _view(self, v: View) -> list:
+        if v.phase != "run":
+            return []
+        self.views[v.step] = matrix_from_pose(v.T_camera_scene)
+        for old in [s for s in self.views if s < v.step - VIEWS_KEPT]:  # real time: frames lag their views
+            del self.views[old]
+        m = self.waiting.pop(v.step, None)
+        for old in [s for s in self.waiting if s < v.step]:
+            del self.waiting[old]
+        return [] if m is None else super().handle(self.keys.estimate, m)
 
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, ArmCommandMessage.from_twist(
             np.zeros(6), timestamp=m.timestamp, step=m.step, capture_ns=m.capture_ns,
             frame=self.task.twist_frame, gain=0.0, saturated=False, rank=0, condition_number=None, hold=True))
 
+    def features_message(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray):
+        if not self.sphere:
+            return super().features_message(m, s, valid)
+        n_k = s.reshape(-1, 3)
+        n_star = self.s_star.reshape(-1, 3)
+        err = (sphere_error(n_k, n_star) if valid.all() else n_k - n_star).reshape(-1)  # lost lines: the chord
+        return (self.keys.controller_features, FeaturesMessage(
+            timestamp=m.timestamp, step=m.step, s=n_k.reshape(-1).tolist(), s_star=self.s_star.tolist(),
+            error=err.tolist(), error_norm=float(np.linalg.norm(err)), valid=valid.tolist(), phase=m.phase,
+            feature_set="sphere"))
+
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
-        out = [self.features_message(m, s, valid)]
-        r = self.controller.step(m.step, s, valid)
+        T_c_o = self.views.get(m.step) if self.needs_view else None
+        r = self.controller.step(m.step, s, valid, T_c_o)
+        # the features as the controller used them (the sphere set: oriented normals)
+        used = self.controller.last_features if r.command is not None else s.reshape(-1)
+        out = [self.features_message(m, used, valid)]
+        if r.h_hat is not None:
+            h_true = self.task.lines_o.transformed(T_c_o).h if T_c_o is not None else ()
+            self.last_depth = DepthEstimateMessage(timestamp=m.timestamp, step=m.step,
+                                                   h_hat_m=np.asarray(r.h_hat, float).tolist(),
+                                                   h_sigma_m=np.asarray(r.h_sigma, float).tolist(),
+                                                   h_true_m=np.asarray(h_true, float).tolist())
+            out.append((self.depth_key, self.last_depth))
         if r.command is None:
             return self.lost(m, out, r.status)
         c = r.command
@@ -214,6 +314,14 @@ class ArmControllerService(_Controller):
             frame=self.task.twist_frame, gain=float(c.gain), saturated=bool(c.saturated), rank=int(c.rank),
             condition_number=cond)))
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
+
+    def figures(self) -> dict[str, float]:
+        """``catavs status``: the last depth estimates (``interaction: estimated``), per line."""
+        d = self.last_depth
+        if d is None:
+            return {}
+        return {**{f"h_hat_m[{i}]": v for i, v in enumerate(d.h_hat_m)},
+                **{f"h_sigma_m[{i}]": v for i, v in enumerate(d.h_sigma_m)}}
 
 
 def _pioneer_depth_step(depth, n_prev, n_now, twist_prev, h_guess: float, sigma_n: float, dt: float):

@@ -1,5 +1,6 @@
-"""features: edge sites (or dots) to s = (B3, B4) per line with covariance and validity, through
-the scenario's estimated camera (:class:`catavs.pipeline.estimate.FeatureStage`)."""
+"""features: edge sites (or dots) to s = (B3, B4) per line with covariance and validity, and the
+fitted unit normal n per line (the ``sphere`` set's input, defined at n_z = 0 too), through the
+scenario's estimated camera (:class:`catavs.pipeline.estimate.FeatureStage`)."""
 
 from __future__ import annotations
 
@@ -41,6 +42,11 @@ class FeaturesService(Service):
         ok = est.valid
         known = not np.isnan(est.cov_s).all()
         cov = tuple(np.where(ok[:, None, None], est.cov_s, 0.0).reshape(-1).tolist()) if known else ()
+        normals = {}
+        if est.n is not None and est.n_valid is not None:  # the fitted normals (the sphere set's input)
+            n_ok = np.asarray(est.n_valid, bool)
+            normals = {"n": np.where(n_ok[:, None], est.n, 0.0).reshape(-1).tolist(), "n_valid": n_ok.tolist()}
         return [(self.keys.estimate, FeatureEstimate(
             timestamp=message.timestamp, step=message.step, phase=message.phase, capture_ns=message.capture_ns,
-            s=np.where(ok[:, None], est.s, 0.0).reshape(-1).tolist(), covariance=cov, valid=ok.tolist()))]
+            s=np.where(ok[:, None], est.s, 0.0).reshape(-1).tolist(), covariance=cov, valid=ok.tolist(),
+            **normals))]

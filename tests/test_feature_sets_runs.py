@@ -149,11 +149,13 @@ def test_pioneer_controller_service_estimates_and_publishes_h(tmp_path):
     assert abs(hs[-1] / sc.line_height_m - 1) < 0.05
 
 
-def test_distributed_arm_controller_refuses_the_sphere_set():
-    from catavs.errors import ScenarioError
+def test_distributed_arm_controller_accepts_the_sphere_set(tmp_path):
+    """(It refused it while the features message carried s only; see test_distributed_feature_sets.)"""
+    from catavs.scenario import scenario_to_json
     from catavs.services.controller import ArmControllerService, ControllerParams
 
-    c = ArmControllerService(ControllerParams(scenario="arm-eye-in-hand", s_star="scenario"))
-    c.task = c.task.__class__(**{**c.task.__dict__, "scenario": _arm("arm-eye-in-hand", features="sphere")})
-    with pytest.raises(ScenarioError, match="features"):
-        c.build(c.predicted_s_star())
+    path = tmp_path / "sc.json"
+    path.write_text(scenario_to_json(_arm("arm-eye-in-hand", features="sphere")))
+    c = ArmControllerService(ControllerParams(scenario=str(path), s_star="scenario"))
+    c.build(c.predicted_s_star())
+    assert c.controller.sphere and c.s_star.shape == (12,)
