@@ -33,7 +33,8 @@ evaluated per run) and its velocity saturation (the whole twist scaled, as
 :func:`catavs.control.ibvs.saturate_twist`); the camera is integrated exactly,
 ``T <- T se3_exp(dt tau)``. The scenario's robot (UR10 or free flyer) and ``control.interaction``
 are ignored: the camera flies freely; the model is the one :func:`run_convergence_study`'s
-``interaction`` names (``desired`` by default, ``current`` or ``mean``), and the features those of
+``interaction`` names (``desired`` by default, ``current``, ``mean`` or, for the ``sphere`` set,
+``hybrid``: :func:`hybrid_rows`), and the features those of
 its ``feature_set`` (``paper`` by default, ``sphere``, or ``invariant``: :mod:`catavs.feature_sets`;
 ``invariant`` is the study's third set: translation from the rotation-invariant pair products
 ``n_i . n_j``, rotation decoupled, ``w = -lambda theta u(R_hat)`` with R_hat fitted to the normals,
@@ -396,6 +397,35 @@ def _invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, in
     return np.concatenate([v, so3_log(R_hat)], axis=1), ok
 
 
+#: The interaction models of the batched study (``hybrid``: the sphere set's, :func:`hybrid_rows`).
+STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid")
+
+
+def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``hybrid`` model of the sphere set: per line, the mean model while the line's normal is
+    within 90 degrees of the goal's, the current one past it.
+
+    Why: a block of L_n built at n* sees only the error's component tangent at n*; past 90 degrees
+    the chord ``n - n*`` is mostly radial there (at ``n = -n*`` all of it), so the mean model half
+    blind to it pushes the camera along n*, which in the current geometry is towards or away from
+    the line (the runs that start behind a line, docs/features.md). Past 90 degrees the line's rows
+    are therefore L_n at the current normal with the error tangent there, ``-log_n(n*)``
+    (:func:`catavs.feature_sets.sphere_error`); within, ``0.5 (L_n + L_n*)`` with the chord. The
+    switch is at ``n . n* = 0`` (measured on 300 draws: thresholds at 60 and 120 degrees do worse).
+
+    Parameters: n, n_star (R, k, 3) the oriented measured and desired normals; L_cur, L_mean
+    (R, 3k, 6) the current and mean models. Returns (L (R, 3k, 6), error (R, 3k)). Degenerate
+    branches: ``n . n* = 0`` exactly counts as within; ``n = -n*``: ``-log_n(n*)`` is the chord
+    ``n - n* = -2 n*`` (:func:`catavs.feature_sets.sphere_error`'s theta = pi branch).
+    """
+    R, k = n.shape[:2]
+    past = np.repeat(np.einsum("rki,rki->rk", n, n_star) < 0.0, 3, axis=1)  # (R, 3k)
+    e_mean = (n - n_star).reshape(R, 3 * k)
+    e_cur = -sphere_error(n_star, n).reshape(R, 3 * k)
+    return np.where(past[..., None], L_cur, L_mean), np.where(past, e_cur, e_mean)
+
+
 def simulate_runs(
     scenario: ArmScenario,
     T_initial: np.ndarray,
@@ -418,7 +448,9 @@ def simulate_runs(
     ``mean`` (``0.5 (L + L*)``); the current and mean models are pseudo-inverted every step.
     Sphere error: ``log_{n*}(n)`` with the desired model, ``-log_n(n*)`` with the current one
     (each tangent where its model lives, :func:`catavs.feature_sets.sphere_error`), the chord
-    ``n - n*`` with the mean.
+    ``n - n*`` with the mean. ``hybrid`` (sphere only): per line, the mean model and the chord
+    while the line's normal is within 90 degrees of the goal's, the current model and
+    ``-log_n(n*)`` past it (:func:`hybrid_rows`).
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -475,8 +507,10 @@ def simulate_runs(
         raise CatavsError(f"unknown feature set {feature_set!r} (use one of {', '.join(STUDY_FEATURE_SETS)})")
     dim = 3 if sphere else 2
     P = k * (k - 1) // 2 if invariant else 0
-    if interaction not in ("desired", "current", "mean"):
-        raise CatavsError(f"interaction {interaction!r}: the batched study implements desired, current, mean")
+    if interaction not in STUDY_INTERACTIONS:
+        raise CatavsError(f"interaction {interaction!r}: the batched study implements {', '.join(STUDY_INTERACTIONS)}")
+    if interaction == "hybrid" and feature_set != "sphere":
+        raise CatavsError(f"interaction 'hybrid' is the sphere set's (got feature set {feature_set!r})")
     L_star_full = None
     if interaction != "desired":
         # the model lines in the desired frame: moment h_hat n*, direction u_hat made orthogonal
@@ -599,10 +633,12 @@ def simulate_runs(
                 s_cur = np.where(active[:, None], s, s_star).reshape(R, k, 2)
                 L_cur = stack_rows(model_lines(s_cur, u_c, h_c, np.where(n_c[..., 2:] < 0, -u_c, u_c)))
             L_use = L_cur if interaction == "current" else 0.5 * (L_cur + L_star_full)
+            if interaction == "hybrid":
+                L_use, e[:] = hybrid_rows(n_hat, s_star.reshape(R, k, 3), L_cur, L_use)
             L_pinv, ok_now, _ = _pinv(L_use)
             if sphere and interaction == "current":
                 e[:] = -sphere_error(s_star.reshape(R, k, 3), n_hat).reshape(R, 3 * k)
-            elif sphere:
+            elif sphere and interaction == "mean":
                 e[:] = (n_hat.reshape(R, 3 * k) - s_star)
             e[~active] = 0.0
             _lose_rank(active & ~ok_now, step, lost_step, lost_reason, active, e)

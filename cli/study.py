@@ -26,7 +26,8 @@ def convergence(
                                     help="Comma-separated feature sets, side by side on the same draws: "
                                     "paper,sphere,invariant."),
     interaction: str = typer.Option("desired", "--interaction",
-                                    help="Comma-separated: where L_hat is taken (desired, current, mean)."),
+                                    help="Comma-separated: where L_hat is taken (desired, current, mean; "
+                                    "hybrid: sphere only, mean within 90 deg of the goal, current past)."),
     plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here; with several "
                               "sets or models, their converged fractions side by side."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
@@ -47,10 +48,15 @@ def convergence(
         raise CatavsError(f"--feature-set: unknown feature set {', '.join(bad) or '(none)'} "
                           f"(use {', '.join(STUDY_FEATURE_SETS)})")
     models = [m.strip() for m in interaction.split(",") if m.strip()]
-    bad = [m for m in models if m not in ("desired", "current", "mean")]
+    from catavs.study import STUDY_INTERACTIONS
+
+    bad = [m for m in models if m not in STUDY_INTERACTIONS]
     if not models or bad:
-        raise CatavsError(f"--interaction {interaction}: the batched study implements desired, current, mean "
+        raise CatavsError(f"--interaction {interaction}: the batched study implements "
+                          f"{', '.join(STUDY_INTERACTIONS)} "
                           "(use catavs sim with control.interaction: estimated for the online depths)")
+    if "hybrid" in models and any(f != "sphere" for f in sets):
+        raise CatavsError("--interaction hybrid is the sphere set's: use --feature-set sphere")
     sc = load_scenario(scenario)
     results = {}
     for fs in sets:
