@@ -33,6 +33,7 @@ from catavs.image import me_conic
 from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, MIN_INLIERS, MIN_SCALE_PX, TUKEY_C
 from catavs.image.me_conic import BREAK_STEPS, MAX_FILL, SIMPLER_FLOOR_PX
 from catavs.image.me_jit import _detect, _maps, _profiles, _scatter_sites
+from catavs.image.me_jit import _masked_median as _median  # me_core.masked_median of one row
 from catavs.lines import DEGENERATE_NZ
 
 _SQRT2 = math.sqrt(2.0)
@@ -66,18 +67,6 @@ def _usable(u, v, cam):
 
 
 @njit(cache=True)
-def _median(v, mask, buf):
-    """me_core.masked_median of one row: the median where mask, 1e30 if none (NaN sorted last)."""
-    m, c = v.shape[0], 0
-    for j in range(m):
-        buf[j] = v[j] if mask[j] else 1e30
-        c += mask[j]
-    srt = np.sort(buf)
-    c = max(c, 1)
-    return 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
-
-
-@njit(cache=True)
 def _smallest_eigvec(S):
     """np.linalg.eigh(S)[1][:, 0] (LAPACK syevd, lower triangle); NaN when S is not finite (numpy
     would raise there; the reference never reaches it with finite sites)."""
@@ -90,8 +79,8 @@ def _smallest_eigvec(S):
 
 # --- the IRLS fit of the pixel curves (me_conic.robust_fit, fit_conics, fit_lines) -----------------------
 @njit(cache=True, error_model="numpy")
-def _fit_conic_circle(P, w, Oc, Ok):
-    """me_conic.fit_conics of one point set P (m, 2), weights w (m,): writes the conic Oc and circle Ok."""
+def _weighted_centroid(P, w):
+    """(sum of w floored at 1e-300, the w-weighted centroid x, y) of P (m, 2): the fits' first step."""
     m = P.shape[0]
     sw = 0.0
     for j in range(m):
@@ -101,7 +90,14 @@ def _fit_conic_circle(P, w, Oc, Ok):
     for j in range(m):
         c0 += w[j] * P[j, 0]
         c1 += w[j] * P[j, 1]
-    c0, c1 = c0 / sw, c1 / sw
+    return sw, c0 / sw, c1 / sw
+
+
+@njit(cache=True, error_model="numpy")
+def _fit_conic_circle(P, w, Oc, Ok):
+    """me_conic.fit_conics of one point set P (m, 2), weights w (m,): writes the conic Oc and circle Ok."""
+    m = P.shape[0]
+    sw, c0, c1 = _weighted_centroid(P, w)
     md = 0.0
     for j in range(m):
         d0, d1 = P[j, 0] - c0, P[j, 1] - c1
@@ -164,15 +160,7 @@ def _fit_conic_circle(P, w, Oc, Ok):
 def _fit_line(P, w, l):
     """me_conic.fit_lines of one point set: writes l (3,), returns the weighted rms px."""
     m = P.shape[0]
-    sw = 0.0
-    for j in range(m):
-        sw += w[j]
-    sw = max(sw, 1e-300)
-    c0 = c1 = 0.0
-    for j in range(m):
-        c0 += w[j] * P[j, 0]
-        c1 += w[j] * P[j, 1]
-    c0, c1 = c0 / sw, c1 / sw
+    sw, c0, c1 = _weighted_centroid(P, w)
     C = np.zeros((2, 2))
     for j in range(m):
         d0, d1 = P[j, 0] - c0, P[j, 1] - c1
