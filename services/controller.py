@@ -25,6 +25,7 @@ the view gives) are published on ``controller/depth`` each step.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from dataclasses import replace
@@ -58,6 +59,8 @@ from catavs.schemas import (
 from catavs.schemas.sim import matrix_from_pose
 
 from .common import ServiceParams
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ArmControllerService", "ControllerParams", "PioneerControllerService"]
 
@@ -210,6 +213,7 @@ class ArmControllerService(_Controller):
         self.needs_view = self.sphere or ctrl.interaction != "desired"
         self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
         self.waiting: dict[int, FeatureEstimate] = {}  # run features whose view has not arrived yet
+        self.features_without_view = 0  # run features dropped because their view never came
         self.depth_key = depth_topic("arm")
         self.last_depth: DepthEstimateMessage | None = None
         if self.needs_view:
@@ -272,8 +276,11 @@ class ArmControllerService(_Controller):
         for old in [s for s in self.views if s < v.step - VIEWS_KEPT]:  # real time: frames lag their views
             del self.views[old]
         m = self.waiting.pop(v.step, None)
-        for old in [s for s in self.waiting if s < v.step]:
+        for old in [s for s in self.waiting if s < v.step]:  # its view never came (dropped): counted
             del self.waiting[old]
+            self.features_without_view += 1
+            log.warning("controller-arm: dropped the features of step %d: no sim/view for that step came "
+                        "(%d so far)", old, self.features_without_view)
         return [] if m is None else super().handle(self.keys.estimate, m)
 
     def zero_command(self, m: FeatureEstimate):
@@ -318,9 +325,10 @@ class ArmControllerService(_Controller):
     def figures(self) -> dict[str, float]:
         """``catavs status``: the last depth estimates (``interaction: estimated``), per line."""
         d = self.last_depth
+        lost = {"features_without_view": float(self.features_without_view)} if self.features_without_view else {}
         if d is None:
-            return {}
-        return {**{f"h_hat_m[{i}]": v for i, v in enumerate(d.h_hat_m)},
+            return lost
+        return {**lost, **{f"h_hat_m[{i}]": v for i, v in enumerate(d.h_hat_m)},
                 **{f"h_sigma_m[{i}]": v for i, v in enumerate(d.h_sigma_m)}}
 
 

@@ -102,6 +102,23 @@ def test_controller_service_sphere_without_normals_drops_the_message(tmp_path):
         c.handle("", old)
 
 
+def test_features_whose_view_never_comes_are_dropped_and_counted(tmp_path):
+    """Real time: a run frame's features wait for its view; when the views have moved past it
+    (its view was lost), the waiting features are dropped, counted and shown by catavs status."""
+    path = _scenario_file(tmp_path, "arm-eye-in-hand", interaction="mean")
+    c = ArmControllerService(ControllerParams(scenario=str(path)))
+    k = len(c.task.lines_o)
+    s_star = np.tile([0.1, 0.2], k)
+    c.handle("", FeatureEstimate(timestamp=Timestamp.from_ns(0), step=0, phase="teach", s=s_star.tolist(),
+                                 valid=[True] * k))
+    run = FeatureEstimate(timestamp=Timestamp.from_ns(3), step=3, phase="run", s=s_star.tolist(), valid=[True] * k)
+    assert c.handle("", run) == []  # waits for the view of step 3
+    assert c.features_without_view == 0
+    assert c.handle("", _view(4, np.eye(4))) == []  # step 4's view: step 3's never came
+    assert c.features_without_view == 1 and c.figures()["features_without_view"] == 1.0
+    assert 3 not in c.waiting
+
+
 def test_feature_estimate_normals_are_optional_and_sized():
     """Old messages (no n) still decode; n needs 3 values per line and n_valid one."""
     old = FeatureEstimate.model_validate_json(
