@@ -13,6 +13,7 @@ The calibration published (CameraInfo) is the ESTIMATED camera, what the other s
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Literal
 
@@ -32,6 +33,8 @@ from catavs.schemas import CameraInfo, CompressedImage, FrameInfo, RawImage, Tim
 from catavs.schemas.sim import matrix_from_pose
 
 from .common import ServiceParams
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CameraParams", "CameraService"]
 
@@ -68,6 +71,9 @@ class CameraService(Service):
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
                                      render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]
+            from catavs.image.render_jit import warm_up  # the noise kernel: before the liveliness token
+
+            log.info("camera: noise kernel ready in %.2f s", warm_up())
         else:
             self.tick_period_s = 1.0 / params.fps
             self._open(params.source)

@@ -26,6 +26,7 @@ from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal
 from catavs.geometry import cross3, transform_points
+from catavs.image.render_jit import add_randn_noise_u8
 from catavs.lines import PluckerLine
 
 #: Samples along each strip (angles on the half great circle of its line).
@@ -168,6 +169,16 @@ def _noise_f32(shape: tuple[int, int]) -> np.ndarray:
     return buf
 
 
+def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
+    """The reference of the default noise (what render did before render_jit): ``cv2.randn`` seeded
+    with ``seed`` into a float32 buffer, rounded half to even, added to img (H, W) uint8 saturating."""
+    cv2.setRNGSeed(seed)
+    noise = _noise_f32(img.shape)
+    cv2.randn(noise, 0.0, float(sigma))
+    np.rint(noise, out=noise)
+    return cv2.add(img, noise, dtype=cv2.CV_8U)
+
+
 def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray) -> list[list[np.ndarray]]:
     """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples."""
     k = len(strips)
@@ -268,15 +279,13 @@ def render(
             n = img.size
             off = int(rng.integers(0, n + 8))
             noise = _noise_bank(n, float(options.noise_sigma))[off:off + n].reshape(img.shape)
-        else:
-            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-            noise = _noise_f32(img.shape)
-            cv2.randn(noise, 0.0, float(options.noise_sigma))
-            np.rint(noise, out=noise)
-        img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
+            img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
+        else:  # OpenCV's generator, its draws added in one compiled pass (render_jit): the pixels
+            # of _add_noise_opencv (test_render_jit), ~0.2 ms less at VGA
+            add_randn_noise_u8(img, int(rng.integers(0, 2**31 - 1)), float(options.noise_sigma))
     mask = _mask_u8(camera)
     if mask is not None:
-        img = cv2.bitwise_and(img, mask)
+        cv2.bitwise_and(img, mask, dst=img)
     if scene.strips:
         lines_c = _strip_arrays(scene.strips).lines.transformed(T)
         s_true, _ = features_from_normal(lines_c.n)
