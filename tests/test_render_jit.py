@@ -23,8 +23,8 @@ def _opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
 def test_noise_equals_opencv_byte_for_byte(sigma):
     rng = np.random.default_rng(int(sigma * 10))
     seeds = [0, 1, 2**31 - 2] + [int(s) for s in rng.integers(0, 2**31 - 1, 5)]
-    for seed, shape in zip(seeds, [(480, 640), (37, 53), (1, 1), (1, 1023), (2, 1025), (480, 640), (97, 211), (768, 1024)],
-                           strict=True):
+    shapes = [(480, 640), (37, 53), (1, 1), (1, 1023), (2, 1025), (480, 640), (97, 211), (768, 1024)]
+    for seed, shape in zip(seeds, shapes, strict=True):
         img = rng.integers(0, 256, shape).astype(np.uint8)
         want = _opencv(img, seed, sigma)
         got = img.copy()
