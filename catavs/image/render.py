@@ -26,7 +26,7 @@ from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal
 from catavs.geometry import cross3, transform_points
-from catavs.image.render_jit import add_randn_noise_u8
+from catavs.image.render_jit import add_randn_noise_u8, strip_polygon_runs
 from catavs.lines import PluckerLine
 
 #: Samples along each strip (angles on the half great circle of its line).
@@ -179,8 +179,10 @@ def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
     return cv2.add(img, noise, dtype=cv2.CV_8U)
 
 
-def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray) -> list[list[np.ndarray]]:
-    """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples."""
+def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray,
+                    polygons: str = "compiled") -> list[list[np.ndarray]]:
+    """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples (``polygons``:
+    "compiled", or "numpy", the reference: the same int32 vertices)."""
     k = len(strips)
     R, t = T_cs[:3, :3], T_cs[:3, 3]
     sa = _strip_arrays(strips)
@@ -201,6 +203,17 @@ def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.n
     half = sa.half_w * b[:, None, :]
     uv, vis = camera.project(np.stack([centre + half, centre - half]))
     lim = 4.0 * max(camera.width_px, camera.height_px)
+    if polygons == "numpy":
+        return _polygon_runs_numpy(uv, vis, lim, k)
+    pts, runs = strip_polygon_runs(uv, vis, lim, _SHIFT)  # the same polygons, compiled
+    out: list[list[np.ndarray]] = [[] for _ in range(k)]
+    for i, a, b in runs.tolist():
+        out[i].append(pts[a:b])
+    return out
+
+
+def _polygon_runs_numpy(uv: np.ndarray, vis: np.ndarray, lim: float, k: int) -> list[list[np.ndarray]]:
+    """The reference of :func:`catavs.image.render_jit.strip_polygon_runs` (what render did before)."""
     ok = vis[0] & vis[1] & (np.abs(uv).max(axis=(0, 3)) < lim)
     fixed = np.round(np.nan_to_num(uv) * (1 << _SHIFT)).astype(np.int32)
     out: list[list[np.ndarray]] = []

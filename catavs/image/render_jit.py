@@ -139,6 +139,48 @@ def _add_randn_kernel(img, state, sigma, kn, wn, fn):  # pragma: no cover (compi
     return t
 
 
+@njit(cache=True, nogil=True)
+def strip_polygon_runs(uv_px, visible, lim_px, shift):  # pragma: no cover (compiled)
+    """The strips' fixed-point polygons from their projected edge samples.
+
+    uv_px (2, k, S, 2) float64: both edges of k strips at S samples (pixels); visible (2, k, S).
+    A sample is usable where both edges are visible and every coordinate is within ``lim_px``; each
+    run of >= 2 consecutive usable samples makes one polygon: edge 0 forward, then edge 1 backward,
+    at ``rint(uv * 2^shift)`` (half to even, int32: OpenCV ``fillPoly`` with ``shift``).
+    Returns (pts (P, 2) int32, runs (R, 3) int64: strip, first and past-the-end row in pts)."""
+    k, S = uv_px.shape[1], uv_px.shape[2]
+    scale = float(1 << shift)
+    pts = np.empty((2 * k * S, 2), np.int32)
+    runs = np.empty((k * S, 3), np.int64)
+    npts = 0
+    nruns = 0
+    for i in range(k):
+        j = 0
+        while j < S:
+            while j < S and not (visible[0, i, j] and visible[1, i, j] and abs(uv_px[0, i, j, 0]) < lim_px
+                                 and abs(uv_px[0, i, j, 1]) < lim_px and abs(uv_px[1, i, j, 0]) < lim_px
+                                 and abs(uv_px[1, i, j, 1]) < lim_px):
+                j += 1
+            a = j
+            while j < S and (visible[0, i, j] and visible[1, i, j] and abs(uv_px[0, i, j, 0]) < lim_px
+                             and abs(uv_px[0, i, j, 1]) < lim_px and abs(uv_px[1, i, j, 0]) < lim_px
+                             and abs(uv_px[1, i, j, 1]) < lim_px):
+                j += 1
+            if j - a >= 2:
+                start = npts
+                for e, order in ((0, 1), (1, -1)):
+                    for m in range(j - a):
+                        q = a + m if order == 1 else j - 1 - m
+                        pts[npts, 0] = np.int32(np.rint(uv_px[e, i, q, 0] * scale))
+                        pts[npts, 1] = np.int32(np.rint(uv_px[e, i, q, 1] * scale))
+                        npts += 1
+                runs[nruns, 0] = i
+                runs[nruns, 1] = start
+                runs[nruns, 2] = npts
+                nruns += 1
+    return pts[:npts], runs[:nruns]
+
+
 def add_randn_noise_u8(img_u8: np.ndarray, seed: int, sigma: float) -> None:
     """Add, in place, to a C-contiguous uint8 image (H, W) the noise of OpenCV's generator seeded
     with ``seed`` (``cv2.setRNGSeed``), ``N(0, sigma)`` grey levels drawn as float32, rounded half
@@ -150,7 +192,8 @@ def add_randn_noise_u8(img_u8: np.ndarray, seed: int, sigma: float) -> None:
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) the noise kernel on a tiny image; seconds it took."""
+    """Compile (or load from numba's cache) the noise and polygon kernels on tiny cases; seconds it took."""
     t0 = time.perf_counter()
     add_randn_noise_u8(np.zeros((2, 2), np.uint8), 1, 1.0)
+    strip_polygon_runs(np.zeros((2, 1, 3, 2)), np.ones((2, 1, 3), np.bool_), 10.0, 4)
     return time.perf_counter() - t0
