@@ -26,7 +26,7 @@ from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal
 from catavs.geometry import cross3, transform_points
-from catavs.image.render_jit import add_randn_noise_u8, strip_polygon_runs
+from catavs.image.render_jit import add_randn_noise_u8, strip_edges_px, strip_polygon_runs
 from catavs.lines import PluckerLine
 
 #: Samples along each strip (angles on the half great circle of its line).
@@ -182,7 +182,8 @@ def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
 def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray,
                     polygons: str = "compiled") -> list[list[np.ndarray]]:
     """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples (``polygons``:
-    "compiled", or "numpy", the reference: the same int32 vertices)."""
+    "compiled": the edges projected in a compiled kernel for a distortion-free camera, the runs in
+    another; "numpy": the reference, the same int32 vertices)."""
     k = len(strips)
     R, t = T_cs[:3, :3], T_cs[:3, 3]
     sa = _strip_arrays(strips)
@@ -193,6 +194,11 @@ def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.n
     b = cross3(u, normals)
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     ext = sa.ext
+    lim = 4.0 * max(camera.width_px, camera.height_px)
+    if polygons == "compiled" and not camera.has_distortion:  # the same doubles, compiled
+        uv, vis = strip_edges_px(p0, u, b, sa.half_w[:, 0, 0], ext, _UNIFORM[0], _NEAR[0], float(camera.xi),
+                                 camera.cos_view_limit + 1e-12, camera.K)
+        return _runs_to_lists(*strip_polygon_runs(uv, vis, lim, _SHIFT), k)
     # uniform samples over the extent, plus samples dense near the point closest to the camera
     c = -np.sum(p0 * u, axis=1)  # abscissa of the closest point to the camera centre
     h = np.linalg.norm(p0 + c[:, None] * u, axis=1)
@@ -202,10 +208,13 @@ def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.n
     centre = p0[:, None, :] + tt[..., None] * u[:, None, :]
     half = sa.half_w * b[:, None, :]
     uv, vis = camera.project(np.stack([centre + half, centre - half]))
-    lim = 4.0 * max(camera.width_px, camera.height_px)
     if polygons == "numpy":
         return _polygon_runs_numpy(uv, vis, lim, k)
-    pts, runs = strip_polygon_runs(uv, vis, lim, _SHIFT)  # the same polygons, compiled
+    return _runs_to_lists(*strip_polygon_runs(uv, vis, lim, _SHIFT), k)  # the same polygons, compiled
+
+
+def _runs_to_lists(pts: np.ndarray, runs: np.ndarray, k: int) -> list[list[np.ndarray]]:
+    """strip_polygon_runs' (pts, runs) as one list of polygons (views of pts) per strip."""
     out: list[list[np.ndarray]] = [[] for _ in range(k)]
     for i, a, b in runs.tolist():
         out[i].append(pts[a:b])

@@ -139,6 +139,53 @@ def _add_randn_kernel(img, state, sigma, kn, wn, fn):  # pragma: no cover (compi
     return t
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _edge(centre, half, sign):  # pragma: no cover (compiled)
+    """centre + half (sign 1) or centre - half (sign -1), as numpy computes them (no sign product)."""
+    return centre + half if sign > 0 else centre - half
+
+
+@njit(cache=True, nogil=True)
+def strip_edges_px(p0, u, b, half_w, ext, uniform, near, xi, cos_limit, K):  # pragma: no cover
+    """Both edges of k strips projected (distortion-free camera, eq. (1)), with numpy's operations
+    in numpy's order (the renderer's reference path: the very doubles, test_render_jit).
+
+    p0 (k, 3) closest points, u (k, 3) directions, b (k, 3) unit widths (camera frame, m); half_w
+    (k,) half widths, ext (k,) extents (m); uniform, near (S,): the sample abscissae's shapes;
+    cos_limit: the field-of-view test's threshold; K (3, 3). Returns (uv (2, k, 2S, 2) px, NaN
+    where not visible; visible (2, k, 2S))."""
+    k, S = p0.shape[0], uniform.size
+    uv = np.empty((2, k, 2 * S, 2))
+    vis = np.empty((2, k, 2 * S), np.bool_)
+    tt = np.empty(2 * S)
+    for i in range(k):
+        c = -((p0[i, 0] * u[i, 0] + p0[i, 1] * u[i, 1]) + p0[i, 2] * u[i, 2])  # closest to the centre
+        w0, w1, w2 = p0[i, 0] + c * u[i, 0], p0[i, 1] + c * u[i, 1], p0[i, 2] + c * u[i, 2]
+        h = np.sqrt((w0 * w0 + w1 * w1) + w2 * w2)
+        for j in range(S):
+            tt[j] = uniform[j] * ext[i]
+            tt[S + j] = min(max(c + h * near[j], -ext[i]), ext[i])
+        tt.sort()
+        for e in range(2):
+            for j in range(2 * S):
+                sg = 1.0 if e == 0 else -1.0  # centre + half, centre - half
+                X0 = _edge(p0[i, 0] + tt[j] * u[i, 0], half_w[i] * b[i, 0], sg)
+                X1 = _edge(p0[i, 1] + tt[j] * u[i, 1], half_w[i] * b[i, 1], sg)
+                X2 = _edge(p0[i, 2] + tt[j] * u[i, 2], half_w[i] * b[i, 2], sg)
+                rho = np.sqrt((X0 * X0 + X1 * X1) + X2 * X2)
+                ok = rho > 0 and X2 / rho > cos_limit
+                vis[e, i, j] = ok
+                if ok:
+                    den = X2 + xi * rho
+                    x, y = X0 / den, X1 / den
+                    uv[e, i, j, 0] = (K[0, 0] * x + K[0, 1] * y) + K[0, 2]
+                    uv[e, i, j, 1] = K[1, 1] * y + K[1, 2]
+                else:
+                    uv[e, i, j, 0] = np.nan
+                    uv[e, i, j, 1] = np.nan
+    return uv, vis
+
+
 @njit(cache=True, nogil=True)
 def strip_polygon_runs(uv_px, visible, lim_px, shift):  # pragma: no cover (compiled)
     """The strips' fixed-point polygons from their projected edge samples.
@@ -196,4 +243,7 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     add_randn_noise_u8(np.zeros((2, 2), np.uint8), 1, 1.0)
     strip_polygon_runs(np.zeros((2, 1, 3, 2)), np.ones((2, 1, 3), np.bool_), 10.0, 4)
+    one = np.array([[0.0, 0.0, 1.0]])
+    strip_edges_px(one, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]), np.ones(1), np.ones(1),
+                   np.zeros(2), np.zeros(2), 1.0, -0.5, np.eye(3))
     return time.perf_counter() - t0
