@@ -20,7 +20,7 @@ from catavs.bench.stats import median
 from catavs.camera import CentralCamera
 from catavs.features import features_from_normal
 from catavs.geometry import pose_from_translation_rotvec
-from catavs.image import me_jit
+from catavs.image import me_jit, render_jit
 from catavs.image.evaluate import evaluate, random_line
 from catavs.image.fit import fit_great_circle_robust
 from catavs.image.me import MEConfig, MultiLineTracker
@@ -72,7 +72,8 @@ def _track(frames: list, camera: CentralCamera, lines: PluckerLine, model: str, 
 def bench_tracker(frames: int = 60, seed: int = 0, accuracy_trials: int = 20) -> dict:
     """All figures of the tracker benchmark, as one dict."""
     rng = np.random.default_rng(seed)
-    out: dict = {"kernels_compile_or_cache_load_s": me_jit.warm_up()}
+    out: dict = {"kernels_compile_or_cache_load_s": me_jit.warm_up(),
+                 "render_kernels_compile_or_cache_load_s": render_jit.warm_up()}
     cam = _camera(640, 480)
     scene, lines = _scene(4, rng)
     fr, render_clean = _frames(scene, cam, frames, RenderOptions(), rng)
