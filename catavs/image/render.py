@@ -67,9 +67,10 @@ class Scene:
 class RenderOptions:
     """Blur (Gaussian sigma, px; 0 = none) and additive Gaussian sensor noise (grey levels).
 
-    noise_rng: "randn" (default: every frame's noise drawn afresh by ``cv2.randn``, seeded from the
-    render's rng: the frames every built-in scenario and dataset was made with) or "bank" (opt-in,
-    faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
+    noise_rng: "randn" (default: every frame's noise drawn afresh from OpenCV's generator as
+    ``cv2.randn`` draws it, seeded from the render's rng: the frames every built-in scenario and
+    dataset was made with; the draws are made and added by :mod:`catavs.image.render_jit`, byte-equal)
+    or "bank" (opt-in, faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
     image size and sigma, and each frame adds a window of it at an offset drawn from the rng, as
     ViSP's anchor benchmark does; each pixel's noise is N(0, sigma) rounded, but successive frames'
     noise are shifted windows of one bank, not independent draws).
