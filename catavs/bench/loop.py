@@ -222,8 +222,10 @@ def _arrivals_by_step(arrivals: list, dt: float) -> dict:
 def _in_process(sc, steps: int) -> dict:
     """The same stages in one process (the one loop, :func:`catavs.runner.robots.simulate`, images):
     render, track, features, control, plant; timed, for at most ``steps`` steps."""
+    from catavs.image import render_jit
     from catavs.runner.robots import simulate
 
+    render_jit.warm_up()  # the renderer's kernels loaded before the timed loop, as the camera service does
     timer: dict[str, list[float]] = {}
     simulate(sc, "image", sc.seed, timer=timer, max_steps=steps)
     total = timer.get("step", [])
