@@ -26,6 +26,7 @@ from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal
 from catavs.geometry import cross3, transform_points
+from catavs.image.render_jit import add_randn_noise_u8, strip_edges_px, strip_polygon_runs
 from catavs.lines import PluckerLine
 
 #: Samples along each strip (angles on the half great circle of its line).
@@ -66,9 +67,10 @@ class Scene:
 class RenderOptions:
     """Blur (Gaussian sigma, px; 0 = none) and additive Gaussian sensor noise (grey levels).
 
-    noise_rng: "randn" (default: every frame's noise drawn afresh by ``cv2.randn``, seeded from the
-    render's rng: the frames every built-in scenario and dataset was made with) or "bank" (opt-in,
-    faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
+    noise_rng: "randn" (default: every frame's noise drawn afresh from OpenCV's generator as
+    ``cv2.randn`` draws it, seeded from the render's rng: the frames every built-in scenario and
+    dataset was made with; the draws are made and added by :mod:`catavs.image.render_jit`, byte-equal)
+    or "bank" (opt-in, faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
     image size and sigma, and each frame adds a window of it at an offset drawn from the rng, as
     ViSP's anchor benchmark does; each pixel's noise is N(0, sigma) rounded, but successive frames'
     noise are shifted windows of one bank, not independent draws).
@@ -168,8 +170,21 @@ def _noise_f32(shape: tuple[int, int]) -> np.ndarray:
     return buf
 
 
-def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray) -> list[list[np.ndarray]]:
-    """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples."""
+def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
+    """The reference of the default noise (what render did before render_jit): ``cv2.randn`` seeded
+    with ``seed`` into a float32 buffer, rounded half to even, added to img (H, W) uint8 saturating."""
+    cv2.setRNGSeed(seed)
+    noise = _noise_f32(img.shape)
+    cv2.randn(noise, 0.0, float(sigma))
+    np.rint(noise, out=noise)
+    return cv2.add(img, noise, dtype=cv2.CV_8U)
+
+
+def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray,
+                    polygons: str = "compiled") -> list[list[np.ndarray]]:
+    """Fixed-point polygons (1/16 px) of every strip, batched over strips and samples (``polygons``:
+    "compiled": the edges projected in a compiled kernel for a distortion-free camera, the runs in
+    another; "numpy": the reference, the same int32 vertices)."""
     k = len(strips)
     R, t = T_cs[:3, :3], T_cs[:3, 3]
     sa = _strip_arrays(strips)
@@ -180,6 +195,11 @@ def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.n
     b = cross3(u, normals)
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     ext = sa.ext
+    lim = 4.0 * max(camera.width_px, camera.height_px)
+    if polygons == "compiled" and not camera.has_distortion:  # the same doubles, compiled
+        uv, vis = strip_edges_px(p0, u, b, sa.half_w[:, 0, 0], ext, _UNIFORM[0], _NEAR[0], float(camera.xi),
+                                 camera.cos_view_limit + 1e-12, camera.K)
+        return _runs_to_lists(*strip_polygon_runs(uv, vis, lim, _SHIFT), k)
     # uniform samples over the extent, plus samples dense near the point closest to the camera
     c = -np.sum(p0 * u, axis=1)  # abscissa of the closest point to the camera centre
     h = np.linalg.norm(p0 + c[:, None] * u, axis=1)
@@ -189,7 +209,21 @@ def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.n
     centre = p0[:, None, :] + tt[..., None] * u[:, None, :]
     half = sa.half_w * b[:, None, :]
     uv, vis = camera.project(np.stack([centre + half, centre - half]))
-    lim = 4.0 * max(camera.width_px, camera.height_px)
+    if polygons == "numpy":
+        return _polygon_runs_numpy(uv, vis, lim, k)
+    return _runs_to_lists(*strip_polygon_runs(uv, vis, lim, _SHIFT), k)  # the same polygons, compiled
+
+
+def _runs_to_lists(pts: np.ndarray, runs: np.ndarray, k: int) -> list[list[np.ndarray]]:
+    """strip_polygon_runs' (pts, runs) as one list of polygons (views of pts) per strip."""
+    out: list[list[np.ndarray]] = [[] for _ in range(k)]
+    for i, a, b in runs.tolist():
+        out[i].append(pts[a:b])
+    return out
+
+
+def _polygon_runs_numpy(uv: np.ndarray, vis: np.ndarray, lim: float, k: int) -> list[list[np.ndarray]]:
+    """The reference of :func:`catavs.image.render_jit.strip_polygon_runs` (what render did before)."""
     ok = vis[0] & vis[1] & (np.abs(uv).max(axis=(0, 3)) < lim)
     fixed = np.round(np.nan_to_num(uv) * (1 << _SHIFT)).astype(np.int32)
     out: list[list[np.ndarray]] = []
@@ -268,15 +302,13 @@ def render(
             n = img.size
             off = int(rng.integers(0, n + 8))
             noise = _noise_bank(n, float(options.noise_sigma))[off:off + n].reshape(img.shape)
-        else:
-            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-            noise = _noise_f32(img.shape)
-            cv2.randn(noise, 0.0, float(options.noise_sigma))
-            np.rint(noise, out=noise)
-        img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
+            img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
+        else:  # OpenCV's generator, its draws added in one compiled pass (render_jit): the pixels
+            # of _add_noise_opencv (test_render_jit), ~0.2 ms less at VGA
+            add_randn_noise_u8(img, int(rng.integers(0, 2**31 - 1)), float(options.noise_sigma))
     mask = _mask_u8(camera)
     if mask is not None:
-        img = cv2.bitwise_and(img, mask)
+        cv2.bitwise_and(img, mask, dst=img)
     if scene.strips:
         lines_c = _strip_arrays(scene.strips).lines.transformed(T)
         s_true, _ = features_from_normal(lines_c.n)
