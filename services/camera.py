@@ -71,9 +71,9 @@ class CameraService(Service):
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
                                      render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]
-            from catavs.image.render_jit import warm_up  # the noise kernel: before the liveliness token
+            from catavs.image.render_jit import warm_up  # the renderer's kernels: before the liveliness token
 
-            log.info("camera: noise kernel ready in %.2f s", warm_up())
+            log.info("camera: renderer kernels ready in %.2f s", warm_up())
         else:
             self.tick_period_s = 1.0 / params.fps
             self._open(params.source)

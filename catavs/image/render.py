@@ -26,7 +26,7 @@ from catavs.camera import CentralCamera
 from catavs.errors import ShapeError
 from catavs.features import features_from_normal
 from catavs.geometry import cross3, transform_points
-from catavs.image.render_jit import add_randn_noise_u8, strip_edges_px, strip_polygon_runs
+from catavs.image.render_jit import strip_edges_px, strip_polygon_runs
 from catavs.lines import PluckerLine
 
 #: Samples along each strip (angles on the half great circle of its line).
@@ -67,9 +67,8 @@ class Scene:
 class RenderOptions:
     """Blur (Gaussian sigma, px; 0 = none) and additive Gaussian sensor noise (grey levels).
 
-    noise_rng: "randn" (default: every frame's noise drawn afresh from OpenCV's generator as
-    ``cv2.randn`` draws it, seeded from the render's rng: the frames every built-in scenario and
-    dataset was made with; the draws are made and added by :mod:`catavs.image.render_jit`, byte-equal)
+    noise_rng: "randn" (default: every frame's noise drawn afresh by ``cv2.randn``, seeded from the
+    render's rng: the frames every built-in scenario and dataset was made with)
     or "bank" (opt-in, faster, OTHER pixels: a bank of two frames' worth of rounded Gaussian noise is drawn once per
     image size and sigma, and each frame adds a window of it at an offset drawn from the rng, as
     ViSP's anchor benchmark does; each pixel's noise is N(0, sigma) rounded, but successive frames'
@@ -171,8 +170,8 @@ def _noise_f32(shape: tuple[int, int]) -> np.ndarray:
 
 
 def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
-    """The reference of the default noise (what render did before render_jit): ``cv2.randn`` seeded
-    with ``seed`` into a float32 buffer, rounded half to even, added to img (H, W) uint8 saturating."""
+    """The default noise: ``cv2.randn`` seeded with ``seed`` into a reused float32 buffer, rounded
+    half to even, added to img (H, W) uint8, saturating."""
     cv2.setRNGSeed(seed)
     noise = _noise_f32(img.shape)
     cv2.randn(noise, 0.0, float(sigma))
@@ -303,9 +302,8 @@ def render(
             off = int(rng.integers(0, n + 8))
             noise = _noise_bank(n, float(options.noise_sigma))[off:off + n].reshape(img.shape)
             img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating
-        else:  # OpenCV's generator, its draws added in one compiled pass (render_jit): the pixels
-            # of _add_noise_opencv (test_render_jit), ~0.2 ms less at VGA
-            add_randn_noise_u8(img, int(rng.integers(0, 2**31 - 1)), float(options.noise_sigma))
+        else:
+            img = _add_noise_opencv(img, int(rng.integers(0, 2**31 - 1)), float(options.noise_sigma))
     mask = _mask_u8(camera)
     if mask is not None:
         cv2.bitwise_and(img, mask, dst=img)

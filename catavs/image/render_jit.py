@@ -1,142 +1,21 @@
-"""Compiled (numba, ``cache=True``) sensor noise of the renderer, pixel-identical to OpenCV's.
+"""Compiled (numba, ``cache=True``) geometry of the renderer: the strips' edges sampled and
+projected (eq. (1), distortion-free cameras; numpy's operations in numpy's order, so the same
+doubles) and their fixed-point polygon runs, the int32 vertices of the numpy reference
+(:func:`catavs.image.render._polygon_runs_numpy`; ``tests/test_render_jit.py``).
 
-:func:`add_randn_noise_u8` adds to an 8-bit image (H, W), in place, the very noise
-``cv2.setRNGSeed(seed); cv2.randn(f32, 0, sigma); np.rint(f32); cv2.add(img, f32, dtype=CV_8U)``
-gives (the default noise of :func:`catavs.image.render.render`), in one pass and without the
-float32 buffer: the same generator, the same draws, the same float32 arithmetic, the same rounding
-(half to even) and saturation. ``tests/test_render_jit.py`` compares it with that OpenCV path byte
-for byte on many frames, seeds and sigmas.
+The sensor noise stays OpenCV's (``cv2.randn``): a compiled copy of its generator gained ~0.2 ms
+per VGA frame, not worth a second implementation of a library's generator.
 
-The generator is OpenCV's ``cv::RNG``: a 64-bit multiply-with-carry,
-``state' = (state mod 2^32) * 4164903690 + floor(state / 2^32)``, seeded with the seed itself
-(``0xFFFFFFFF`` for seed 0), and its normal deviates are Marsaglia and Tsang's ziggurat ("The
-Ziggurat Method for Generating Random Variables", J. Stat. Softw. 5(8), 2000) on 128 strips with
-OpenCV's tables and float32 arithmetic (``cv::RNG::fill`` with ``NORMAL``, 32-bit float output,
-then ``x * sigma + 0`` in float32). The tables are built once, in double precision, with the
-platform's ``exp``/``log``/``sqrt`` (Python's ``math``, the C library OpenCV calls too).
-
-:func:`warm_up` compiles (or loads from the cache) the kernel; the camera service calls it before
+:func:`warm_up` compiles (or loads from the cache) the kernels; the camera service calls it before
 it declares its liveliness token, so no frame waits for a compilation.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 from numba import njit
-
-_MWC_A = np.uint64(4164903690)
-_LOW32 = np.uint64(0xFFFFFFFF)
-_FLT_MIN = np.float32(1.1754943508222875e-38)
-_TAIL_R = np.float32(3.442620)  # the start of the ziggurat's right tail
-_INV_TAIL_R = 0.2904764  # 1 / r, double (as OpenCV multiplies it)
-_TWO31 = 2**31
-_TWO_M32 = np.float32(2.3283064365386962890625e-10)  # 2^-32
-
-
-def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(kn uint32, wn float32, fn float32) (128,): OpenCV's ziggurat tables for N(0, 1)."""
-    m1 = 2147483648.0
-    dn = tn = 3.442619855899
-    vn = 9.91256303526217e-3
-    kn = np.zeros(128, np.uint32)
-    wn = np.zeros(128, np.float32)
-    fn = np.zeros(128, np.float32)
-    q = vn / math.exp(-0.5 * dn * dn)
-    kn[0] = int((dn / q) * m1)
-    kn[1] = 0
-    wn[0] = np.float32(q / m1)
-    wn[127] = np.float32(dn / m1)
-    fn[0] = 1.0
-    fn[127] = np.float32(math.exp(-0.5 * dn * dn))
-    for i in range(126, 0, -1):
-        dn = math.sqrt(-2.0 * math.log(vn / dn + math.exp(-0.5 * dn * dn)))
-        kn[i + 1] = int((dn / tn) * m1)
-        tn = dn
-        fn[i] = np.float32(math.exp(-0.5 * dn * dn))
-        wn[i] = np.float32(dn / m1)
-    return kn, wn, fn
-
-
-_KN, _WN, _FN = _ziggurat_tables()
-
-
-@njit(cache=True, nogil=True)
-def _next(t):  # pragma: no cover (compiled)
-    """One step of OpenCV's multiply-with-carry generator (uint64 state)."""
-    return (t & _LOW32) * _MWC_A + (t >> np.uint64(32))
-
-
-@njit(cache=True, nogil=True)
-def _reject(hz, iz, t, kn, wn, fn):  # pragma: no cover (compiled)
-    """The ziggurat's slow path after the draw ``hz`` (strip ``iz``) failed the box test: the
-    tail (strip 0) or the wedge test, then new draws until one is accepted; (x float32, state)."""
-    while True:
-        if iz == 0:  # the base strip: the tail beyond r
-            while True:
-                x = np.float32(np.uint32(t & _LOW32)) * _TWO_M32
-                t = _next(t)
-                y = np.float32(np.uint32(t & _LOW32)) * _TWO_M32
-                t = _next(t)
-                x = np.float32(-np.float64(math.log(x + _FLT_MIN)) * _INV_TAIL_R)
-                y = np.float32(-math.log(y + _FLT_MIN))
-                if not (y + y < x * x):
-                    break
-            return (_TAIL_R + x if hz > 0 else -_TAIL_R - x), t
-        x = np.float32(hz) * wn[iz]
-        y = np.float32(np.uint32(t & _LOW32)) * _TWO_M32  # a wedge of strip iz
-        t = _next(t)
-        xd = np.float64(x)
-        if np.float64(fn[iz] + y * (fn[iz - 1] - fn[iz])) < math.exp(-0.5 * xd * xd):
-            return x, t
-        lo = np.int64(t & _LOW32)  # a new draw
-        hz = (lo ^ _TWO31) - _TWO31
-        t = _next(t)
-        iz = hz & 127
-        sgn = hz >> 63
-        if (hz ^ sgn) - sgn < np.int64(kn[iz]):
-            return np.float32(hz) * wn[iz], t
-
-
-@njit(cache=True, nogil=True)
-def _ziggurat_block(out, t, kn, wn, fn):  # pragma: no cover (compiled)
-    """out (n,) float32 <- n N(0, 1) ziggurat draws from the state t; returns the state."""
-    for i in range(out.size):
-        lo = np.int64(t & _LOW32)
-        hz = (lo ^ _TWO31) - _TWO31  # the low 32 bits as a signed int32 (no branch)
-        t = _next(t)
-        iz = hz & 127
-        sgn = hz >> 63
-        if (hz ^ sgn) - sgn < np.int64(kn[iz]):  # |hz| inside the strip's box (~99 %)
-            out[i] = np.float32(hz) * wn[iz]
-        else:
-            out[i], t = _reject(hz, iz, t, kn, wn, fn)
-    return t
-
-
-@njit(cache=True, nogil=True)
-def _add_rounded(img, z, s):  # pragma: no cover (compiled)
-    """img (n,) uint8 <- saturate(img + rint(float32(z * s))), z (n,) float32 (cv2.add's rounding
-    and saturation: the sum is an integer, exact in float32)."""
-    for i in range(img.size):
-        v = np.float32(img[i]) + np.rint(z[i] * s)
-        img[i] = np.uint8(min(max(v, np.float32(0.0)), np.float32(255.0)))
-
-
-@njit(cache=True, nogil=True)
-def _add_randn_kernel(img, state, sigma, kn, wn, fn):  # pragma: no cover (compiled)
-    """img (N,) uint8 += rint(float32(z * sigma)), saturated, z the ziggurat's N(0, 1) draws from
-    the MWC ``state`` (uint64), made in blocks of 1024; returns the final state."""
-    s = np.float32(sigma)
-    t = state
-    buf = np.empty(1024, np.float32)
-    for j in range(0, img.size, 1024):
-        n = min(1024, img.size - j)
-        t = _ziggurat_block(buf[:n], t, kn, wn, fn)
-        _add_rounded(img[j:j + n], buf[:n], s)
-    return t
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -228,20 +107,9 @@ def strip_polygon_runs(uv_px, visible, lim_px, shift):  # pragma: no cover (comp
     return pts[:npts], runs[:nruns]
 
 
-def add_randn_noise_u8(img_u8: np.ndarray, seed: int, sigma: float) -> None:
-    """Add, in place, to a C-contiguous uint8 image (H, W) the noise of OpenCV's generator seeded
-    with ``seed`` (``cv2.setRNGSeed``), ``N(0, sigma)`` grey levels drawn as float32, rounded half
-    to even and saturated to 0..255 (module docstring). OpenCV's own generator is not advanced."""
-    if img_u8.dtype != np.uint8 or not img_u8.flags.c_contiguous:
-        raise ValueError("add_randn_noise_u8: expected a C-contiguous uint8 image")
-    state = np.uint64(seed if seed != 0 else 0xFFFFFFFF)
-    _add_randn_kernel(img_u8.reshape(-1), state, np.float32(sigma), _KN, _WN, _FN)
-
-
 def warm_up() -> float:
-    """Compile (or load from numba's cache) the noise and polygon kernels on tiny cases; seconds it took."""
+    """Compile (or load from numba's cache) the polygon kernels on tiny cases; seconds it took."""
     t0 = time.perf_counter()
-    add_randn_noise_u8(np.zeros((2, 2), np.uint8), 1, 1.0)
     strip_polygon_runs(np.zeros((2, 1, 3, 2)), np.ones((2, 1, 3), np.bool_), 10.0, 4)
     one = np.array([[0.0, 0.0, 1.0]])
     strip_edges_px(one, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]), np.ones(1), np.ones(1),
