@@ -66,15 +66,152 @@ def _usable(u, v, cam):
     return z > cam[7] + 1e-12
 
 
-@njit(cache=True)
+_EPS_LAPACK = 2.0 ** -53  # dlamch('E'): the relative machine precision dsteqr splits at
+
+
+@njit(cache=True, error_model="numpy")
+def _eigh2(C):
+    """np.linalg.eigh of the symmetric 2x2 C (lower triangle) in closed form, as LAPACK's ``syevd``
+    computes it (dsytd2 leaves a 2x2 as it is; dsteqr splits when |c10| <= sqrt|c00| sqrt|c11| eps,
+    else takes dlaev2's rotation (cs, sn), the eigenvector of the eigenvalue rt1 of larger modulus
+    in column 0 and (-sn, cs) in column 1; then sorts the eigenvalues ascending), so that the
+    eigenvectors' signs are LAPACK's: (eigenvector of the smallest eigenvalue (2,), eigenvalues (2,)
+    ascending). NaN when C is not finite."""
+    a, b, c = C[0, 0], C[1, 0], C[1, 1]
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return np.full(2, np.nan), np.full(2, np.nan)
+    if abs(b) <= math.sqrt(abs(a)) * math.sqrt(abs(c)) * _EPS_LAPACK:  # dsteqr: already diagonal
+        if c < a:
+            return np.array([0.0, 1.0]), np.array([c, a])
+        return np.array([1.0, 0.0]), np.array([a, c])
+    # dlaev2(a, b, c): rt1 (larger |.|), rt2, and the unit eigenvector (cs1, sn1) of rt1
+    sm, df = a + c, a - c
+    adf, tb = abs(df), b + b
+    ab = abs(tb)
+    if abs(a) > abs(c):
+        acmx, acmn = a, c
+    else:
+        acmx, acmn = c, a
+    if adf > ab:
+        rt = adf * math.sqrt(1.0 + (ab / adf) ** 2)
+    elif adf < ab:
+        rt = ab * math.sqrt(1.0 + (adf / ab) ** 2)
+    else:
+        rt = ab * _SQRT2
+    if sm < 0.0:
+        rt1 = 0.5 * (sm - rt)
+        sgn1 = -1
+        rt2 = (acmx / rt1) * acmn - (b / rt1) * b
+    elif sm > 0.0:
+        rt1 = 0.5 * (sm + rt)
+        sgn1 = 1
+        rt2 = (acmx / rt1) * acmn - (b / rt1) * b
+    else:
+        rt1, rt2, sgn1 = 0.5 * rt, -0.5 * rt, 1
+    if df >= 0.0:
+        cs, sgn2 = df + rt, 1
+    else:
+        cs, sgn2 = df - rt, -1
+    if abs(cs) > ab:
+        ct = -tb / cs
+        sn1 = 1.0 / math.sqrt(1.0 + ct * ct)
+        cs1 = ct * sn1
+    elif ab == 0.0:
+        cs1, sn1 = 1.0, 0.0
+    else:
+        tn = -cs / tb
+        cs1 = 1.0 / math.sqrt(1.0 + tn * tn)
+        sn1 = tn * cs1
+    if sgn1 == sgn2:
+        cs1, sn1 = -sn1, cs1
+    # dlasr on Z = I: columns (cs1, sn1) for rt1, (-sn1, cs1) for rt2; dsteqr's selection sort (strict <)
+    if rt2 < rt1:
+        return np.array([-sn1, cs1]), np.array([rt2, rt1])
+    return np.array([cs1, sn1]), np.array([rt1, rt2])
+
+
+@njit(cache=True, error_model="numpy")
+def _jacobi_eigh(S):
+    """Eigen-decomposition of the small symmetric S (n, n) (its lower triangle) by cyclic Jacobi
+    rotations (Rutishauser's threshold sweeps, Numerical Recipes' ``jacobi``): (eigenvalues (n,),
+    eigenvectors V (n, n) in columns), unsorted. Backward stable like LAPACK's ``syevd`` (and with
+    high relative accuracy on the positive semi-definite scatter matrices here), without its calling
+    cost on 3x3..6x6 matrices; the eigenvectors' signs are not LAPACK's (callers fix them)."""
+    n = S.shape[0]
+    A = np.empty((n, n))
+    for p in range(n):
+        for q in range(p + 1):
+            A[p, q] = A[q, p] = S[p, q]
+    V = np.eye(n)
+    d, bb, z = np.empty(n), np.empty(n), np.zeros(n)
+    for p in range(n):
+        d[p] = bb[p] = A[p, p]
+    for sweep in range(60):
+        off = 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                off += abs(A[p, q])
+        if off == 0.0:
+            break
+        tresh = 0.2 * off / (n * n) if sweep < 3 else 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                g = 100.0 * abs(apq)
+                if sweep > 3 and abs(d[p]) + g == abs(d[p]) and abs(d[q]) + g == abs(d[q]):
+                    A[p, q] = 0.0
+                elif abs(apq) > tresh:
+                    h = d[q] - d[p]
+                    if abs(h) + g == abs(h):
+                        t = apq / h
+                    else:
+                        theta = 0.5 * h / apq
+                        t = 1.0 / (abs(theta) + math.sqrt(1.0 + theta * theta))
+                        if theta < 0.0:
+                            t = -t
+                    c = 1.0 / math.sqrt(1.0 + t * t)
+                    s = t * c
+                    tau = s / (1.0 + c)
+                    h = t * apq
+                    z[p] -= h
+                    z[q] += h
+                    d[p] -= h
+                    d[q] += h
+                    A[p, q] = 0.0
+                    for j in range(p):
+                        g, h = A[j, p], A[j, q]
+                        A[j, p], A[j, q] = g - s * (h + g * tau), h + s * (g - h * tau)
+                    for j in range(p + 1, q):
+                        g, h = A[p, j], A[j, q]
+                        A[p, j], A[j, q] = g - s * (h + g * tau), h + s * (g - h * tau)
+                    for j in range(q + 1, n):
+                        g, h = A[p, j], A[q, j]
+                        A[p, j], A[q, j] = g - s * (h + g * tau), h + s * (g - h * tau)
+                    for j in range(n):
+                        g, h = V[j, p], V[j, q]
+                        V[j, p], V[j, q] = g - s * (h + g * tau), h + s * (g - h * tau)
+        for p in range(n):
+            bb[p] += z[p]
+            d[p] = bb[p]
+            z[p] = 0.0
+    return d, V
+
+
+@njit(cache=True, error_model="numpy")
 def _smallest_eigvec(S):
-    """np.linalg.eigh(S)[1][:, 0] (LAPACK syevd, lower triangle); NaN when S is not finite (numpy
-    would raise there; the reference never reaches it with finite sites)."""
+    """np.linalg.eigh(S)[1][:, 0] up to sign, and the eigenvalues ascending, of the small symmetric S
+    (lower triangle), by :func:`_jacobi_eigh` (the first of equal smallest eigenvalues, as LAPACK's
+    sort: on a diagonal S the same unit vector); NaN when S is not finite (numpy would raise there;
+    the reference never reaches it with finite sites)."""
     n = S.shape[0]
     if not np.isfinite(S).all():
         return np.full(n, np.nan), np.full(n, np.nan)
-    lam, V = np.linalg.eigh(S)
-    return V[:, 0].copy(), lam
+    d, V = _jacobi_eigh(S)
+    k = 0
+    for p in range(1, n):
+        if d[p] < d[k]:
+            k = p
+    return V[:, k].copy(), np.sort(d)
 
 
 # --- the IRLS fit of the pixel curves (me_conic.robust_fit, fit_conics, fit_lines) -----------------------
@@ -171,7 +308,7 @@ def _fit_line(P, w, l):
     for a in range(2):
         for b in range(2):
             C[a, b] /= sw
-    nv, lam = _smallest_eigvec(C)
+    nv, lam = _eigh2(C)
     l[0], l[1], l[2] = nv[0], nv[1], -(nv[0] * c0 + nv[1] * c1)
     return math.sqrt(max(lam[0], 0.0))
 
@@ -356,7 +493,7 @@ def _fit_spheres(P, mask_in, n0, start, iterations, robust, ki00, ki01, ki02, ki
                 for j in range(m):
                     acc += (X[j, a] * w[j]) * X[j, b]
                 S[a, b] = acc / sw
-        lam = np.linalg.eigvalsh(S) if np.isfinite(S).all() else np.full(3, np.nan)
+        lam = _smallest_eigvec(S)[1]  # np.linalg.eigvalsh(S); NaN when not finite
         ok = (n_in >= min_inliers and lam[1] >= 1e-12 and lam[1] >= min_eig * lam[0] and abs(n[2]) > nz_min)
         # covariance: cov_d = kappa (sum_in J J^T)^-1, J = E^T X / g, E a basis of the tangent space at n
         if abs(n[0]) < 0.9:
