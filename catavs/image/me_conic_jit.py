@@ -138,13 +138,12 @@ def _jacobi_eigh(S):
     high relative accuracy on the positive semi-definite scatter matrices here), without its calling
     cost on 3x3..6x6 matrices; the eigenvectors' signs are not LAPACK's (callers fix them)."""
     n = S.shape[0]
-    A = np.empty((n, n))
+    A, V, W = np.empty((n, n)), np.zeros((n, n)), np.zeros((3, n))
+    d, bb, z = W[0], W[1], W[2]
     for p in range(n):
         for q in range(p + 1):
             A[p, q] = A[q, p] = S[p, q]
-    V = np.eye(n)
-    d, bb, z = np.empty(n), np.empty(n), np.zeros(n)
-    for p in range(n):
+        V[p, p] = 1.0
         d[p] = bb[p] = A[p, p]
     for sweep in range(60):
         off = 0.0
@@ -204,14 +203,25 @@ def _smallest_eigvec(S):
     sort: on a diagonal S the same unit vector); NaN when S is not finite (numpy would raise there;
     the reference never reaches it with finite sites)."""
     n = S.shape[0]
-    if not np.isfinite(S).all():
-        return np.full(n, np.nan), np.full(n, np.nan)
+    for p in range(n):
+        for q in range(n):
+            if not math.isfinite(S[p, q]):
+                return np.full(n, np.nan), np.full(n, np.nan)
     d, V = _jacobi_eigh(S)
     k = 0
     for p in range(1, n):
         if d[p] < d[k]:
             k = p
-    return V[:, k].copy(), np.sort(d)
+    v = np.empty(n)
+    for p in range(n):
+        v[p] = V[p, k]
+    for p in range(1, n):  # insertion sort of the n <= 6 eigenvalues, ascending
+        x, q = d[p], p - 1
+        while q >= 0 and d[q] > x:
+            d[q + 1] = d[q]
+            q -= 1
+        d[q + 1] = x
+    return v, d
 
 
 # --- the IRLS fit of the pixel curves (me_conic.robust_fit, fit_conics, fit_lines) -----------------------
