@@ -9,11 +9,15 @@ selects them. The arithmetic follows the reference operation by operation: the S
 ``d = x^T O x / (2 |(O x)_12|)``, the IRLS Tukey conic/circle/line fits with their F test, the
 least-squares great-circle fit of s (eq. (6)) and its covariance, the walks along the curves and
 the redistribution of the sites every ``step_px`` (including the reference's shift of each line's
-arc lengths by ``big`` before the search, so that the same chord is found). The eigenvectors are
-LAPACK's ``syevd`` in both (numba's ``np.linalg.eigh``), on the same lower triangles; the only
+arc lengths by ``big`` before the search, so that the same chord is found). The reference's
+eigenvectors are LAPACK's ``syevd``; here, on the same lower triangles, the 2x2 of the line fit is
+LAPACK's own path in closed form (:func:`_eigh2`: the same signs, so the same ``l``) and the
+3x3/4x4/6x6 smallest eigenvectors are cyclic Jacobi's (:func:`_jacobi_eigh`; equal up to sign to
+``eps ||S|| / gap``, the callers fix the sign), without the LAPACK calls' overhead. The other
 differences are the order of summation of reductions and BLAS's fused multiply-adds in the
 reference's small matrix products (~1e-16 relative), and the 2x2 inverse of the covariance
-(adjugate here, LU in numpy). ``tests/test_me_conic_jit.py`` compares them kernel by kernel on
+(adjugate here, LU in numpy). ``tests/test_me_conic_eig.py`` checks the two solvers against
+``np.linalg.eigh``; ``tests/test_me_conic_jit.py`` compares the kernels one by one on
 random cases and ``tests/test_me_jit.py`` on every built-in scenario, to 1e-9.
 
 Cameras with lens distortion take the numpy reference (their lifting and field-of-view test are
