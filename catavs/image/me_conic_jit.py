@@ -598,6 +598,14 @@ def _march(O, l, st, x0, y0, t0, t1, n_steps, step, cam, out, n0):
     return n0
 
 
+
+@njit(cache=True, inline="always")
+def _segment_px(poly, q, break_px):
+    """Length (px) of the polyline's segment q -> q + 1; 0 for a break (longer than ``break_px``)."""
+    c0, c1 = poly[q + 1, 0] - poly[q, 0], poly[q + 1, 1] - poly[q, 1]
+    sg = math.sqrt(c0 * c0 + c1 * c1)
+    return 0.0 if sg > break_px else sg
+
 @njit(cache=True, error_model="numpy")
 def _resample(O, l, st, P, inl, step_px, margin_steps, cam, max_fill, break_steps):
     k, m = inl.shape
@@ -667,11 +675,7 @@ def _resample(O, l, st, P, inl, step_px, margin_steps, cam, max_fill, break_step
         npts[i] = n
         cum = 0.0
         for q in range(n - 1):
-            c0, c1 = poly[q + 1, 0] - poly[q, 0], poly[q + 1, 1] - poly[q, 1]
-            sg = math.sqrt(c0 * c0 + c1 * c1)
-            if sg > break_steps * step_px:
-                sg = 0.0
-            cum += sg
+            cum += _segment_px(poly, q, break_steps * step_px)
         length[i] = cum
     # redistribution along the polylines (the reference's arc lengths shifted by big per line)
     lmax = length.max() if k else 0.0
@@ -691,10 +695,7 @@ def _resample(O, l, st, P, inl, step_px, margin_steps, cam, max_fill, break_step
         seg, flat = np.empty(n - 1), np.empty(n - 1)
         cum = 0.0
         for c in range(n - 1):
-            c0, c1 = poly[c + 1, 0] - poly[c, 0], poly[c + 1, 1] - poly[c, 1]
-            sg = math.sqrt(c0 * c0 + c1 * c1)
-            if sg > break_steps * step_px:
-                sg = 0.0
+            sg = _segment_px(poly, c, break_steps * step_px)
             cum += sg
             seg[c], flat[c] = sg, cum + big
         c = 0
