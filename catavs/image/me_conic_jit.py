@@ -36,7 +36,7 @@ from catavs.camera import CentralCamera
 from catavs.image import me_conic
 from catavs.image.fit import MAD_TO_SIGMA, MIN_EIG_RATIO, MIN_INLIERS, MIN_SCALE_PX, TUKEY_C
 from catavs.image.me_conic import BREAK_STEPS, MAX_FILL, SIMPLER_FLOOR_PX
-from catavs.image.me_jit import _detect, _maps, _profiles, _scatter_sites
+from catavs.image.me_jit import _centred_residuals, _detect, _maps, _profiles, _scatter_sites
 from catavs.image.me_jit import _masked_median as _median  # me_core.masked_median of one row
 from catavs.lines import DEGENERATE_NZ
 
@@ -229,6 +229,17 @@ def _smallest_eigvec(S):
 
 
 # --- the IRLS fit of the pixel curves (me_conic.robust_fit, fit_conics, fit_lines) -----------------------
+@njit(cache=True, inline="always")
+def _mul3(A, B, a_transposed, out):
+    """out (3, 3) = A^T B when ``a_transposed``, else A B (sums in index order)."""
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for i in range(3):
+                acc += (A[i, a] if a_transposed else A[a, i]) * B[i, b]
+            out[a, b] = acc
+
+
 @njit(cache=True, error_model="numpy")
 def _weighted_centroid(P, w):
     """(sum of w floored at 1e-300, the w-weighted centroid x, y) of P (m, 2): the fits' first step."""
@@ -287,20 +298,12 @@ def _fit_conic_circle(P, w, Oc, Ok):
     for v, O in ((vc, Oc), (vk, Ok)):
         On = np.array([[v[0], v[2], v[3]], [v[2], v[1], v[4]], [v[3], v[4], v[5]]])
         HtOn = np.zeros((3, 3))
-        for a in range(3):
-            for b in range(3):
-                acc = 0.0
-                for i in range(3):
-                    acc += H[i, a] * On[i, b]
-                HtOn[a, b] = acc
+        _mul3(H, On, True, HtOn)
+        _mul3(HtOn, H, False, O)
         fro = 0.0
         for a in range(3):
             for b in range(3):
-                acc = 0.0
-                for i in range(3):
-                    acc += HtOn[a, i] * H[i, b]
-                O[a, b] = acc
-                fro += acc * acc
+                fro += O[a, b] * O[a, b]
         f = (-1.0 if O[2, 2] < 0 else 1.0) / max(math.sqrt(fro), 1e-300)
         for a in range(3):
             for b in range(3):
@@ -348,13 +351,7 @@ def _robust_fit(P, mask, O0, l0, st0, centred, force, iterations, min_scale, sim
         for it in range(iterations + 1):
             for j in range(m):
                 d[j] = _dist(O, l, st, P[i, j, 0], P[i, j, 1])[0]
-            if it == 0 and centred[i]:
-                med = _median(d, mask[i], buf)
-                for j in range(m):
-                    c[j] = d[j] - med
-            else:
-                for j in range(m):
-                    c[j] = d[j]
+            _centred_residuals(d, mask[i], buf, it == 0 and centred[i], c)
             floor = (1.0 if centred[i] else min_scale) if it == 0 else min_scale
             for j in range(m):
                 wg[j] = abs(c[j])

@@ -396,6 +396,19 @@ def _masked_median(v, mask, buf):
     return 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
 
 
+@njit(cache=True, inline="always")
+def _centred_residuals(e, mask, buf, centre, out):
+    """The residuals of an IRLS iteration: ``out`` = e minus its masked median when ``centre`` (the
+    first iteration of a robust fit started off the curve), else e."""
+    if centre:
+        med = _masked_median(e, mask, buf)
+        for j in range(e.shape[0]):
+            out[j] = e[j] - med
+    else:
+        for j in range(e.shape[0]):
+            out[j] = e[j]
+
+
 @njit(cache=True)
 def _fit_batched(X, g, mask, n0, ab, iterations, min_scale_px, tukey_c, mad, min_eig, nz_min):
     k, m = mask.shape
@@ -410,13 +423,7 @@ def _fit_batched(X, g, mask, n0, ab, iterations, min_scale_px, tukey_c, mad, min
         for it in range(iterations + 1):
             for j in range(m):
                 e[j] = (X[i, j, 0] * n[0] + X[i, j, 1] * n[1] + X[i, j, 2] * n[2]) / g[i, j]
-            if it == 0:
-                med = _masked_median(e, mask[i], buf)
-                for j in range(m):
-                    c[j] = e[j] - med
-            else:
-                for j in range(m):
-                    c[j] = e[j]
+            _centred_residuals(e, mask[i], buf, it == 0, c)
             for j in range(m):
                 buf[j] = abs(c[j])
             scale = max(mad * _masked_median(buf.copy(), mask[i], buf), 1.0 if it == 0 else min_scale_px)
