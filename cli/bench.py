@@ -135,6 +135,7 @@ def faults(
     trials: int = typer.Option(5, "--trials", min=1, help="Short link cuts and command losses to try."),
     long_trials: int = typer.Option(2, "--long-trials", min=0, help="Link cuts longer than the lease."),
     latency_runs: int = typer.Option(2, "--latency-runs", min=1, help="Fault-free runs per link kind (TLS, TCP)."),
+    fps: float = typer.Option(60.0, "--fps", min=1.0, help="Frame rate of the fault-free latency runs."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Faults in a two-host deployment (network namespaces; root): stop latency, recovery, messages lost, TLS cost.
@@ -144,7 +145,7 @@ def faults(
     from catavs.bench.faults import bench_faults
     from catavs.cli.output import print_json
 
-    result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs,
+    result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs, latency_fps=fps,
                           progress=None if as_json else (lambda msg: typer.echo(msg, err=True)))
     if as_json:
         print_json(result)
@@ -158,8 +159,9 @@ def faults(
     lost = {t: v["lost"] for t, v in result["messages_lost_across_link"].items() if v["lost"]}
     typer.echo(f"messages lost across the link: {lost or 'none'}")
     f2c = result["frame_to_command"]
-    typer.echo(f"frame-to-command p50: TLS {f2c['p50_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} ms, "
-               f"ratio {f2c['tls_over_tcp_p50']:.2f}")
+    typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: TLS {f2c['p50_ms']['tls']:.1f} / "
+               f"{f2c['p99_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} / {f2c['p99_ms']['tcp']:.1f} ms, "
+               f"TLS / TCP p50 {f2c['tls_over_tcp_p50']:.2f}")
 
 
 @app.command("shm")

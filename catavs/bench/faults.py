@@ -13,7 +13,9 @@ For each fault: the stop latency (the fault to the driver's Watchdog "stopped", 
 same machine), the recovery time (the fault's end to Watchdog "running"). Then messages lost per
 topic across the link (what the robot's black box recorded against what the base's recorder
 recorded, and the reverse), and two fault-free runs per link kind to compare frame-to-command
-latency over mutual TLS and over plain TCP (RunEnd's p50/p99, measured by the driver).
+latency over mutual TLS and over plain TCP (RunEnd's p50/p99, measured by the driver), at
+``latency_fps`` frames/s (default 60, the rate issue 13's two-host targets are set at: the
+scenario's control period set to 1 / fps, as ``catavs bench loop --mode realtime --fps`` does).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from catavs.bench.stats import median, summary
 from catavs.deploy.example import example_manifest, write_manifest
 from catavs.deploy.netns import Deployment, NetnsPair, skip_reason
 from catavs.errors import CatavsError
+from catavs.scenario import load_scenario, scenario_to_json
 
 __all__ = ["bench_faults"]
 
@@ -64,9 +67,12 @@ def _ticks(dep: Deployment, seconds: float, dt: float = 0.04) -> None:
 
 
 def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6, long_cut_s: float = 2.5,
-                 loss_s: float = 0.6, latency_steps: int = 200, latency_runs: int = 2,
+                 loss_s: float = 0.6, latency_s: float = 8.0, latency_runs: int = 2, latency_fps: float = 60.0,
                  progress: Callable[[str], None] | None = None) -> dict:
-    """Run the fault campaign (module docstring); the figures as a dict."""
+    """Run the fault campaign (module docstring); the figures as a dict. The latency runs last
+    ``latency_s`` seconds of driver time each, at ``latency_fps`` frames/s."""
+    if not latency_fps > 0 or not latency_s > 0:
+        raise CatavsError(f"bench faults: --fps {latency_fps:g} and the latency run's {latency_s:g} s must be > 0")
     reason = skip_reason()
     if reason is not None:
         raise CatavsError(f"bench faults needs network namespaces (root, iproute2): {reason}")
@@ -74,13 +80,13 @@ def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6
     work = Path(tempfile.mkdtemp(prefix="catavs-faults-"))
     pair = NetnsPair("cvbench")
     try:
-        return _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency_steps,
-                         latency_runs)
+        return _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s,
+                         (latency_s, latency_fps), latency_runs)
     finally:
         pair.close()
 
 
-def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency_steps, latency_runs):
+def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency, latency_runs):
     faults: list[dict] = []
     dep = Deployment(pair, write_manifest(work / "faults"), work / "faults").start()
     try:
@@ -135,12 +141,14 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
         elif "/sim/" in topic or "/camera/" in topic:  # published on the robot
             lost[topic] = {"robot": a, "base": b, "lost": a - b}
     ends = [m.data for m in _messages(robot_mcap) if m.topic.endswith("/sim/end")]
-    latency = {"tls": [], "tcp": []}
+    latency_s, fps = latency
+    runs: dict[str, list] = {"tls": [], "tcp": []}
     for i in range(latency_runs):
         for kind in ("tls", "tcp"):
-            say(f"latency run {i + 1}/{latency_runs} over {kind}")
-            latency[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_steps))
-    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in latency.items()}
+            say(f"latency run {i + 1}/{latency_runs} over {kind} at {fps:g} frames/s")
+            runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps))
+    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in runs.items()}
+    p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in runs.items()}
     ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
     return {
         "deployment_exit_codes": codes, "run_converged": bool(ends and ends[-1]["converged"]),
@@ -151,16 +159,31 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
                     "recovery": summary(v["recovery"], maximum=True),
                     "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
         "messages_lost_across_link": lost,
-        "frame_to_command": {"runs": latency, "p50_ms": p50, "tls_over_tcp_p50": ratio},
+        "frame_to_command": {"fps": fps, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio},
         "work_dir": str(work),
     }
 
 
-def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
+def latency_manifest(d: Path, tls: bool, seconds: float, fps: float) -> dict:
+    """The example deployment for one fault-free latency run: the scenario's control period
+    1 / ``fps`` (a variant written to ``d``/scenario.json), ``seconds`` of driver steps."""
     m = example_manifest()
     m["link"]["tls"] = tls
+    sc = load_scenario(m["params"]["scenario"])
+    sc = type(sc).model_validate({**sc.model_dump(), "name": f"{sc.name}-{fps:g}fps",
+                                  "control": {**sc.control.model_dump(), "dt_s": 1.0 / fps}})
+    d.mkdir(parents=True, exist_ok=True)
+    variant = d / "scenario.json"
+    variant.write_text(scenario_to_json(sc), encoding="utf-8")
+    m["params"]["scenario"] = str(variant)
     sim = next(s for s in m["hosts"]["robot"]["services"] if s["service"] == "simulator")
-    sim["params"] = {"max_steps": steps}
+    sim["params"] = {"max_steps": max(2, round(seconds * fps))}
+    return m
+
+
+def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float) -> dict:
+    """One fault-free run of ``seconds`` of driver time at ``fps`` frames/s; the driver's figures."""
+    m = latency_manifest(d, tls, seconds, fps)
     dep = Deployment(pair, write_manifest(d, m), d, [] if tls else ["--allow-plain"]).start()
     try:
         dep.wait(timeout_s=300)
@@ -173,4 +196,7 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, steps: int) -> dict:
     end = ends[0]
     if end.get("frame_to_command_p50_ms") is None:
         raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} commanded no frame")
-    return {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}
+    out = {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}
+    out["steps"], out["run_time_s"] = end.get("steps"), end.get("run_time_s")
+    out["fps_sustained"] = (end["steps"] / end["run_time_s"]) if end.get("run_time_s") else None
+    return out
