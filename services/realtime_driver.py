@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from catavs.errors import CatavsError
+from catavs.runtime.latency import LatencyHistogram
 from catavs.schemas import ArmCommandMessage, ControllerStatus, PioneerCommandMessage, Watchdog
 
 from .common import sim_time
@@ -58,7 +59,7 @@ class RealtimeDriverService(SimulatorService):
         self._watchdog = "running"
         self._lag = max(1, math.ceil(params.command_timeout_s / self.dt))
         self._view_sent: dict[int, float] = {}  # step -> when its view left (frame-to-command latency)
-        self._latency_s: list[float] = []
+        self._latency = LatencyHistogram()  # the run's frame-to-command latencies, constant memory
         self._run_started: float | None = None  # monotonic time of the first run tick (since the last start)
         self.stops = self.resumes = 0  # watchdog changes to stopped / running (in the state file)
         if params.state_file and Path(params.state_file).is_file():
@@ -88,7 +89,7 @@ class RealtimeDriverService(SimulatorService):
         self._last_cmd_time = time.monotonic()
         sent = self._view_sent.pop(message.step, None)
         if sent is not None:
-            self._latency_s.append(self._last_cmd_time - sent)
+            self._latency.add(self._last_cmd_time - sent)
         self.command = message
         return []
 
@@ -104,10 +105,10 @@ class RealtimeDriverService(SimulatorService):
         timing = {"stale_commands": self.stale_commands}
         if self._run_started is not None:
             timing["run_time_s"] = time.monotonic() - self._run_started
-        if self._latency_s:  # since the driver's last start
-            ms = np.array(self._latency_s) * 1e3
-            timing.update(frame_to_command_p50_ms=float(np.percentile(ms, 50)),
-                          frame_to_command_p99_ms=float(np.percentile(ms, 99)), commanded_frames=len(ms))
+        if self._latency.count:  # since the driver's last start; to +-0.25 % (catavs.runtime.latency)
+            timing.update(frame_to_command_p50_ms=self._latency.percentile(50) * 1e3,
+                          frame_to_command_p99_ms=self._latency.percentile(99) * 1e3,
+                          commanded_frames=self._latency.count)
         return super()._end(converged, status, **timing)
 
     def _zero(self, cmd):
