@@ -90,7 +90,7 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
     faults: list[dict] = []
     dep = Deployment(pair, write_manifest(work / "faults"), work / "faults").start()
     try:
-        dep.wait_step(40, watchdog="running", timeout_s=180)
+        dep.wait_step(40, watchdog="running", timeout_s=900)  # a deadline only (first start compiles)
 
         def fault(kind: str, start: Callable[[], None], end: Callable[[], None] | None, hold_s: float) -> None:
             t0 = time.time_ns()
