@@ -178,8 +178,13 @@ class StateDepthEstimator(DepthEstimator):
     ``(sigma_n^2 / 100) dt`` on n (unmodelled motion). ``information()``: the accumulated
     ``|(v . n)(u x n)|^2 dt^2 / sigma_n^2``."""
 
+    #: Per-component standard deviation of the model's line direction u (dimensionless; 0: u
+    #: exact). It enters the propagation as motion-proportional process noise (see :meth:`step`).
+    sigma_u: float = 0.0
     n_state: np.ndarray = field(init=False)
     S: np.ndarray = field(init=False)
+    nis: np.ndarray = field(init=False)
+    nis_count: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -187,6 +192,15 @@ class StateDepthEstimator(DepthEstimator):
         self.n_state = np.full((k, 3), np.nan)
         self.S = np.zeros((k, 4, 4))
         self.S[:, 3, 3] = self.P
+        self.nis = np.zeros(k)
+        self.nis_count = np.zeros(k, dtype=int)
+
+    def mean_nis(self) -> np.ndarray:
+        """Mean normalised innovation squared ``nu^T Sn^-1 nu`` (k,) over the updates of each line
+        (NaN before any): about 2 for a consistent filter (the unit normal's innovation has two
+        degrees of freedom), far above when the model or the noise is wrong."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.nis_count > 0, self.nis / np.maximum(self.nis_count, 1), np.nan)
 
     def _f(self, n: np.ndarray, rho: np.ndarray, u: np.ndarray, v: np.ndarray, w: np.ndarray):
         p = np.cross(u, n)
@@ -229,6 +243,12 @@ class StateDepthEstimator(DepthEstimator):
         Q[:3, :3] = (self.sigma_n**2 / 100.0) * dt_s * np.eye(3)
         Q[3, 3] = self.q * dt_s
         S = F @ self.S @ np.swapaxes(F, -1, -2) + Q
+        if self.sigma_u > 0:  # u's error moves the prediction only while the camera translates:
+            # d(n') = rho (v . n)(du x n), d(rho') = rho^2 du . (n x v), each over dt
+            var_n = (self.sigma_u * dt_s * rho_mid * vn) ** 2
+            var_r = (self.sigma_u * dt_s * rho_mid**2 * np.linalg.norm(np.cross(n_mid, v), axis=1)) ** 2
+            S[:, :3, :3] += var_n[:, None, None] * np.eye(3)
+            S[:, 3, 3] += var_r
         # update with the measured normal (oriented like the prediction)
         meas = np.where((np.sum(n1 * n_pred, axis=1) < 0)[:, None], -n1, n1)
         meas = np.where(ok[:, None], meas, n_pred)
@@ -236,6 +256,9 @@ class StateDepthEstimator(DepthEstimator):
         G = np.linalg.solve(Sn, S[:, :3, :])  # (k, 3, 4): Sn^-1 H S
         gain = np.swapaxes(G, -1, -2)  # K = S H^T Sn^-1 (S, Sn symmetric)
         innov = meas - n_pred
+        nis = np.einsum("ki,ki->k", innov, np.linalg.solve(Sn, innov[:, :, None])[:, :, 0])
+        self.nis = self.nis + np.where(ok, nis, 0.0)
+        self.nis_count = self.nis_count + ok
         x = np.concatenate([n_pred, rho_pred[:, None]], axis=1) + np.einsum("kij,kj->ki", gain, innov)
         S_new = S - gain @ S[:, :3, :]
         S_new = 0.5 * (S_new + np.swapaxes(S_new, -1, -2))

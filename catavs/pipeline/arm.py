@@ -433,9 +433,12 @@ class ArmController:
         from ``control.h_guess_factor`` times the true h, then updated with the motion of the
         oriented normals under the previous command (:class:`catavs.depth.StateDepthEstimator`)."""
         if self.depth is None:
+            # q = 0: rho is a constant of the rigid scene up to its modelled motion (a random walk
+            # forgets the well-excited steps; with a wrong calibration the weakly excited late
+            # steps are biased); the model's direction error enters while the camera translates
             self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
-                                             sigma_n=self._depth_noise,
-                                             q=1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
+                                             sigma_n=self._depth_noise, q=0.0,
+                                             sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
         elif self._n_prev is not None and self._twist_prev is not None:
             u = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
             self.depth.step(self._n_prev, n_k, u, self._twist_prev, self.task.scenario.control.dt_s)

@@ -78,6 +78,7 @@ class ArmRunResult:
     h_sigma: np.ndarray | None = None  # (N, k) their standard deviations (m)
     h_true: np.ndarray | None = None  # (N, k) the true distances at those steps (m)
     h_information: np.ndarray | None = None  # (k,) accumulated information of each estimate
+    h_mean_nis: np.ndarray | None = None  # (k,) mean NIS of each line's filter (about 2 if consistent)
 
     @property
     def error_norm(self) -> np.ndarray:
@@ -127,6 +128,7 @@ class ArmRunResult:
             "final_h_true_m": [float(v) for v in ht],
             "final_h_relative_error": [float(v) for v in (hh - ht) / ht],
             "h_information": [float(v) for v in self.h_information],
+            **({"h_mean_nis": [float(v) for v in self.h_mean_nis]} if self.h_mean_nis is not None else {}),
         }
 
 
@@ -217,6 +219,7 @@ class ArmLoop:
             h_sigma=self.H_sig[:n] if depth is not None else None,
             h_true=self.H_true[:n] if depth is not None else None,
             h_information=depth.information() if depth is not None else None,
+            h_mean_nis=depth.mean_nis() if depth is not None and hasattr(depth, "mean_nis") else None,
         )
 
 

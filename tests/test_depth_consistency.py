@@ -1,0 +1,141 @@
+"""StateDepthEstimator's consistency (issue #14, h unknown with a miscalibrated camera): the NIS
+of a consistent filter, the direction error in its noise model, and why the arm runs without a
+random walk on rho (weakly excited, biased steps must not overwrite a well-excited estimate)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from catavs.depth import StateDepthEstimator
+from catavs.geometry import se3_exp
+from tests.test_depth_state import _lines
+from tests.test_feature_sets import _trajectory
+
+TWIST = np.array([0.1, -0.08, 0.1, 0.05, -0.04, 0.03])
+#: A wrong calibration's reading of the normals (about the miscalibrated scenario's 12 % / 13 %).
+WRONG = np.array([[1.12, 0.0, 0.05], [0.0, 0.88, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _unit(a: np.ndarray) -> np.ndarray:
+    return a / np.linalg.norm(a, axis=-1, keepdims=True)
+
+
+def _noisy_runs(read=None, u_error: float = 0.0, sigma_u: float = 0.0, seeds: int = 40, steps: int = 150):
+    """40 seeds x 4 lines, noisy normals (sigma 1e-3, optionally read through ``read``), the model's
+    directions off by a fixed U(-u_error, u_error) per component: (mean NIS, within 3 sigma, error)."""
+    nis, within, err = [], [], []
+    for seed in range(seeds):
+        ns, hs, us = _trajectory(_lines(100 + seed), TWIST, 0.04, steps)
+        rng = np.random.default_rng(seed)
+        seen = ns if read is None else _unit(ns @ read.T)
+        seen = _unit(seen + 1e-3 * rng.normal(size=ns.shape))
+        u_model = _unit(us + rng.uniform(-u_error, u_error, size=(1,) + us.shape[1:])) if u_error else us
+        est = StateDepthEstimator(1.5 * hs[0], sigma_n=1e-3, q=0.0, sigma_u=sigma_u)
+        for t in range(steps):
+            est.step(seen[t], seen[t + 1], u_model[t], TWIST, 0.04)
+        nis.append(est.mean_nis())
+        within.append(np.abs(est.h_hat - hs[-1]) < 3 * est.h_sigma)
+        err.append(est.h_hat / hs[-1] - 1)
+    return np.concatenate(nis), np.concatenate(within), np.concatenate(err)
+
+
+def test_mean_nis_is_nan_before_any_update_and_counts_only_valid_lines():
+    est = StateDepthEstimator(np.array([1.0, 2.0]), sigma_n=1e-3)
+    assert np.isnan(est.mean_nis()).all()
+    n0 = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    n1 = _unit(np.array([[0.0, 0.01, 1.0], [np.nan, np.nan, np.nan]]))
+    est.step(n0, n1, np.array([[1.0, 0.0, 0.0]] * 2), np.array([0, 0.1, 0, 0, 0, 0.0]), 0.04)
+    assert np.isfinite(est.mean_nis()[0]) and np.isnan(est.mean_nis()[1])
+    assert est.nis_count.tolist() == [1, 0]
+
+
+def test_a_consistent_filter_has_a_mean_nis_of_two():
+    """Calibrated noisy normals, exact model: the innovation of a unit normal has two degrees of
+    freedom, so each line's mean NIS over 150 steps is chi-square(2) / 150 around 2 (sd 0.16)."""
+    nis, within, _ = _noisy_runs()
+    assert 1.8 < np.median(nis) < 2.25
+    assert np.mean(within) > 0.9
+
+
+def test_nis_flags_normals_read_through_a_wrong_calibration():
+    """The same motion read through a 12 % wrong calibration: the innovations are far larger than
+    the filter's covariance says (median NIS > 10), the inconsistency the summary reports."""
+    nis, _, _ = _noisy_runs(read=WRONG)
+    assert np.median(nis) > 10
+
+
+def test_the_model_direction_error_in_the_noise_model_keeps_the_filter_consistent():
+    """u off by U(-0.05, 0.05) per component (arm-eye-in-hand's line_direction_error): without it
+    in the noise model the filter is overconfident (NIS >> 2, half its errors beyond 3 sigma);
+    with sigma_u = 0.05 / sqrt(3) its NIS is near 2 and its sigma honest."""
+    nis0, within0, err0 = _noisy_runs(u_error=0.05)
+    nis1, within1, err1 = _noisy_runs(u_error=0.05, sigma_u=0.05 / np.sqrt(3.0))
+    assert np.median(nis0) > 5 and np.mean(within0) < 0.65
+    assert np.median(nis1) < 3 and np.mean(within1) > 0.75
+    assert np.sqrt(np.mean(err1**2)) <= np.sqrt(np.mean(err0**2))
+
+
+def _two_phases(read, q_per_rho2: float):
+    """A well-excited translation (60 steps), then 300 steps of rotation with little translation:
+    h error (k,) after each phase, normals read through ``read`` (None: exact)."""
+    lines = _lines(7)
+    tw1 = np.array([0.1, -0.08, 0.1, 0.0, 0.0, 0.0])
+    tw2 = np.array([0.004, 0.003, -0.004, 0.15, -0.1, 0.12])
+    ns1, hs1, us1 = _trajectory(lines, tw1, 0.04, 60)
+    T1 = np.eye(4)
+    for _ in range(60):
+        T1 = T1 @ se3_exp(0.04 * tw1)
+    ns2, hs2, us2 = _trajectory(lines.transformed(np.linalg.inv(T1)), tw2, 0.04, 300)
+    f = (lambda n: n) if read is None else (lambda n: _unit(n @ read.T))
+    est = StateDepthEstimator(1.5 * hs1[0], sigma_n=1e-6, q=q_per_rho2 * float(np.mean(1 / hs1[0])) ** 2)
+    for t in range(60):
+        est.step(f(ns1[t]), f(ns1[t + 1]), us1[t], tw1, 0.04)
+    e1 = est.h_hat / hs1[-1] - 1
+    for t in range(300):
+        est.step(f(ns2[t]), f(ns2[t + 1]), us2[t], tw2, 0.04)
+    return e1, est.h_hat / hs2[-1] - 1
+
+
+def test_without_a_random_walk_exact_normals_keep_the_true_distance():
+    """Known answer: exact normals, q = 0 (the arm's setting): h to 1e-3 after both phases."""
+    e1, e2 = _two_phases(None, 0.0)
+    assert np.abs(e1).max() < 1e-3 and np.abs(e2).max() < 1e-3
+
+
+def test_weakly_excited_biased_steps_do_not_overwrite_a_well_excited_estimate():
+    """Normals read through a wrong calibration: the rotation-dominated phase fits a wrong rho
+    (the rotation's image through the wrong calibration leaks into the translation's signature).
+    A random walk on rho (q = 1e-6 rho^2 / s, the arm's former setting) forgets the excited phase
+    and follows it (~ -90 %); without it the estimate moves less than half as far on every line."""
+    a1, a2 = _two_phases(WRONG, 0.0)
+    b1, b2 = _two_phases(WRONG, 1e-6)
+    assert np.all(np.abs(a2 - a1) < 0.5 * np.abs(b2 - b1))
+    assert np.abs(b2).min() > 0.5  # the former setting: every line's h more than 50 % off
+
+
+@pytest.mark.slow
+def test_miscalibrated_exact_with_estimated_h_within_twice_known_h():
+    """The case fixed: arm-eye-to-hand-miscalibrated, exact features, h started 50 % above and
+    below: converges, final pose errors within 2x of the known-h run (before: 4.6x in translation
+    from -50 %, 4x in rotation from +50 %), and the final estimates no longer depend on the guess
+    (before: line 1 -7 % from +50 %, -72 % from -50 %)."""
+    from catavs.runner.arm import simulate_arm
+    from catavs.scenario import load_scenario
+
+    sc = load_scenario("arm-eye-to-hand-miscalibrated")
+
+    def run(**ctrl):
+        return simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(update=ctrl)}), "exact")
+
+    known = run(interaction="current")
+    finals = []
+    for guess in (0.5, 1.5):
+        est = run(interaction="estimated", h_guess_factor=guess)
+        assert est.converged, est.status
+        assert est.translation_error_m[-1] <= 2 * known.translation_error_m[-1]
+        assert est.rotation_error_deg[-1] <= 2 * known.rotation_error_deg[-1]
+        sm = est.summary()
+        assert len(sm["h_mean_nis"]) == 4
+        finals.append(np.array(sm["final_h_hat_m"]))
+    assert np.all(np.abs(finals[0] / finals[1] - 1) < 0.03)
