@@ -174,9 +174,13 @@ class StateDepthEstimator(DepthEstimator):
     noise`` (H = [I 0], R = sigma_n^2 I), then n renormalised. The first normal of a line (or the
     first after it was not valid) initialises its n with covariance sigma_n^2 I; rho starts at
     ``1 / h0`` with relative sigma ``rel_sigma0``. Same interface as :class:`DepthEstimator`
-    (``step(n0, n1, u, twist, dt)``: n0 is used only to initialise). Process noise: ``q`` on rho,
-    ``(sigma_n^2 / 100) dt`` on n (unmodelled motion). ``information()``: the accumulated
-    ``|(v . n)(u x n)|^2 dt^2 / sigma_n^2``."""
+    (``step(n0, n1, u, twist, dt)``: n0 is used only to initialise). Process noise: ``q`` on rho
+    (a random walk; the arm uses 0: it lets weakly excited, biased steps overwrite well-excited
+    ones), ``(sigma_n^2 / 100) dt`` on n (unmodelled motion), and the model direction's error
+    ``sigma_u`` per component, which acts only while the camera translates: variance
+    ``(sigma_u dt rho (v . n))^2`` per component of n and ``(sigma_u dt rho^2 |n x v|)^2`` on rho
+    (from ``d(n') = rho (v . n)(du x n)``, ``d(rho') = rho^2 du . (n x v)``). ``information()``:
+    the accumulated ``|(v . n)(u x n)|^2 dt^2 / sigma_n^2``; :meth:`mean_nis`: the consistency."""
 
     #: Per-component standard deviation of the model's line direction u (dimensionless; 0: u
     #: exact). It enters the propagation as motion-proportional process noise (see :meth:`step`).
