@@ -87,11 +87,14 @@ from catavs.feature_sets import (
     interaction_matrix_invariant,
     invariant_features,
     model_lines_sphere,
+    orient_normals,
     oriented_directions,
     rotation_from_normals,
     sphere_error,
 )
 from catavs.features import stack_rows
+from catavs import planning
+from catavs.planning import lines_in_camera, path_clearance_m, plan_duration_s, reference_normals, start_mismatch
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp, so3_log
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
 from catavs.runner.arm import build_lines, model_lines
@@ -398,7 +401,7 @@ def _invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, in
 
 
 #: The interaction models of the batched study (``hybrid``: the sphere set's, :func:`hybrid_rows`).
-STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid")
+STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid", "planned")
 
 
 def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np.ndarray
@@ -424,6 +427,50 @@ def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np
     e_mean = (n - n_star).reshape(R, 3 * k)
     e_cur = -sphere_error(n_star, n).reshape(R, 3 * k)
     return np.where(past[..., None], L_cur, L_mean), np.where(past, e_cur, e_mean)
+
+
+def _paper_normals(s: np.ndarray, R: int, k: int) -> np.ndarray:
+    """The unit normals (R, k, 3) behind measured paper features s (R, 2k): (B3, B4, 1) normalised
+    (the n_z > 0 one; the planner orients them)."""
+    return _unit(np.concatenate([s.reshape(R, k, 2), np.ones((R, k, 1))], axis=-1))
+
+
+def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.ndarray, max_lin: float,
+               max_ang: float) -> tuple:
+    """The ``planned`` model's plan from the initial poses T0 (R, 4, 4) (the pose the ``current``
+    and ``mean`` models take): the duration (:func:`catavs.planning.plan_duration_s`) and the
+    blend's start mismatch between the measured normals (R, k, 3), oriented like the model's,
+    and the modelled lines' (u_m, m_m, goal frame) at T0 (:func:`catavs.planning.start_mismatch`).
+    Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m)."""
+    T0 = np.array(T0, dtype=float)
+    n_model, _, _ = lines_in_camera(T0, u_m, m_m)
+    n_measured = orient_normals(n_measured, n_model)
+    return (T0, plan_duration_s(T0, max_lin, max_ang, planning.DEFAULT_SPEED_FRACTION),
+            start_mismatch(n_measured, n_model),
+            path_clearance_m(T0, u_m, m_m))
+
+
+def _planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float, sphere: bool):
+    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6)) with
+    L_hat the model lines' interaction matrix at the planned pose (eq. (12) for ``sphere``, eqs.
+    (15)-(17) for ``paper``, d = 3 or 2). ``paper``: ``s = (n_x, n_y) / n_z`` of the reference
+    normals, ``s' = (n_xy' n_z - n_xy n_z') / n_z^2``; a reference with |n_z| < 1e-9 (the path
+    crosses the paper set's singularity) is held at that floor (finite; such runs are lost by
+    the measured crossing)."""
+    T0, duration, mismatch, _ = plan
+    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch)
+    R, k = n.shape[:2]
+    hs = np.maximum(h, MIN_LINE_DISTANCE_M)
+    if sphere:
+        L = stack_rows(model_lines_sphere(n, u_c, hs, n, u_c))
+        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L
+    nz = n[..., 2:]
+    nz = np.where(np.abs(nz) < 1e-9, np.where(nz < 0, -1e-9, 1e-9), nz)
+    s_ref = n[..., :2] / nz
+    s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
+    u_or = oriented_directions(n, u_c, n, u_c)
+    L = stack_rows(model_lines(s_ref, u_or, hs, np.where(nz < 0, -u_or, u_or)))
+    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L
 
 
 def simulate_runs(
@@ -511,11 +558,18 @@ def simulate_runs(
         raise CatavsError(f"interaction {interaction!r}: the batched study implements {', '.join(STUDY_INTERACTIONS)}")
     if interaction == "hybrid" and feature_set != "sphere":
         raise CatavsError(f"interaction 'hybrid' is the sphere set's (got feature set {feature_set!r})")
+    planned = interaction == "planned"
+    if planned and invariant:
+        raise CatavsError("interaction 'planned' is implemented for the paper and sphere sets (got 'invariant')")
     L_star_full = None
     if interaction != "desired":
         # the model lines in the desired frame: moment h_hat n*, direction u_hat made orthogonal
         n0 = n_star_hat if sphere else np.broadcast_to(canon.n, (R, k, 3))
         u_m = oriented_directions(n0, u_hat, np.broadcast_to(canon.n, (R, k, 3)), np.broadcast_to(canon.u, (R, k, 3)))
+        if planned and not sphere:  # the reference must end at the taught s*: the model's goal normal from it
+            n0 = _unit(np.concatenate([s_star.reshape(R, k, 2), np.ones((R, k, 1))], axis=-1))
+            u_m = oriented_directions(n0, u_hat, np.broadcast_to(canon.n, (R, k, 3)),
+                                      np.broadcast_to(canon.u, (R, k, 3)))
         m_m = h_hat[..., None] * n0
         if sphere:
             L_star_full = stack_rows(model_lines_sphere(n_star_hat, u_hat, h_hat, canon.n, canon.u))
@@ -543,6 +597,7 @@ def simulate_runs(
     value = float("nan")
     i90 = max(steps - max(1, int(round(STALL_WINDOW_FRACTION * steps))), 0)
     T_window = T.copy()
+    plan = None  # planned: (T0, duration (R,), start mismatch (R, k, 3)), made at step 0
 
     for step in range(steps + 1):
         if step == i90:
@@ -594,7 +649,15 @@ def simulate_runs(
             else:
                 safe = np.where(np.abs(a5) > 0, a5, 1.0)
                 s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
-        if invariant:
+        if planned:
+            if step == 0:
+                plan = _make_plan(T, u_m, m_m, n_hat if sphere else _paper_normals(s, R, k), max_lin, max_ang)
+            ref = _planned_reference(plan, u_m, m_m, step * dt, sphere)
+            if sphere:
+                e[:] = sphere_error(n_hat, ref[0].reshape(R, k, 3)).reshape(R, 3 * k)
+            else:
+                np.subtract(s, ref[0], out=e)
+        elif invariant:
             e[:, :P] = invariant_features(n_hat) - sI_star
             e[:, P:] = sphere_error(n_hat, s_star.reshape(R, k, 3)).reshape(R, 3 * k)
         elif sphere:
@@ -617,7 +680,7 @@ def simulate_runs(
         if step == steps:
             break
         model_now = None
-        if interaction != "desired":
+        if interaction not in ("desired", "planned"):
             Rm_ = T[:, :3, :3]
             tt = T[:, None, :3, 3]
             u_c = np.einsum("rji,rkj->rki", Rm_, u_m)
@@ -625,7 +688,11 @@ def simulate_runs(
             h_c = np.linalg.norm(m_c_model, axis=-1)
             n_c = m_c_model / np.maximum(h_c, 1e-300)[..., None]
             model_now = (u_c, n_c, h_c)
-        if interaction != "desired" and not invariant:
+        if planned:
+            L_pinv, ok_now, _ = _pinv(ref[2])
+            e[~active] = 0.0
+            _lose_rank(active & ~ok_now, step, lost_step, lost_reason, active, e)
+        if interaction not in ("desired", "planned") and not invariant:
             if sphere:
                 L_cur = stack_rows(model_lines_sphere(np.where(active[:, None, None], n_hat, n_c), u_c, h_c,
                                                       n_c, u_c))
@@ -652,6 +719,8 @@ def simulate_runs(
             task = np.einsum("rij,rj->ri", L_pinv, e)
         lam = gain(np.max(np.abs(task), axis=1))
         twist = task * (-lam)[:, None]
+        if planned:  # the feedforward: ds*/dt = L tau  ->  + L^+ ds*/dt
+            twist += np.where(active[:, None], np.einsum("rij,rj->ri", L_pinv, ref[1]), 0.0)
         nv = np.sqrt(np.einsum("ri,ri->r", twist[:, :3], twist[:, :3]))
         nw = np.sqrt(np.einsum("ri,ri->r", twist[:, 3:], twist[:, 3:]))
         with np.errstate(invalid="ignore", divide="ignore"):

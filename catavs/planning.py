@@ -1,0 +1,193 @@
+"""A planned reference in feature space from a pose path (beyond the paper).
+
+After Mezouar & Chaumette, "Path planning for robust image-based control", IEEE T-RA 18(4), 2002:
+instead of servoing on a constant s* from far away (where a model at the goal, or at the current
+pose, says little about the path the camera will take), plan a path of camera poses from the
+initial pose to the goal, project it into a reference s*(t) with the modelled 3-D lines, and servo
+on ``e = s - s*(t)`` with a feedforward term, so that the error stays small along the whole run and
+the interaction matrix is always used near where it was built. Here the path is the simplest one
+(the paper's experiments plan in image space with potential fields; we do not):
+
+* translation on the straight segment from the initial camera centre ``c0`` to the goal's (0),
+  rotation on the geodesic from ``R0`` to I, both driven by one time law sigma(t) in [0, 1]:
+  ``c(sigma) = (1 - sigma) c0``, ``R(sigma) = R0 exp(-sigma [theta u0]x)`` with
+  ``theta u0 = log(R0)`` (:func:`pose_path`);
+* the quintic (minimum-jerk) time law ``sigma = 10 tau^3 - 15 tau^4 + 6 tau^5``, ``tau = t / D``,
+  whose peak rate is ``15 / (8 D)``; the duration D is chosen so that the planned twist stays
+  below ``speed_fraction`` of the velocity limits (:func:`plan_duration_s`);
+* each modelled line (direction u, moment m = h n in the goal frame, the Plücker pair of
+  :func:`catavs.lines`) seen from the planned pose: ``m_c = R^T (m - c x u)``, ``u_c = R^T u``,
+  ``n*(t) = m_c / |m_c|``, ``h*(t) = |m_c|`` (the moment transformation behind eq. (12)); its
+  derivative is exactly eq. (12), ``dn*/dt = L_n(n*, u_c, h*) tau_d`` with ``tau_d`` the planned
+  body twist (:func:`reference_normals`). The sign of n* is that of the moment, continuous along the
+  path as long as it does not pass through the line (h* > 0: :func:`path_clearance_m`);
+* the model's mismatch at the start (the modelled normals at the initial pose differ from the
+  measured ones through the calibration and 3-D model errors) is blended out along the path:
+  ``n_ref = (n* + (1 - sigma) d) / |n* + (1 - sigma) d|``, ``d = n_measured(0) - n*(0)``, so
+  ``n_ref(0)`` is the first measurement and ``n_ref(D)`` the model's normal at the goal, which the
+  study builds from the taught s* (so the reference ends exactly at s*).
+
+Frames: the goal (desired) camera frame is the world frame; poses ``T (.., 4, 4)`` are the camera
+in it; twists are the camera's body twists (v m/s, w rad/s) in its own frame, as
+:func:`catavs.geometry.se3_exp` integrates them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from catavs.errors import ShapeError
+from catavs.features import interaction_matrix_normal
+from catavs.geometry import pose, so3_exp, so3_log
+
+#: Peak rate of the quintic time law, max d(sigma)/d(tau) = 15/8.
+QUINTIC_PEAK_RATE = 15.0 / 8.0
+#: Fraction of the velocity limits the planned twist may use at its peak (the rest is the feedback's).
+DEFAULT_SPEED_FRACTION = 0.5
+#: Below this displacement (m and rad together) the path has zero length: D = 0, the reference is s*.
+ZERO_PATH_LENGTH = 1e-9
+#: A planned path whose modelled line comes closer than this to the camera centre (m) is too close:
+#: its reference normal turns as 1 / h* there (and is undefined at h* = 0).
+MIN_PATH_CLEARANCE_M = 0.05
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def quintic_time_law(t_s: np.ndarray, duration_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The minimum-jerk time law: sigma (...,) in [0, 1] and d sigma / dt (...,) (1/s) at time t_s.
+
+    ``tau = clip(t / D, 0, 1)``, ``sigma = 10 tau^3 - 15 tau^4 + 6 tau^5``,
+    ``sigma' = 30 tau^2 (1 - tau)^2 / D``: zero rate and acceleration at both ends.
+    Degenerate branch: ``D = 0`` (a zero-length path) gives sigma = 1 and a zero rate at every t.
+    """
+    t = np.asarray(t_s, dtype=float)
+    D = np.asarray(duration_s, dtype=float)
+    zero = D <= 0.0
+    Ds = np.where(zero, 1.0, D)
+    tau = np.clip(t / Ds, 0.0, 1.0)
+    sigma = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    rate = 30.0 * tau * tau * (1.0 - tau) ** 2 / Ds
+    return np.where(zero, 1.0, sigma), np.where(zero, 0.0, rate)
+
+
+def plan_duration_s(T0: np.ndarray, max_linear_mps: float, max_angular_radps: float,
+                    speed_fraction: float = DEFAULT_SPEED_FRACTION) -> np.ndarray:
+    """Duration D (R,) s of the planned path from each initial camera pose T0 (R, 4, 4) (in the goal
+    frame) to the goal: the smallest D whose quintic time law keeps the planned speed below
+    ``speed_fraction`` of both limits, ``D = (15/8) max(|c0| / (f v_max), theta0 / (f w_max))``
+    (the straight path's speed is ``sigma' |c0|``, its angular rate ``sigma' theta0``).
+    Degenerate branch: a zero-length path (``|c0| + theta0 <= ZERO_PATH_LENGTH``) gets D = 0."""
+    T0 = np.asarray(T0, dtype=float)
+    if T0.ndim != 3 or T0.shape[1:] != (4, 4):
+        raise ShapeError(f"T0 {T0.shape}: expected (R, 4, 4)")
+    if not (max_linear_mps > 0 and max_angular_radps > 0 and 0 < speed_fraction <= 1):
+        raise ValueError("the velocity limits must be > 0 and speed_fraction in (0, 1]")
+    dist = np.linalg.norm(T0[:, :3, 3], axis=1)
+    angle = np.linalg.norm(so3_log(T0[:, :3, :3]), axis=1)
+    D = QUINTIC_PEAK_RATE * np.maximum(dist / (speed_fraction * max_linear_mps),
+                                       angle / (speed_fraction * max_angular_radps))
+    return np.where(dist + angle <= ZERO_PATH_LENGTH, 0.0, D)
+
+
+def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planned camera poses (R, 4, 4) in the goal frame at path parameters sigma (R,), and the
+    planned body twists (R, 6) (v m/s, w rad/s, camera frame) for the rates sigma_rate (R,) 1/s.
+
+    Straight translation and geodesic rotation: ``c = (1 - sigma) c0``,
+    ``R = R0 exp(-sigma [r0]x)`` with ``r0 = log(R0)``. Body twist: ``v = R^T c' = -sigma' R^T c0``,
+    ``w = (R^T R')^vee = -sigma' r0`` (r0 is the rotation's own axis, left unchanged by
+    exp(-sigma [r0]x)). sigma = 0 gives T0, sigma = 1 the identity."""
+    T0 = np.asarray(T0, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    sigma_rate = np.asarray(sigma_rate, dtype=float)
+    if T0.ndim != 3 or T0.shape[1:] != (4, 4) or sigma.shape != T0.shape[:1] or sigma_rate.shape != sigma.shape:
+        raise ShapeError(f"T0 {T0.shape}, sigma {sigma.shape}, sigma_rate {sigma_rate.shape}: expected "
+                         "(R, 4, 4), (R,), (R,)")
+    c0 = T0[:, :3, 3]
+    r0 = so3_log(T0[:, :3, :3])
+    Rs = T0[:, :3, :3] @ so3_exp(-sigma[:, None] * r0)
+    c = (1.0 - sigma)[:, None] * c0
+    v = -sigma_rate[:, None] * np.einsum("rji,rj->ri", Rs, c0)
+    w = -sigma_rate[:, None] * r0
+    return pose(Rs, c), np.concatenate([v, w], axis=1)
+
+
+def lines_in_camera(T: np.ndarray, u_m: np.ndarray, m_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Modelled lines (directions u_m, moments m_m (R, k, 3), goal frame) seen from camera poses T
+    (R, 4, 4): ``u_c = R^T u``, ``m_c = R^T (m - c x u)``; returns (n (R, k, 3) = m_c / |m_c|,
+    u_c (R, k, 3), h (R, k) = |m_c| m). h = 0 (the centre on the line) gives n = 0."""
+    Rm = T[:, :3, :3]
+    c = T[:, None, :3, 3]
+    u_c = np.einsum("rji,rkj->rki", Rm, u_m)
+    m_c = np.einsum("rji,rkj->rki", Rm, m_m - np.cross(c, u_m))
+    h = np.linalg.norm(m_c, axis=-1)
+    return m_c / np.where(h > 0, h, 1.0)[..., None], u_c, h
+
+
+def path_clearance_m(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray) -> np.ndarray:
+    """Smallest distance (R, k) m between each modelled line and the camera centre along the
+    straight path ``c = (1 - sigma) c0``, sigma in [0, 1] (the rotation does not change it).
+
+    ``|m - c x u| = |a + sigma b|`` with ``a = m - c0 x u``, ``b = c0 x u`` (affine in sigma), so the
+    minimum is at ``sigma = clip(-a.b / |b|^2, 0, 1)``. Degenerate branch: a zero-length path
+    (b = 0) gives the line's distance from the goal, |m|."""
+    c0 = np.asarray(T0, dtype=float)[:, None, :3, 3]
+    b = np.cross(c0, u_m)
+    a = m_m - b
+    bb = np.einsum("rki,rki->rk", b, b)
+    s = np.where(bb > 0, np.clip(-np.einsum("rki,rki->rk", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0), 1.0)
+    return np.linalg.norm(a + s[..., None] * b, axis=-1)
+
+
+def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: float | np.ndarray,
+                      duration_s: np.ndarray, mismatch: np.ndarray | None = None):
+    """The planned reference at time t_s: normals n_ref (R, k, 3), their time derivatives (R, k, 3)
+    (1/s), and the modelled lines at the planned pose (u_c (R, k, 3), h (R, k) m) with the planned
+    body twist (R, 6).
+
+    ``n*(t)`` are the modelled lines' normals seen from :func:`pose_path` at sigma(t)
+    (:func:`quintic_time_law`), ``dn*/dt = L_n(n*, u_c, h) tau_d`` (eq. (12), exact for a rigid
+    line). With ``mismatch`` d (R, k, 3) (the measured minus the modelled normal at t = 0), the
+    reference is ``a / |a|``, ``a = n* + (1 - sigma) d``, and its derivative
+    ``(I - n_ref n_ref^T) (dn*/dt - sigma' d) / |a|``. Degenerate branches: a line with
+    ``n_measured(0) . n*(0) <= 0`` (the model's normal on the other side: no continuous blend
+    between them) gets d = 0 (the caller passes it as such: :func:`start_mismatch`); h = 0 (the path
+    through the line) gives n_ref = 0 and a zero derivative for that line (never divides by 0)."""
+    T0 = np.asarray(T0, dtype=float)
+    R = T0.shape[0]
+    t = np.broadcast_to(np.asarray(t_s, dtype=float), (R,))
+    sigma, rate = quintic_time_law(t, duration_s)
+    T, twist = pose_path(T0, sigma, rate)
+    n, u_c, h = lines_in_camera(T, u_m, m_m)
+    through = h <= 0
+    L = interaction_matrix_normal(n, u_c, np.where(through, 1.0, h))  # (R, k, 3, 6)
+    n_dot = np.einsum("rkij,rj->rki", L, twist)
+    if mismatch is not None:
+        a = n + (1.0 - sigma)[:, None, None] * mismatch
+        na = np.linalg.norm(a, axis=-1, keepdims=True)
+        ok = na > 1e-12
+        n_ref = np.where(ok, a / np.where(ok, na, 1.0), n)
+        a_dot = n_dot - rate[:, None, None] * mismatch
+        n_dot = np.where(ok, (a_dot - n_ref * np.sum(n_ref * a_dot, axis=-1, keepdims=True))
+                         / np.where(ok, na, 1.0), n_dot)
+        n = n_ref
+    n = np.where(through[..., None], 0.0, n)
+    n_dot = np.where(through[..., None], 0.0, n_dot)
+    return n, n_dot, u_c, h, twist
+
+
+def start_mismatch(n_measured: np.ndarray, n_model: np.ndarray) -> np.ndarray:
+    """The blend's start offsets d (R, k, 3) = n_measured - n_model (both oriented unit normals at
+    the initial pose); 0 for a line whose two normals are 90 degrees or more apart (n . n* <= 0):
+    the blend ``n* + (1 - sigma) d`` would pass through 0 there, so that line's reference starts at
+    the model's normal and the feedback takes up the difference."""
+    d = np.asarray(n_measured, dtype=float) - np.asarray(n_model, dtype=float)
+    same_side = np.einsum("rki,rki->rk", n_measured, n_model) > 0
+    return np.where(same_side[..., None], d, 0.0)
+
+
+__all__ = ["DEFAULT_SPEED_FRACTION", "MIN_PATH_CLEARANCE_M", "QUINTIC_PEAK_RATE", "ZERO_PATH_LENGTH",
+           "lines_in_camera", "path_clearance_m", "plan_duration_s", "pose_path", "quintic_time_law",
+           "reference_normals", "start_mismatch"]
