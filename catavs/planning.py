@@ -43,7 +43,9 @@ from catavs.geometry import pose, so3_exp, so3_log
 #: Peak rate of the quintic time law, max d(sigma)/d(tau) = 15/8.
 QUINTIC_PEAK_RATE = 15.0 / 8.0
 #: Fraction of the velocity limits the planned twist may use at its peak (the rest is the feedback's).
-DEFAULT_SPEED_FRACTION = 0.5
+#: Measured on the study's 300 default draws (seed 0, sphere set): 0.25 -> 85.7 % converged,
+#: 0.5 -> 91.0 %, 0.8 -> 93.7 %, 1.0 -> 93.7 % (a slower path gives the model's drift more time).
+DEFAULT_SPEED_FRACTION = 0.8
 #: Below this displacement (m and rad together) the path has zero length: D = 0, the reference is s*.
 ZERO_PATH_LENGTH = 1e-9
 #: A planned path whose modelled line comes closer than this to the camera centre (m) is too close:
@@ -98,7 +100,7 @@ def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray) -> tupl
     Straight translation and geodesic rotation: ``c = (1 - sigma) c0``,
     ``R = R0 exp(-sigma [r0]x)`` with ``r0 = log(R0)``. Body twist: ``v = R^T c' = -sigma' R^T c0``,
     ``w = (R^T R')^vee = -sigma' r0`` (r0 is the rotation's own axis, left unchanged by
-    exp(-sigma [r0]x)). sigma = 0 gives T0, sigma = 1 the identity."""
+    exp(-sigma [r0]x)). sigma = 0 gives T0, sigma >= 1 exactly the identity."""
     T0 = np.asarray(T0, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
     sigma_rate = np.asarray(sigma_rate, dtype=float)
@@ -108,7 +110,9 @@ def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray) -> tupl
     c0 = T0[:, :3, 3]
     r0 = so3_log(T0[:, :3, :3])
     Rs = T0[:, :3, :3] @ so3_exp(-sigma[:, None] * r0)
-    c = (1.0 - sigma)[:, None] * c0
+    end = sigma >= 1.0
+    Rs = np.where(end[:, None, None], np.eye(3), Rs)  # exactly the goal at the end (no rounding)
+    c = np.where(end[:, None], 0.0, (1.0 - sigma)[:, None] * c0)
     v = -sigma_rate[:, None] * np.einsum("rji,rj->ri", Rs, c0)
     w = -sigma_rate[:, None] * r0
     return pose(Rs, c), np.concatenate([v, w], axis=1)
@@ -167,7 +171,7 @@ def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: flo
     if mismatch is not None:
         a = n + (1.0 - sigma)[:, None, None] * mismatch
         na = np.linalg.norm(a, axis=-1, keepdims=True)
-        ok = na > 1e-12
+        ok = (na > 1e-12) & (sigma < 1.0)[:, None, None]  # the end: the model's normal itself
         n_ref = np.where(ok, a / np.where(ok, na, 1.0), n)
         a_dot = n_dot - rate[:, None, None] * mismatch
         n_dot = np.where(ok, (a_dot - n_ref * np.sum(n_ref * a_dot, axis=-1, keepdims=True))

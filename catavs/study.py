@@ -34,7 +34,8 @@ evaluated per run) and its velocity saturation (the whole twist scaled, as
 ``T <- T se3_exp(dt tau)``. The scenario's robot (UR10 or free flyer) and ``control.interaction``
 are ignored: the camera flies freely; the model is the one :func:`run_convergence_study`'s
 ``interaction`` names (``desired`` by default, ``current``, ``mean`` or, for the ``sphere`` set,
-``hybrid``: :func:`hybrid_rows`), and the features those of
+``hybrid``: :func:`hybrid_rows`; ``planned``, for ``paper`` and ``sphere``: a reference s*(t)
+along a planned pose path with a feedforward term, :mod:`catavs.planning`), and the features those of
 its ``feature_set`` (``paper`` by default, ``sphere``, or ``invariant``: :mod:`catavs.feature_sets`;
 ``invariant`` is the study's third set: translation from the rotation-invariant pair products
 ``n_i . n_j``, rotation decoupled, ``w = -lambda theta u(R_hat)`` with R_hat fitted to the normals,
@@ -78,6 +79,7 @@ from pathlib import Path
 
 import numpy as np
 
+from catavs import planning
 from catavs.camera import lift_normalized
 from catavs.conics import features_from_pixel_conics
 from catavs.control.gains import gain_from_spec
@@ -93,10 +95,16 @@ from catavs.feature_sets import (
     sphere_error,
 )
 from catavs.features import stack_rows
-from catavs import planning
-from catavs.planning import lines_in_camera, path_clearance_m, plan_duration_s, reference_normals, start_mismatch
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp, so3_log
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
+from catavs.planning import (
+    MIN_PATH_CLEARANCE_M,
+    lines_in_camera,
+    path_clearance_m,
+    plan_duration_s,
+    reference_normals,
+    start_mismatch,
+)
 from catavs.runner.arm import build_lines, model_lines
 from catavs.runner.robots import robot_of
 from catavs.scenario import ArmScenario
@@ -221,6 +229,7 @@ class StudyResult:
     lost_reason: np.ndarray  # (R,) int, key of LOST_REASONS, 0 if not lost
     starts_across: np.ndarray | None = None  # (R,) bool: some line's n_z starts with the sign opposite to n_z*
     starts_behind_line: np.ndarray | None = None  # (R,) bool: the camera starts beyond some line seen from the goal
+    path_clearance_m: np.ndarray | None = None  # (R,) planned: smallest modelled line-path distance (m)
     feature_set: str = "paper"
     n_bins: int = 5
     extra: dict = field(default_factory=dict)
@@ -317,6 +326,11 @@ class StudyResult:
             "starts_behind_line_fraction": float(np.count_nonzero(behind) / R),
             "converged_starting_behind_line_fraction": among(behind, ok),
             "converged_elsewhere_fraction": among(~behind, ok),
+            **({} if self.path_clearance_m is None else {
+                "planned_path_near_line_fraction": float(np.count_nonzero(near := self.path_clearance_m
+                                                                          < MIN_PATH_CLEARANCE_M) / R),
+                "converged_planned_path_near_line_fraction": among(near, ok),
+                "median_planned_path_clearance_m": float(np.median(self.path_clearance_m))}),
             "converged": int(np.count_nonzero(ok)),
             "local_minima": int(np.count_nonzero(self.local_minimum)),
             "lost": int(np.count_nonzero(self.lost)),
@@ -497,7 +511,14 @@ def simulate_runs(
     (each tangent where its model lives, :func:`catavs.feature_sets.sphere_error`), the chord
     ``n - n*`` with the mean. ``hybrid`` (sphere only): per line, the mean model and the chord
     while the line's normal is within 90 degrees of the goal's, the current model and
-    ``-log_n(n*)`` past it (:func:`hybrid_rows`).
+    ``-log_n(n*)`` past it (:func:`hybrid_rows`). ``planned`` (paper and sphere): at step 0 a pose
+    path from the initial pose (the pose the ``current`` and ``mean`` models take, at that step
+    only) to the goal is planned and projected into reference normals n*(t) by the modelled lines
+    (u_hat, h_hat, the goal normals the taught s*), the start mismatch with the first measurement
+    blended out (:mod:`catavs.planning`, :func:`_make_plan`); every step
+    ``tau = -lambda L^+ e + L^+ ds*/dt`` with ``e = log_{s*(t)}(n)`` (sphere) or ``s - s*(t)``
+    (paper) and L the model lines' matrix at the planned pose (:func:`_planned_reference`); past
+    the path's end s*(t) = s* and L the desired model.
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -762,6 +783,7 @@ def simulate_runs(
         "lost_step": lost_step,
         "lost_reason": lost_reason.astype(int),
         "starts_across": starts_across,
+        **({"path_clearance_m": plan[3].min(axis=1)} if planned else {}),
     }
 
 
@@ -947,6 +969,7 @@ def run_convergence_study(
         local_minimum=local_minimum, lost=lost, lost_step=out["lost_step"],
         lost_reason=out["lost_reason"], starts_across=out["starts_across"], feature_set=feature_set,
         starts_behind_line=starts_behind_line(scenario, drawn["T_initial"]),
+        path_clearance_m=out.get("path_clearance_m"),
     )
 
 

@@ -27,7 +27,8 @@ def convergence(
                                     "paper,sphere,invariant."),
     interaction: str = typer.Option("desired", "--interaction",
                                     help="Comma-separated: where L_hat is taken (desired, current, mean; "
-                                    "hybrid: sphere only, mean within 90 deg of the goal, current past)."),
+                                    "hybrid: sphere only, mean within 90 deg of the goal, current past; "
+                                    "planned: a reference s*(t) along a planned pose path, with feedforward)."),
     plot: Path = typer.Option(None, "--plot", help="Write the convergence plot (PNG) here; with several "
                               "sets or models, their converged fractions side by side."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
@@ -57,6 +58,8 @@ def convergence(
                           "(use catavs sim with control.interaction: estimated for the online depths)")
     if "hybrid" in models and any(f != "sphere" for f in sets):
         raise CatavsError("--interaction hybrid is the sphere set's: use --feature-set sphere")
+    if "planned" in models and "invariant" in sets:
+        raise CatavsError("--interaction planned is implemented for the paper and sphere sets, not invariant")
     sc = load_scenario(scenario)
     results = {}
     for fs in sets:
