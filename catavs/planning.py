@@ -27,6 +27,13 @@ the interaction matrix is always used near where it was built. Here the path is 
   ``n_ref(0)`` is the first measurement and ``n_ref(D)`` the model's normal at the goal, which the
   study builds from the taught s* (so the reference ends exactly at s*).
 
+The control (:func:`catavs.study.simulate_runs`, ``interaction="planned"``):
+``tau = -lambda L^+ e + L^+ dn_ref/dt``, ``e = log_{n_ref}(n)`` (the sphere set's error,
+:func:`catavs.feature_sets.sphere_error`), L the modelled lines' eq. (12) at the planned pose, so
+that without mismatch ``L^+ dn*/dt`` is the planned twist itself; lambda is scaled by
+:data:`FEEDBACK_GAIN_FACTOR` along the path (measured: a stiff feedback on a reference that the
+true lines do not match pulls the camera off the path).
+
 Frames: the goal (desired) camera frame is the world frame; poses ``T (.., 4, 4)`` are the camera
 in it; twists are the camera's body twists (v m/s, w rad/s) in its own frame, as
 :func:`catavs.geometry.se3_exp` integrates them.
@@ -51,6 +58,18 @@ ZERO_PATH_LENGTH = 1e-9
 #: A planned path whose modelled line comes closer than this to the camera centre (m) is too close:
 #: its reference normal turns as 1 / h* there (and is undefined at h* = 0).
 MIN_PATH_CLEARANCE_M = 0.05
+#: The study's feedback gain along a planned path (t < D), as a multiple of the scenario's; after
+#: the path the scenario's gain. Measured on the 300 default draws (seed 0, sphere set, speed
+#: fraction 0.8): 4 -> 88.7 % converged, 1 -> 93.7 %, 0.5 -> 95.7 %, 0.25 -> 96.0 %, 0 (the
+#: feedforward alone: the planned twist open loop, exact in the study, which integrates the twist
+#: without actuation error) -> 97.0 %. The reference is built from the modelled lines, which the
+#: true normals do not match along the path (u, h and calibration errors), so a stiff feedback
+#: pulls the camera off the path; 0.5 keeps a feedback without relying on an exact execution.
+FEEDBACK_GAIN_FACTOR = 0.5
+#: The study's detour: straight paths passing closer than this to a modelled line are bent around
+#: it (:func:`detour_offsets`); 0 = no detour (the default: measured, a 0.3 m detour does not change
+#: the converged fraction, docs/features.md).
+DETOUR_MARGIN_M = 0.0
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -75,11 +94,14 @@ def quintic_time_law(t_s: np.ndarray, duration_s: np.ndarray) -> tuple[np.ndarra
 
 
 def plan_duration_s(T0: np.ndarray, max_linear_mps: float, max_angular_radps: float,
-                    speed_fraction: float = DEFAULT_SPEED_FRACTION) -> np.ndarray:
+                    speed_fraction: float = DEFAULT_SPEED_FRACTION, offset_m: np.ndarray | None = None
+                    ) -> np.ndarray:
     """Duration D (R,) s of the planned path from each initial camera pose T0 (R, 4, 4) (in the goal
     frame) to the goal: the smallest D whose quintic time law keeps the planned speed below
     ``speed_fraction`` of both limits, ``D = (15/8) max(|c0| / (f v_max), theta0 / (f w_max))``
     (the straight path's speed is ``sigma' |c0|``, its angular rate ``sigma' theta0``).
+    With a detour ``offset_m`` w (R, 3) (:func:`pose_path`) the speed is at most
+    ``sigma' (|c0| + 4 |w|)``, which replaces |c0|.
     Degenerate branch: a zero-length path (``|c0| + theta0 <= ZERO_PATH_LENGTH``) gets D = 0."""
     T0 = np.asarray(T0, dtype=float)
     if T0.ndim != 3 or T0.shape[1:] != (4, 4):
@@ -87,20 +109,26 @@ def plan_duration_s(T0: np.ndarray, max_linear_mps: float, max_angular_radps: fl
     if not (max_linear_mps > 0 and max_angular_radps > 0 and 0 < speed_fraction <= 1):
         raise ValueError("the velocity limits must be > 0 and speed_fraction in (0, 1]")
     dist = np.linalg.norm(T0[:, :3, 3], axis=1)
+    if offset_m is not None:
+        dist = dist + 4.0 * np.linalg.norm(offset_m, axis=1)
     angle = np.linalg.norm(so3_log(T0[:, :3, :3]), axis=1)
     D = QUINTIC_PEAK_RATE * np.maximum(dist / (speed_fraction * max_linear_mps),
                                        angle / (speed_fraction * max_angular_radps))
     return np.where(dist + angle <= ZERO_PATH_LENGTH, 0.0, D)
 
 
-def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray, offset_m: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Planned camera poses (R, 4, 4) in the goal frame at path parameters sigma (R,), and the
     planned body twists (R, 6) (v m/s, w rad/s, camera frame) for the rates sigma_rate (R,) 1/s.
 
     Straight translation and geodesic rotation: ``c = (1 - sigma) c0``,
     ``R = R0 exp(-sigma [r0]x)`` with ``r0 = log(R0)``. Body twist: ``v = R^T c' = -sigma' R^T c0``,
     ``w = (R^T R')^vee = -sigma' r0`` (r0 is the rotation's own axis, left unchanged by
-    exp(-sigma [r0]x)). sigma = 0 gives T0, sigma >= 1 exactly the identity."""
+    exp(-sigma [r0]x)). sigma = 0 gives T0, sigma >= 1 exactly the identity. With a detour
+    ``offset_m`` w (R, 3) (goal frame, :func:`detour_offsets`) the centre bends around a line,
+    ``c = (1 - sigma) c0 + 4 sigma (1 - sigma) w`` (w at mid-path, nothing at the ends), and
+    ``v = sigma' R^T (4 (1 - 2 sigma) w - c0)``."""
     T0 = np.asarray(T0, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
     sigma_rate = np.asarray(sigma_rate, dtype=float)
@@ -113,7 +141,12 @@ def pose_path(T0: np.ndarray, sigma: np.ndarray, sigma_rate: np.ndarray) -> tupl
     end = sigma >= 1.0
     Rs = np.where(end[:, None, None], np.eye(3), Rs)  # exactly the goal at the end (no rounding)
     c = np.where(end[:, None], 0.0, (1.0 - sigma)[:, None] * c0)
-    v = -sigma_rate[:, None] * np.einsum("rji,rj->ri", Rs, c0)
+    c_rate = -c0
+    if offset_m is not None:
+        c = c + (4.0 * sigma * (1.0 - sigma))[:, None] * offset_m
+        c = np.where(end[:, None], 0.0, c)
+        c_rate = c_rate + (4.0 * (1.0 - 2.0 * sigma))[:, None] * offset_m
+    v = sigma_rate[:, None] * np.einsum("rji,rj->ri", Rs, c_rate)
     w = -sigma_rate[:, None] * r0
     return pose(Rs, c), np.concatenate([v, w], axis=1)
 
@@ -146,7 +179,8 @@ def path_clearance_m(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray) -> np.nda
 
 
 def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: float | np.ndarray,
-                      duration_s: np.ndarray, mismatch: np.ndarray | None = None):
+                      duration_s: np.ndarray, mismatch: np.ndarray | None = None,
+                      offset_m: np.ndarray | None = None):
     """The planned reference at time t_s: normals n_ref (R, k, 3), their time derivatives (R, k, 3)
     (1/s), and the modelled lines at the planned pose (u_c (R, k, 3), h (R, k) m) with the planned
     body twist (R, 6).
@@ -163,7 +197,7 @@ def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: flo
     R = T0.shape[0]
     t = np.broadcast_to(np.asarray(t_s, dtype=float), (R,))
     sigma, rate = quintic_time_law(t, duration_s)
-    T, twist = pose_path(T0, sigma, rate)
+    T, twist = pose_path(T0, sigma, rate, offset_m)
     n, u_c, h = lines_in_camera(T, u_m, m_m)
     through = h <= 0
     L = interaction_matrix_normal(n, u_c, np.where(through, 1.0, h))  # (R, k, 3, 6)
@@ -182,6 +216,39 @@ def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: flo
     return n, n_dot, u_c, h, twist
 
 
+def detour_offsets(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, margin_m: float) -> np.ndarray:
+    """Detour offsets w (R, 3) m (goal frame, :func:`pose_path`) for the straight paths that pass
+    closer than ``margin_m`` to a modelled line (:func:`path_clearance_m`), 0 for the others.
+
+    For each such line, at the straight path's closest approach sigma* (point c*, distance
+    ``cl < margin``): push the path away from the line, along ``p`` the unit vector from the line's
+    nearest point to c*, by ``(margin - cl) / (4 sigma* (1 - sigma*))`` (the bump's height at sigma*),
+    so that the bent path passes the line on the side it was already on, about ``margin`` away.
+    Several near lines add their offsets. Degenerate branches: a path exactly through the line
+    (cl = 0, p undefined) is pushed along ``u x c0`` (perpendicular to the line and to the path;
+    along any perpendicular of u if c0 is parallel to u); a closest approach at an end of the path
+    (``4 sigma* (1 - sigma*) < 0.1``: the camera starts or ends near the line, where a bump cannot
+    move it) gets no offset for that line."""
+    c0 = np.asarray(T0, dtype=float)[:, None, :3, 3]  # (R, 1, 3)
+    b = np.cross(c0, u_m)
+    a = m_m - b
+    bb = np.einsum("rki,rki->rk", b, b)
+    s = np.where(bb > 0, np.clip(-np.einsum("rki,rki->rk", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0), 1.0)
+    c_star = (1.0 - s)[..., None] * c0  # (R, k, 3) the closest camera centre
+    foot = np.cross(u_m, m_m) + np.einsum("rki,rki->rk", c_star, u_m)[..., None] * u_m  # nearest line point
+    p = c_star - foot
+    cl = np.linalg.norm(p, axis=-1)
+    fallback = np.cross(u_m, np.broadcast_to(c0, u_m.shape))
+    other = np.cross(u_m, np.where(np.abs(u_m[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    fallback = np.where(np.linalg.norm(fallback, axis=-1, keepdims=True) > 1e-12, fallback, other)
+    p = np.where((cl > 1e-12)[..., None], p, fallback)
+    p = p / np.linalg.norm(p, axis=-1, keepdims=True)
+    bump = 4.0 * s * (1.0 - s)
+    need = (cl < margin_m) & (bump >= 0.1)
+    size = np.where(need, (margin_m - cl) / np.where(need, bump, 1.0), 0.0)
+    return np.sum(size[..., None] * p, axis=1)
+
+
 def start_mismatch(n_measured: np.ndarray, n_model: np.ndarray) -> np.ndarray:
     """The blend's start offsets d (R, k, 3) = n_measured - n_model (both oriented unit normals at
     the initial pose); 0 for a line whose two normals are 90 degrees or more apart (n . n* <= 0):
@@ -193,5 +260,5 @@ def start_mismatch(n_measured: np.ndarray, n_model: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["DEFAULT_SPEED_FRACTION", "MIN_PATH_CLEARANCE_M", "QUINTIC_PEAK_RATE", "ZERO_PATH_LENGTH",
-           "lines_in_camera", "path_clearance_m", "plan_duration_s", "pose_path", "quintic_time_law",
+           "detour_offsets", "lines_in_camera", "path_clearance_m", "plan_duration_s", "pose_path", "quintic_time_law",
            "reference_normals", "start_mismatch"]

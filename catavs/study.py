@@ -131,10 +131,11 @@ LOST_REASONS = {
     4: "L_hat has rank < 6 (at the desired pose, or the current/mean model at some step)",
     5: "a line's interpretation plane crossed the mirror axis between two steps (n_z changed sign)",
     6: "diverged (|s - s*| above 100 x its initial value + 1, or the camera more than 10 m away)",
+    7: "planned (paper): the reference's interpretation plane reaches the mirror axis (|n_z| < 1e-3 along the path)",
 }
 #: The issue's categories of LOST_REASONS (``lost_fraction`` by reason in the summary). The study's
 #: camera flies freely: no joint limits (always 0, reported for completeness).
-LOST_CATEGORIES = {"degenerate": (1, 3, 4, 5), "out_of_view": (2,), "joint_limit": (), "diverged": (6,)}
+LOST_CATEGORIES = {"degenerate": (1, 3, 4, 5, 7), "out_of_view": (2,), "joint_limit": (), "diverged": (6,)}
 #: Points per line sampled on its half great circle for the ``sphere`` set's measured normal.
 SPHERE_POINTS = 9
 #: Diverged: the feature error above this multiple of its initial value (+1), or the camera this far (m).
@@ -459,32 +460,36 @@ def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.
     T0 = np.array(T0, dtype=float)
     n_model, _, _ = lines_in_camera(T0, u_m, m_m)
     n_measured = orient_normals(n_measured, n_model)
-    return (T0, plan_duration_s(T0, max_lin, max_ang, planning.DEFAULT_SPEED_FRACTION),
+    w = None
+    if planning.DETOUR_MARGIN_M > 0:
+        w = planning.detour_offsets(T0, u_m, m_m, planning.DETOUR_MARGIN_M)
+    return (T0, plan_duration_s(T0, max_lin, max_ang, planning.DEFAULT_SPEED_FRACTION, w),
             start_mismatch(n_measured, n_model),
-            path_clearance_m(T0, u_m, m_m))
+            path_clearance_m(T0, u_m, m_m), w)
 
 
 def _planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float, sphere: bool):
-    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6)) with
+    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6),
+    min |n_ref_z| over the lines (R,)) with
     L_hat the model lines' interaction matrix at the planned pose (eq. (12) for ``sphere``, eqs.
     (15)-(17) for ``paper``, d = 3 or 2). ``paper``: ``s = (n_x, n_y) / n_z`` of the reference
     normals, ``s' = (n_xy' n_z - n_xy n_z') / n_z^2``; a reference with |n_z| < 1e-9 (the path
-    crosses the paper set's singularity) is held at that floor (finite; such runs are lost by
-    the measured crossing)."""
-    T0, duration, mismatch, _ = plan
-    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch)
+    crosses the paper set's singularity) is held at that floor (finite); the caller loses the run
+    (reason 7) as soon as the reference's |n_z| < :data:`LOST_NZ`."""
+    T0, duration, mismatch, _, w = plan
+    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch, w)
     R, k = n.shape[:2]
     hs = np.maximum(h, MIN_LINE_DISTANCE_M)
     if sphere:
         L = stack_rows(model_lines_sphere(n, u_c, hs, n, u_c))
-        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L
+        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L, np.min(np.abs(n[..., 2]), axis=1)
     nz = n[..., 2:]
     nz = np.where(np.abs(nz) < 1e-9, np.where(nz < 0, -1e-9, 1e-9), nz)
     s_ref = n[..., :2] / nz
     s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
     u_or = oriented_directions(n, u_c, n, u_c)
     L = stack_rows(model_lines(s_ref, u_or, hs, np.where(nz < 0, -u_or, u_or)))
-    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L
+    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L, np.min(np.abs(n[..., 2]), axis=1)
 
 
 def simulate_runs(
@@ -517,8 +522,10 @@ def simulate_runs(
     (u_hat, h_hat, the goal normals the taught s*), the start mismatch with the first measurement
     blended out (:mod:`catavs.planning`, :func:`_make_plan`); every step
     ``tau = -lambda L^+ e + L^+ ds*/dt`` with ``e = log_{s*(t)}(n)`` (sphere) or ``s - s*(t)``
-    (paper) and L the model lines' matrix at the planned pose (:func:`_planned_reference`); past
-    the path's end s*(t) = s* and L the desired model.
+    (paper), L the model lines' matrix at the planned pose (:func:`_planned_reference`) and
+    lambda the scenario's gain times :data:`catavs.planning.FEEDBACK_GAIN_FACTOR` while t < D;
+    past the path's end s*(t) = s*, L the desired model and lambda the scenario's. Optional
+    detour around near lines: :data:`catavs.planning.DETOUR_MARGIN_M` (0, off, by default).
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -674,6 +681,12 @@ def simulate_runs(
             if step == 0:
                 plan = _make_plan(T, u_m, m_m, n_hat if sphere else _paper_normals(s, R, k), max_lin, max_ang)
             ref = _planned_reference(plan, u_m, m_m, step * dt, sphere)
+            ref = (np.where((step * dt >= plan[1])[:, None], s_star, ref[0]),) + ref[1:]  # the end: s* exactly
+            if not sphere:  # the paper set's reference is undefined where its plane reaches the axis
+                at_axis = active & (ref[3] < LOST_NZ)
+                lost_step[at_axis] = step
+                lost_reason[at_axis] = 7
+                active &= ~at_axis
             if sphere:
                 e[:] = sphere_error(n_hat, ref[0].reshape(R, k, 3)).reshape(R, 3 * k)
             else:
@@ -739,6 +752,8 @@ def simulate_runs(
         else:
             task = np.einsum("rij,rj->ri", L_pinv, e)
         lam = gain(np.max(np.abs(task), axis=1))
+        if planned:  # along the path (t < D) the feedback gain scaled by FEEDBACK_GAIN_FACTOR
+            lam = lam * np.where(step * dt < plan[1], planning.FEEDBACK_GAIN_FACTOR, 1.0)
         twist = task * (-lam)[:, None]
         if planned:  # the feedforward: ds*/dt = L tau  ->  + L^+ ds*/dt
             twist += np.where(active[:, None], np.einsum("rij,rj->ri", L_pinv, ref[1]), 0.0)

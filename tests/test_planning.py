@@ -10,7 +10,9 @@ from catavs.errors import ShapeError
 from catavs.features import interaction_matrix_normal
 from catavs.geometry import pose, se3_exp, so3_exp
 from catavs.planning import (
+    MIN_PATH_CLEARANCE_M,
     QUINTIC_PEAK_RATE,
+    detour_offsets,
     lines_in_camera,
     path_clearance_m,
     plan_duration_s,
@@ -125,8 +127,8 @@ def test_reference_equals_the_models_normals_along_the_path_and_ends_at_s_star()
     np.testing.assert_array_equal(n_dot_end, 0.0)
 
 
-@pytest.mark.parametrize("blend", [False, True])
-def test_reference_derivative_against_finite_differences(blend):
+@pytest.mark.parametrize("blend,detour", [(False, False), (True, False), (True, True)])
+def test_reference_derivative_against_finite_differences(blend, detour):
     """dn*/dt (eq. (12) along the planned twist, plus the blend's term) against central
     differences in time on 4000 lines, paths passing within 1 cm of a line included."""
     T0, u, m, rng = _cases(1000)
@@ -135,24 +137,29 @@ def test_reference_derivative_against_finite_differences(blend):
     P0 = np.cross(u[q, 0], m[q, 0])  # closest point of line 0 to the goal (|u| = 1)
     off = _unit(np.cross(u[q, 0], rng.normal(size=(250, 3)))) * rng.uniform(1e-3, 1e-2, (250, 1))
     T0[q, :3, 3] = 2.0 * (P0 + off)
-    D = plan_duration_s(T0, 0.5, 1.0)
+    w = detour_offsets(T0, u, m, 0.3) if detour else None
+    if detour:
+        assert np.count_nonzero(np.linalg.norm(w, axis=1) > 0) > 250
+        q = slice(0, 0)  # the detour moves the near passes away
+    D = plan_duration_s(T0, 0.5, 1.0, offset_m=w)
     d = None
     if blend:
         n_model0, _, _ = lines_in_camera(T0, u, m)
         d = start_mismatch(_unit(n_model0 + 0.3 * rng.normal(size=n_model0.shape)), n_model0)
     t = rng.uniform(0.05, 0.95, D.size) * D
-    t[q] = 0.5 * D[q] * (1.0 + rng.uniform(-0.02, 0.02, 250))  # near the closest approach
-    _, n_dot, _, h_t, _ = reference_normals(T0, u, m, t, D, d)
+    t[q] = 0.5 * D[q] * (1.0 + rng.uniform(-0.02, 0.02, q.stop - q.start))  # near the closest approach
+    _, n_dot, _, h_t, _ = reference_normals(T0, u, m, t, D, d, w)
     # Richardson-extrapolated central differences (the normal turns as 1 / h near the line)
     def cd(eps):
-        up, down = reference_normals(T0, u, m, t + eps, D, d)[0], reference_normals(T0, u, m, t - eps, D, d)[0]
+        up, down = reference_normals(T0, u, m, t + eps, D, d, w)[0], reference_normals(T0, u, m, t - eps, D, d, w)[0]
         return (up - down) / (2 * eps)[:, None, None]
     eps = 1e-3 * np.minimum(D, 1.0) * np.minimum(1.0, h_t.min(axis=1))  # the step scaled by h*(t)
     fd = (4.0 * cd(eps / 2) - cd(eps)) / 3.0
     scale = np.maximum(np.linalg.norm(n_dot, axis=-1), 1e-3)
     rel = np.linalg.norm(fd - n_dot, axis=-1) / scale
     assert np.max(rel) < 1e-6, np.max(rel)
-    assert np.max(np.linalg.norm(n_dot[q, 0], axis=-1)) > 10.0  # the near passes are there
+    if not detour:
+        assert np.max(np.linalg.norm(n_dot[q, 0], axis=-1)) > 10.0  # the near passes are there
 
 
 def test_path_through_a_line_is_finite():
@@ -206,3 +213,34 @@ def test_reference_derivative_is_eq12_along_the_planned_twist():
     n, n_dot, u_c, h, tw = reference_normals(T0, u, m, t, D)
     L = interaction_matrix_normal(n, u_c, h)
     np.testing.assert_allclose(n_dot, np.einsum("rkij,rj->rki", L, tw), atol=1e-14)
+
+
+def test_detour_bends_near_paths_around_the_line_and_leaves_the_others():
+    T0, u, m, rng = _cases(400, k=1)
+    P0 = np.cross(u[:, 0], m[:, 0])
+    q = slice(0, 200)  # half the paths aimed 0-5 cm from the line, a tenth of those exactly through it
+    off = _unit(np.cross(u[q, 0], rng.normal(size=(200, 3)))) * rng.uniform(0.0, 0.05, (200, 1))
+    off[:20] = 0.0
+    T0[q, :3, 3] = 2.0 * (P0[q] + off)
+    margin = 0.3
+    cl = path_clearance_m(T0, u, m)[:, 0]
+    w = detour_offsets(T0, u, m, margin)
+    sig = np.linspace(0.0, 1.0, 4001)
+    c = (1.0 - sig)[:, None, None] * T0[None, :, :3, 3] + (4 * sig * (1 - sig))[:, None, None] * w[None]
+    bent = np.linalg.norm(m[None, :, 0] - np.cross(c, u[None, :, 0]), axis=-1).min(axis=0)
+    far = cl >= margin
+    np.testing.assert_array_equal(w[far], 0.0)
+    # the near paths (through the line included) now pass clear (the bump's shape moves the closest
+    # approach, so not every one reaches the margin)
+    assert np.all(bent[q] > 2 * MIN_PATH_CLEARANCE_M) and np.median(bent[q]) > 0.9 * margin
+    assert np.all(bent[q] > cl[q])
+    assert np.all(np.isfinite(w))
+    # the detour does not change the ends: the path still starts at T0 and ends at the goal
+    R = T0.shape[0]
+    Ta, _ = pose_path(T0, np.zeros(R), np.zeros(R), w)
+    Tb, _ = pose_path(T0, np.ones(R), np.zeros(R), w)
+    np.testing.assert_allclose(Ta, T0, atol=1e-12)
+    np.testing.assert_array_equal(Tb, np.broadcast_to(np.eye(4), Tb.shape))
+    # a closest approach at an end of the path (the camera starts on the line): no bump there
+    T1 = pose(np.broadcast_to(np.eye(3), (5, 3, 3)), P0[:5])
+    np.testing.assert_array_equal(detour_offsets(T1, u[:5], m[:5], margin), 0.0)
