@@ -456,7 +456,8 @@ def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.
     and ``mean`` models take): the duration (:func:`catavs.planning.plan_duration_s`) and the
     blend's start mismatch between the measured normals (R, k, 3), oriented like the model's,
     and the modelled lines' (u_m, m_m, goal frame) at T0 (:func:`catavs.planning.start_mismatch`).
-    Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m)."""
+    Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m of the straight path,
+    detour offsets (R, 3) m or None (:data:`catavs.planning.DETOUR_MARGIN_M` = 0))."""
     T0 = np.array(T0, dtype=float)
     n_model, _, _ = lines_in_camera(T0, u_m, m_m)
     n_measured = orient_normals(n_measured, n_model)
@@ -625,7 +626,7 @@ def simulate_runs(
     value = float("nan")
     i90 = max(steps - max(1, int(round(STALL_WINDOW_FRACTION * steps))), 0)
     T_window = T.copy()
-    plan = None  # planned: (T0, duration (R,), start mismatch (R, k, 3)), made at step 0
+    plan = None  # planned: :func:`_make_plan`'s (T0, duration, mismatch, clearance, detour), made at step 0
 
     for step in range(steps + 1):
         if step == i90:
