@@ -95,3 +95,17 @@ def test_planned_is_not_the_invariant_sets():
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "planned" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_planned_converges_90_percent_of_the_300_default_draws():
+    """The 300 default draws (seed 0, 1500 steps): planned converges >= 90 % and more of the runs
+    that start behind a line than hybrid, none lost to degeneracy (measured: 287 of 300, 71 of 80
+    behind a line; hybrid 260, 47 of 80; docs/features.md has the 2000-draw figures)."""
+    sc = load_scenario("arm-eye-in-hand")
+    hyb = run_convergence_study(sc, 300, 0, steps=1500, feature_set="sphere", interaction="hybrid", workers=2)
+    plan = run_convergence_study(sc, 300, 0, steps=1500, feature_set="sphere", interaction="planned", workers=2)
+    behind = plan.starts_behind_line
+    assert plan.converged.mean() >= 0.9
+    assert plan.converged[behind].sum() > hyb.converged[behind].sum()
+    assert not np.isin(plan.lost_reason, (1, 3, 4, 5, 7)).any()
