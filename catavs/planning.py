@@ -64,7 +64,8 @@ MIN_PATH_CLEARANCE_M = 0.05
 #: feedforward alone: the planned twist open loop, exact in the study, which integrates the twist
 #: without actuation error) -> 97.0 %. The reference is built from the modelled lines, which the
 #: true normals do not match along the path (u, h and calibration errors), so a stiff feedback
-#: pulls the camera off the path; 0.5 keeps a feedback without relying on an exact execution.
+#: pulls the camera off the path. 0 to 0.5 differ by 1-4 runs of 300 (the sampling noise); 0.5
+#: keeps a servo on the features along the path (docs/features.md).
 FEEDBACK_GAIN_FACTOR = 0.5
 #: The study's detour: straight paths passing closer than this to a modelled line are bent around
 #: it (:func:`detour_offsets`); 0 = no detour (the default: measured, a 0.3 m detour does not change
