@@ -968,6 +968,9 @@ def run_convergence_study(
         "focal_error": float(focal_error), "center_error_px": float(center_error_px),
         "direction_error": float(direction_error), "h_error": float(h_error), "chunk": chunk, "workers": int(workers),
         "gain": scenario.control.gain.kind, "model": interaction, "configuration": "eye-in-hand",
+        **({"plan_speed_fraction": planning.DEFAULT_SPEED_FRACTION,
+            "plan_feedback_gain_factor": planning.FEEDBACK_GAIN_FACTOR,
+            "plan_detour_margin_m": planning.DETOUR_MARGIN_M} if interaction == "planned" else {}),
     }
     return StudyResult(
         scenario=scenario.name, settings=settings,

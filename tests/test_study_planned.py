@@ -82,6 +82,7 @@ def test_planned_small_displacements_converge_and_report_the_clearance(feature_s
     assert r.converged.all()
     s = r.summary()
     assert s["model"] == "planned" and s["feature_set"] == feature_set
+    assert (s["plan_speed_fraction"], s["plan_feedback_gain_factor"], s["plan_detour_margin_m"]) == (0.8, 0.5, 0.0)
     assert s["median_planned_path_clearance_m"] > 0 and 0 <= s["planned_path_near_line_fraction"] <= 1
     assert r.path_clearance_m.shape == (12,)
 
