@@ -34,7 +34,8 @@ evaluated per run) and its velocity saturation (the whole twist scaled, as
 ``T <- T se3_exp(dt tau)``. The scenario's robot (UR10 or free flyer) and ``control.interaction``
 are ignored: the camera flies freely; the model is the one :func:`run_convergence_study`'s
 ``interaction`` names (``desired`` by default, ``current``, ``mean`` or, for the ``sphere`` set,
-``hybrid``: :func:`hybrid_rows`), and the features those of
+``hybrid``: :func:`hybrid_rows`; ``planned``, for ``paper`` and ``sphere``: a reference s*(t)
+along a planned pose path with a feedforward term, :mod:`catavs.planning`), and the features those of
 its ``feature_set`` (``paper`` by default, ``sphere``, or ``invariant``: :mod:`catavs.feature_sets`;
 ``invariant`` is the study's third set: translation from the rotation-invariant pair products
 ``n_i . n_j``, rotation decoupled, ``w = -lambda theta u(R_hat)`` with R_hat fitted to the normals,
@@ -78,6 +79,7 @@ from pathlib import Path
 
 import numpy as np
 
+from catavs import planning
 from catavs.camera import lift_normalized
 from catavs.conics import features_from_pixel_conics
 from catavs.control.gains import gain_from_spec
@@ -87,6 +89,7 @@ from catavs.feature_sets import (
     interaction_matrix_invariant,
     invariant_features,
     model_lines_sphere,
+    orient_normals,
     oriented_directions,
     rotation_from_normals,
     sphere_error,
@@ -94,6 +97,14 @@ from catavs.feature_sets import (
 from catavs.features import stack_rows
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp, so3_log
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
+from catavs.planning import (
+    MIN_PATH_CLEARANCE_M,
+    lines_in_camera,
+    path_clearance_m,
+    plan_duration_s,
+    reference_normals,
+    start_mismatch,
+)
 from catavs.runner.arm import build_lines, model_lines
 from catavs.runner.robots import robot_of
 from catavs.scenario import ArmScenario
@@ -120,10 +131,11 @@ LOST_REASONS = {
     4: "L_hat has rank < 6 (at the desired pose, or the current/mean model at some step)",
     5: "a line's interpretation plane crossed the mirror axis between two steps (n_z changed sign)",
     6: "diverged (|s - s*| above 100 x its initial value + 1, or the camera more than 10 m away)",
+    7: "planned (paper): the reference's interpretation plane reaches the mirror axis (|n_z| < 1e-3 along the path)",
 }
 #: The issue's categories of LOST_REASONS (``lost_fraction`` by reason in the summary). The study's
 #: camera flies freely: no joint limits (always 0, reported for completeness).
-LOST_CATEGORIES = {"degenerate": (1, 3, 4, 5), "out_of_view": (2,), "joint_limit": (), "diverged": (6,)}
+LOST_CATEGORIES = {"degenerate": (1, 3, 4, 5, 7), "out_of_view": (2,), "joint_limit": (), "diverged": (6,)}
 #: Points per line sampled on its half great circle for the ``sphere`` set's measured normal.
 SPHERE_POINTS = 9
 #: Diverged: the feature error above this multiple of its initial value (+1), or the camera this far (m).
@@ -218,6 +230,7 @@ class StudyResult:
     lost_reason: np.ndarray  # (R,) int, key of LOST_REASONS, 0 if not lost
     starts_across: np.ndarray | None = None  # (R,) bool: some line's n_z starts with the sign opposite to n_z*
     starts_behind_line: np.ndarray | None = None  # (R,) bool: the camera starts beyond some line seen from the goal
+    path_clearance_m: np.ndarray | None = None  # (R,) planned: smallest modelled line-path distance (m)
     feature_set: str = "paper"
     n_bins: int = 5
     extra: dict = field(default_factory=dict)
@@ -314,6 +327,11 @@ class StudyResult:
             "starts_behind_line_fraction": float(np.count_nonzero(behind) / R),
             "converged_starting_behind_line_fraction": among(behind, ok),
             "converged_elsewhere_fraction": among(~behind, ok),
+            **({} if self.path_clearance_m is None else {
+                "planned_path_near_line_fraction": float(np.count_nonzero(near := self.path_clearance_m
+                                                                          < MIN_PATH_CLEARANCE_M) / R),
+                "converged_planned_path_near_line_fraction": among(near, ok),
+                "median_planned_path_clearance_m": float(np.median(self.path_clearance_m))}),
             "converged": int(np.count_nonzero(ok)),
             "local_minima": int(np.count_nonzero(self.local_minimum)),
             "lost": int(np.count_nonzero(self.lost)),
@@ -398,7 +416,7 @@ def _invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, in
 
 
 #: The interaction models of the batched study (``hybrid``: the sphere set's, :func:`hybrid_rows`).
-STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid")
+STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid", "planned")
 
 
 def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np.ndarray
@@ -426,6 +444,55 @@ def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np
     return np.where(past[..., None], L_cur, L_mean), np.where(past, e_cur, e_mean)
 
 
+def _paper_normals(s: np.ndarray, R: int, k: int) -> np.ndarray:
+    """The unit normals (R, k, 3) behind measured paper features s (R, 2k): (B3, B4, 1) normalised
+    (the n_z > 0 one; the planner orients them)."""
+    return _unit(np.concatenate([s.reshape(R, k, 2), np.ones((R, k, 1))], axis=-1))
+
+
+def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.ndarray, max_lin: float,
+               max_ang: float) -> tuple:
+    """The ``planned`` model's plan from the initial poses T0 (R, 4, 4) (the pose the ``current``
+    and ``mean`` models take): the duration (:func:`catavs.planning.plan_duration_s`) and the
+    blend's start mismatch between the measured normals (R, k, 3), oriented like the model's,
+    and the modelled lines' (u_m, m_m, goal frame) at T0 (:func:`catavs.planning.start_mismatch`).
+    Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m of the straight path,
+    detour offsets (R, 3) m or None (:data:`catavs.planning.DETOUR_MARGIN_M` = 0))."""
+    T0 = np.array(T0, dtype=float)
+    n_model, _, _ = lines_in_camera(T0, u_m, m_m)
+    n_measured = orient_normals(n_measured, n_model)
+    w = None
+    if planning.DETOUR_MARGIN_M > 0:
+        w = planning.detour_offsets(T0, u_m, m_m, planning.DETOUR_MARGIN_M)
+    return (T0, plan_duration_s(T0, max_lin, max_ang, planning.DEFAULT_SPEED_FRACTION, w),
+            start_mismatch(n_measured, n_model),
+            path_clearance_m(T0, u_m, m_m), w)
+
+
+def _planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float, sphere: bool):
+    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6),
+    min |n_ref_z| over the lines (R,)) with
+    L_hat the model lines' interaction matrix at the planned pose (eq. (12) for ``sphere``, eqs.
+    (15)-(17) for ``paper``, d = 3 or 2). ``paper``: ``s = (n_x, n_y) / n_z`` of the reference
+    normals, ``s' = (n_xy' n_z - n_xy n_z') / n_z^2``; a reference with |n_z| < 1e-9 (the path
+    crosses the paper set's singularity) is held at that floor (finite); the caller loses the run
+    (reason 7) as soon as the reference's |n_z| < :data:`LOST_NZ`."""
+    T0, duration, mismatch, _, w = plan
+    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch, w)
+    R, k = n.shape[:2]
+    hs = np.maximum(h, MIN_LINE_DISTANCE_M)
+    if sphere:
+        L = stack_rows(model_lines_sphere(n, u_c, hs, n, u_c))
+        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L, np.min(np.abs(n[..., 2]), axis=1)
+    nz = n[..., 2:]
+    nz = np.where(np.abs(nz) < 1e-9, np.where(nz < 0, -1e-9, 1e-9), nz)
+    s_ref = n[..., :2] / nz
+    s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
+    u_or = oriented_directions(n, u_c, n, u_c)
+    L = stack_rows(model_lines(s_ref, u_or, hs, np.where(nz < 0, -u_or, u_or)))
+    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L, np.min(np.abs(n[..., 2]), axis=1)
+
+
 def simulate_runs(
     scenario: ArmScenario,
     T_initial: np.ndarray,
@@ -450,7 +517,16 @@ def simulate_runs(
     (each tangent where its model lives, :func:`catavs.feature_sets.sphere_error`), the chord
     ``n - n*`` with the mean. ``hybrid`` (sphere only): per line, the mean model and the chord
     while the line's normal is within 90 degrees of the goal's, the current model and
-    ``-log_n(n*)`` past it (:func:`hybrid_rows`).
+    ``-log_n(n*)`` past it (:func:`hybrid_rows`). ``planned`` (paper and sphere): at step 0 a pose
+    path from the initial pose (the pose the ``current`` and ``mean`` models take, at that step
+    only) to the goal is planned and projected into reference normals n*(t) by the modelled lines
+    (u_hat, h_hat, the goal normals the taught s*), the start mismatch with the first measurement
+    blended out (:mod:`catavs.planning`, :func:`_make_plan`); every step
+    ``tau = -lambda L^+ e + L^+ ds*/dt`` with ``e = log_{s*(t)}(n)`` (sphere) or ``s - s*(t)``
+    (paper), L the model lines' matrix at the planned pose (:func:`_planned_reference`) and
+    lambda the scenario's gain times :data:`catavs.planning.FEEDBACK_GAIN_FACTOR` while t < D;
+    past the path's end s*(t) = s*, L the desired model and lambda the scenario's. Optional
+    detour around near lines: :data:`catavs.planning.DETOUR_MARGIN_M` (0, off, by default).
 
     Parameters: T_initial (R, 4, 4) initial camera poses in the desired camera frame; K_hat (R, 3, 3);
     u_hat (R, k, 3) estimated line directions and h_hat (R, k) estimated distances (m), both in the
@@ -511,11 +587,18 @@ def simulate_runs(
         raise CatavsError(f"interaction {interaction!r}: the batched study implements {', '.join(STUDY_INTERACTIONS)}")
     if interaction == "hybrid" and feature_set != "sphere":
         raise CatavsError(f"interaction 'hybrid' is the sphere set's (got feature set {feature_set!r})")
+    planned = interaction == "planned"
+    if planned and invariant:
+        raise CatavsError("interaction 'planned' is implemented for the paper and sphere sets (got 'invariant')")
     L_star_full = None
     if interaction != "desired":
         # the model lines in the desired frame: moment h_hat n*, direction u_hat made orthogonal
         n0 = n_star_hat if sphere else np.broadcast_to(canon.n, (R, k, 3))
         u_m = oriented_directions(n0, u_hat, np.broadcast_to(canon.n, (R, k, 3)), np.broadcast_to(canon.u, (R, k, 3)))
+        if planned and not sphere:  # the reference must end at the taught s*: the model's goal normal from it
+            n0 = _unit(np.concatenate([s_star.reshape(R, k, 2), np.ones((R, k, 1))], axis=-1))
+            u_m = oriented_directions(n0, u_hat, np.broadcast_to(canon.n, (R, k, 3)),
+                                      np.broadcast_to(canon.u, (R, k, 3)))
         m_m = h_hat[..., None] * n0
         if sphere:
             L_star_full = stack_rows(model_lines_sphere(n_star_hat, u_hat, h_hat, canon.n, canon.u))
@@ -543,6 +626,7 @@ def simulate_runs(
     value = float("nan")
     i90 = max(steps - max(1, int(round(STALL_WINDOW_FRACTION * steps))), 0)
     T_window = T.copy()
+    plan = None  # planned: :func:`_make_plan`'s (T0, duration, mismatch, clearance, detour), made at step 0
 
     for step in range(steps + 1):
         if step == i90:
@@ -594,7 +678,21 @@ def simulate_runs(
             else:
                 safe = np.where(np.abs(a5) > 0, a5, 1.0)
                 s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
-        if invariant:
+        if planned:
+            if step == 0:
+                plan = _make_plan(T, u_m, m_m, n_hat if sphere else _paper_normals(s, R, k), max_lin, max_ang)
+            ref = _planned_reference(plan, u_m, m_m, step * dt, sphere)
+            ref = (np.where((step * dt >= plan[1])[:, None], s_star, ref[0]),) + ref[1:]  # the end: s* exactly
+            if not sphere:  # the paper set's reference is undefined where its plane reaches the axis
+                at_axis = active & (ref[3] < LOST_NZ)
+                lost_step[at_axis] = step
+                lost_reason[at_axis] = 7
+                active &= ~at_axis
+            if sphere:
+                e[:] = sphere_error(n_hat, ref[0].reshape(R, k, 3)).reshape(R, 3 * k)
+            else:
+                np.subtract(s, ref[0], out=e)
+        elif invariant:
             e[:, :P] = invariant_features(n_hat) - sI_star
             e[:, P:] = sphere_error(n_hat, s_star.reshape(R, k, 3)).reshape(R, 3 * k)
         elif sphere:
@@ -617,7 +715,7 @@ def simulate_runs(
         if step == steps:
             break
         model_now = None
-        if interaction != "desired":
+        if interaction not in ("desired", "planned"):
             Rm_ = T[:, :3, :3]
             tt = T[:, None, :3, 3]
             u_c = np.einsum("rji,rkj->rki", Rm_, u_m)
@@ -625,7 +723,11 @@ def simulate_runs(
             h_c = np.linalg.norm(m_c_model, axis=-1)
             n_c = m_c_model / np.maximum(h_c, 1e-300)[..., None]
             model_now = (u_c, n_c, h_c)
-        if interaction != "desired" and not invariant:
+        if planned:
+            L_pinv, ok_now, _ = _pinv(ref[2])
+            e[~active] = 0.0
+            _lose_rank(active & ~ok_now, step, lost_step, lost_reason, active, e)
+        if interaction not in ("desired", "planned") and not invariant:
             if sphere:
                 L_cur = stack_rows(model_lines_sphere(np.where(active[:, None, None], n_hat, n_c), u_c, h_c,
                                                       n_c, u_c))
@@ -651,7 +753,11 @@ def simulate_runs(
         else:
             task = np.einsum("rij,rj->ri", L_pinv, e)
         lam = gain(np.max(np.abs(task), axis=1))
+        if planned:  # along the path (t < D) the feedback gain scaled by FEEDBACK_GAIN_FACTOR
+            lam = lam * np.where(step * dt < plan[1], planning.FEEDBACK_GAIN_FACTOR, 1.0)
         twist = task * (-lam)[:, None]
+        if planned:  # the feedforward: ds*/dt = L tau  ->  + L^+ ds*/dt
+            twist += np.where(active[:, None], np.einsum("rij,rj->ri", L_pinv, ref[1]), 0.0)
         nv = np.sqrt(np.einsum("ri,ri->r", twist[:, :3], twist[:, :3]))
         nw = np.sqrt(np.einsum("ri,ri->r", twist[:, 3:], twist[:, 3:]))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -693,6 +799,7 @@ def simulate_runs(
         "lost_step": lost_step,
         "lost_reason": lost_reason.astype(int),
         "starts_across": starts_across,
+        **({"path_clearance_m": plan[3].min(axis=1)} if planned else {}),
     }
 
 
@@ -861,6 +968,9 @@ def run_convergence_study(
         "focal_error": float(focal_error), "center_error_px": float(center_error_px),
         "direction_error": float(direction_error), "h_error": float(h_error), "chunk": chunk, "workers": int(workers),
         "gain": scenario.control.gain.kind, "model": interaction, "configuration": "eye-in-hand",
+        **({"plan_speed_fraction": planning.DEFAULT_SPEED_FRACTION,
+            "plan_feedback_gain_factor": planning.FEEDBACK_GAIN_FACTOR,
+            "plan_detour_margin_m": planning.DETOUR_MARGIN_M} if interaction == "planned" else {}),
     }
     return StudyResult(
         scenario=scenario.name, settings=settings,
@@ -878,6 +988,7 @@ def run_convergence_study(
         local_minimum=local_minimum, lost=lost, lost_step=out["lost_step"],
         lost_reason=out["lost_reason"], starts_across=out["starts_across"], feature_set=feature_set,
         starts_behind_line=starts_behind_line(scenario, drawn["T_initial"]),
+        path_clearance_m=out.get("path_clearance_m"),
     )
 
 
