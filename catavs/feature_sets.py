@@ -41,13 +41,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from catavs.errors import ScenarioError, ShapeError
+from catavs.errors import CatavsError, ScenarioError, ShapeError
 from catavs.features import features_from_normal, interaction_matrix, interaction_matrix_normal
+from catavs.geometry import so3_log
 
 #: The feature sets a scenario's ``control.features`` may name.
-FEATURE_SETS = ("paper", "sphere")
-#: Every feature set the batched study (:mod:`catavs.study`) knows: the two above and ``invariant``.
-STUDY_FEATURE_SETS = ("paper", "sphere", "invariant")
+FEATURE_SETS = ("paper", "sphere", "invariant")
+#: Every feature set the batched study (:mod:`catavs.study`) knows: the same three.
+STUDY_FEATURE_SETS = FEATURE_SETS
+#: The sets measured as the lines' oriented unit normals n (k, 3) (the others: s = (B3, B4)).
+NORMAL_SETS = ("sphere", "invariant")
+#: Rank tolerance of a batched model (relative to its largest singular value), as prepare_model.
+RANK_TOL = 1e-8
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -200,6 +205,82 @@ def rotation_from_normals(n: np.ndarray, n_star: np.ndarray) -> np.ndarray:
     return (U * D[..., None, :]) @ Vt
 
 
+def pinv_batch(L: np.ndarray, rank: int = 6):
+    """Per-run pseudo-inverses (R, c, m) of stacked models L (R, m, c) (SVD; full column rank
+    ``rank`` = c required), rank ok (R,), condition number (R,). A run whose L is not finite or
+    has a lower rank (relative tolerance :data:`RANK_TOL`) gets a zero pseudo-inverse and ok False."""
+    finite = np.isfinite(L).all(axis=(1, 2))
+    L = np.where(finite[:, None, None], L, 0.0)
+    U, sv, Vt = np.linalg.svd(L, full_matrices=False)
+    top = np.maximum(sv[:, :1], 1e-300)
+    ok = finite & (np.sum(sv > RANK_TOL * top, axis=1) == rank)
+    safe = np.where(ok[:, None], sv, 1.0)
+    L_pinv = (np.swapaxes(Vt, -1, -2) / safe[:, None, :]) @ np.swapaxes(U, -1, -2)
+    L_pinv = np.where(ok[:, None, None], L_pinv, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+    return L_pinv, ok, cond
+
+
+def invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, interaction: str,
+                   LI_star: np.ndarray, LI_star_pinv: np.ndarray, model: tuple | None,
+                   return_condition: bool = False):
+    """The ``invariant`` set's task (R, 6) before the gain, and rank ok (R,) (and, with
+    ``return_condition``, the condition number (R,) of the translation model used).
+
+    Rotation (decoupled): ``R_hat`` = :func:`rotation_from_normals` (n -> n*), the camera's
+    orientation in the desired frame estimated from the normals alone, and ``w = theta u(R_hat)``
+    (so ``-lambda`` of it turns the camera back along the geodesic).
+    Translation from the rotation invariants ``e_inv = s_I - s_I*`` (R, P), with L_I (P x 3,
+    :func:`interaction_matrix_invariant`): ``desired``: ``R_hat^T L_I*^+ e``
+    (L_I* gives the velocity in the desired frame's axes; R_hat^T brings it to the camera's),
+    ``current``: ``L_I^+ e`` at the measured normals with the model lines ``model = (u_c, n_c,
+    h_c)`` moved to the current pose, ``mean``: ``(0.5 (L_I + L_I* R_hat))^+ e``.
+    The task is the camera's (eye-in-hand: the command; eye-to-hand the controller turns it into
+    the target's twist, :class:`catavs.pipeline.invariant.InvariantLaw`)."""
+    R_hat = rotation_from_normals(n_hat, n_star)
+    ok = np.ones(n_hat.shape[0], bool)
+    if interaction == "desired":
+        v = np.einsum("rji,rj->ri", R_hat, np.einsum("rij,rj->ri", LI_star_pinv, e_inv))
+        cond = np.linalg.cond(LI_star_pinv) if return_condition else None
+    else:
+        u_c, n_c, h_c = model
+        u_or = oriented_directions(n_hat, u_c, n_c, u_c)
+        L_cur = interaction_matrix_invariant(n_hat, u_or, h_c)[..., :3]
+        L_use = L_cur if interaction == "current" else 0.5 * (L_cur + LI_star @ R_hat)
+        pinv, ok, cond = pinv_batch(L_use, rank=3)
+        v = np.einsum("rij,rj->ri", pinv, e_inv)
+    task = np.concatenate([v, so3_log(R_hat)], axis=1)
+    return (task, ok, cond) if return_condition else (task, ok)
+
+
+def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``hybrid`` model of the sphere set: per line, the mean model while the line's normal is
+    within 90 degrees of the goal's, the current one past it.
+
+    Why: a block of L_n built at n* sees only the error's component tangent at n*; past 90 degrees
+    the chord ``n - n*`` is mostly radial there (at ``n = -n*`` all of it), so the mean model half
+    blind to it pushes the camera along n*, which in the current geometry is towards or away from
+    the line (the runs that start behind a line, docs/features.md). Past 90 degrees the line's rows
+    are therefore L_n at the current normal with the error tangent there, ``-log_n(n*)``
+    (:func:`sphere_error`); within, ``0.5 (L_n + L_n*)`` with the chord. The
+    switch is at ``n . n* = 0`` (measured on 300 draws: thresholds at 60 and 120 degrees do worse).
+    Eye-to-hand: the rows of eq. (21)'s ``-L cVb`` are those of L times cVb, so the selection is
+    the same on the eye-to-hand matrices.
+
+    Parameters: n, n_star (R, k, 3) the oriented measured and desired normals; L_cur, L_mean
+    (R, 3k, 6) the current and mean models. Returns (L (R, 3k, 6), error (R, 3k)). Degenerate
+    branches: ``n . n* = 0`` exactly counts as within; ``n = -n*``: ``-log_n(n*)`` is the chord
+    ``n - n* = -2 n*`` (:func:`sphere_error`'s theta = pi branch).
+    """
+    R, k = n.shape[:2]
+    past = np.repeat(np.einsum("rki,rki->rk", n, n_star) < 0.0, 3, axis=1)  # (R, 3k)
+    e_mean = (n - n_star).reshape(R, 3 * k)
+    e_cur = -sphere_error(n_star, n).reshape(R, 3 * k)
+    return np.where(past[..., None], L_cur, L_mean), np.where(past, e_cur, e_mean)
+
+
 @dataclass(frozen=True)
 class FeatureSet:
     """A feature set: ``name``, ``dim`` features per line."""
@@ -210,8 +291,9 @@ class FeatureSet:
     def features(self, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Features (k, dim) of oriented unit normals n (k, 3), and validity (k,).
 
-        ``paper``: eq. (6), not valid (NaN) where ``n_z = 0``. ``sphere``: n itself, valid where
-        finite."""
+        ``paper``: eq. (6), not valid (NaN) where ``n_z = 0``. ``sphere`` and ``invariant``: n
+        itself, valid where finite (the invariant set's pair products are built from it by the
+        controller, :func:`invariant_features`)."""
         n = np.asarray(n, dtype=float)
         if self.name == "paper":
             return features_from_normal(np.where(np.isfinite(n), n, [0.0, 0.0, 0.0]))
@@ -223,6 +305,9 @@ class FeatureSet:
         with the features' normal (``paper``: the n_z > 0 one; ``sphere``: f itself)."""
         if self.name == "paper":
             return interaction_matrix(f, u, h)
+        if self.name == "invariant":
+            raise CatavsError("the invariant set has no per-line interaction matrix: its rows are per pair "
+                              "(interaction_matrix_invariant) and its rotation is decoupled (invariant_task)")
         return interaction_matrix_sphere(f, u, h)
 
 
@@ -230,12 +315,13 @@ def feature_set(name: str) -> FeatureSet:
     """The :class:`FeatureSet` called ``name`` (one of :data:`FEATURE_SETS`)."""
     if name == "paper":
         return FeatureSet("paper", 2)
-    if name == "sphere":
-        return FeatureSet("sphere", 3)
+    if name in NORMAL_SETS:
+        return FeatureSet(name, 3)
     raise ScenarioError(f"control.features: unknown feature set {name!r} (use one of {', '.join(FEATURE_SETS)})")
 
 
-__all__ = ["FEATURE_SETS", "STUDY_FEATURE_SETS", "interaction_matrix_invariant", "invariant_features",
+__all__ = ["FEATURE_SETS", "NORMAL_SETS", "RANK_TOL", "STUDY_FEATURE_SETS", "hybrid_rows", "invariant_task",
+           "pinv_batch", "interaction_matrix_invariant", "invariant_features",
            "line_pairs", "rotation_from_normals", "FeatureSet", "feature_set", "interaction_matrix_sphere",
            "model_lines_sphere",
            "sphere_error",

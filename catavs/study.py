@@ -83,16 +83,19 @@ from catavs.conics import features_from_pixel_conics
 from catavs.control.gains import gain_from_spec
 from catavs.errors import CatavsError, ScenarioError
 from catavs.feature_sets import (
+    RANK_TOL,  # noqa: F401 (re-exported: the study defined it before the move)
     STUDY_FEATURE_SETS,
+    hybrid_rows,
     interaction_matrix_invariant,
     invariant_features,
+    invariant_task,
     model_lines_sphere,
     oriented_directions,
-    rotation_from_normals,
+    pinv_batch,
     sphere_error,
 )
 from catavs.features import stack_rows
-from catavs.geometry import pose, pose_error, se3_exp, so3_exp, so3_log
+from catavs.geometry import pose, pose_error, se3_exp, so3_exp
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
 from catavs.runner.arm import build_lines, model_lines
 from catavs.runner.robots import robot_of
@@ -107,8 +110,6 @@ LOST_NZ = 1e-3
 #: Fraction of the steps over which the stall of |s - s*| is measured, and the stall threshold.
 STALL_WINDOW_FRACTION = 0.1
 STALL_RELATIVE_CHANGE = 1e-3
-#: Rank tolerance of the per-run model (relative to its largest singular value), as prepare_model.
-RANK_TOL = 1e-8
 #: Default number of runs simulated together.
 DEFAULT_CHUNK = 2048
 
@@ -355,75 +356,12 @@ def _models(s_star_k: np.ndarray, u_hat: np.ndarray, h_hat: np.ndarray, u_ref: n
     return _pinv(stack_rows(model_lines(s_star_k, u_hat, h_hat, u_ref)))  # (R, 2k, 6)
 
 
-def _pinv(L: np.ndarray, rank: int = 6):
-    """Per-run pseudo-inverses (R, c, m) of stacked models L (R, m, c) (SVD; full column rank
-    ``rank`` = c required), rank ok (R,), condition number (R,)."""
-    finite = np.isfinite(L).all(axis=(1, 2))
-    L = np.where(finite[:, None, None], L, 0.0)
-    U, sv, Vt = np.linalg.svd(L, full_matrices=False)
-    top = np.maximum(sv[:, :1], 1e-300)
-    ok = finite & (np.sum(sv > RANK_TOL * top, axis=1) == rank)
-    safe = np.where(ok[:, None], sv, 1.0)
-    L_pinv = (np.swapaxes(Vt, -1, -2) / safe[:, None, :]) @ np.swapaxes(U, -1, -2)
-    L_pinv = np.where(ok[:, None, None], L_pinv, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
-    return L_pinv, ok, cond
-
-
-def _invariant_task(n_hat: np.ndarray, n_star: np.ndarray, e_inv: np.ndarray, interaction: str,
-                    LI_star: np.ndarray, LI_star_pinv: np.ndarray, model: tuple | None):
-    """The ``invariant`` set's task (R, 6) before the gain, and rank ok (R,).
-
-    Rotation (decoupled): ``R_hat`` = :func:`catavs.feature_sets.rotation_from_normals` (n -> n*),
-    the camera's orientation in the desired frame estimated from the normals alone, and
-    ``w = theta u(R_hat)`` (so ``-lambda`` of it turns the camera back along the geodesic).
-    Translation from the rotation invariants ``e_inv = s_I - s_I*`` (R, P), with L_I (P x 3,
-    :func:`catavs.feature_sets.interaction_matrix_invariant`): ``desired``: ``R_hat^T L_I*^+ e``
-    (L_I* gives the velocity in the desired frame's axes; R_hat^T brings it to the camera's),
-    ``current``: ``L_I^+ e`` at the measured normals with the model lines ``model = (u_c, n_c,
-    h_c)`` moved to the current pose, ``mean``: ``(0.5 (L_I + L_I* R_hat))^+ e``."""
-    R_hat = rotation_from_normals(n_hat, n_star)
-    ok = np.ones(n_hat.shape[0], bool)
-    if interaction == "desired":
-        v = np.einsum("rji,rj->ri", R_hat, np.einsum("rij,rj->ri", LI_star_pinv, e_inv))
-    else:
-        u_c, n_c, h_c = model
-        u_or = oriented_directions(n_hat, u_c, n_c, u_c)
-        L_cur = interaction_matrix_invariant(n_hat, u_or, h_c)[..., :3]
-        L_use = L_cur if interaction == "current" else 0.5 * (L_cur + LI_star @ R_hat)
-        pinv, ok, _ = _pinv(L_use, rank=3)
-        v = np.einsum("rij,rj->ri", pinv, e_inv)
-    return np.concatenate([v, so3_log(R_hat)], axis=1), ok
+_pinv = pinv_batch  # moved to catavs.feature_sets (shared with catavs.pipeline.invariant)
+_invariant_task = invariant_task  # moved likewise
 
 
 #: The interaction models of the batched study (``hybrid``: the sphere set's, :func:`hybrid_rows`).
 STUDY_INTERACTIONS = ("desired", "current", "mean", "hybrid")
-
-
-def hybrid_rows(n: np.ndarray, n_star: np.ndarray, L_cur: np.ndarray, L_mean: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The ``hybrid`` model of the sphere set: per line, the mean model while the line's normal is
-    within 90 degrees of the goal's, the current one past it.
-
-    Why: a block of L_n built at n* sees only the error's component tangent at n*; past 90 degrees
-    the chord ``n - n*`` is mostly radial there (at ``n = -n*`` all of it), so the mean model half
-    blind to it pushes the camera along n*, which in the current geometry is towards or away from
-    the line (the runs that start behind a line, docs/features.md). Past 90 degrees the line's rows
-    are therefore L_n at the current normal with the error tangent there, ``-log_n(n*)``
-    (:func:`catavs.feature_sets.sphere_error`); within, ``0.5 (L_n + L_n*)`` with the chord. The
-    switch is at ``n . n* = 0`` (measured on 300 draws: thresholds at 60 and 120 degrees do worse).
-
-    Parameters: n, n_star (R, k, 3) the oriented measured and desired normals; L_cur, L_mean
-    (R, 3k, 6) the current and mean models. Returns (L (R, 3k, 6), error (R, 3k)). Degenerate
-    branches: ``n . n* = 0`` exactly counts as within; ``n = -n*``: ``-log_n(n*)`` is the chord
-    ``n - n* = -2 n*`` (:func:`catavs.feature_sets.sphere_error`'s theta = pi branch).
-    """
-    R, k = n.shape[:2]
-    past = np.repeat(np.einsum("rki,rki->rk", n, n_star) < 0.0, 3, axis=1)  # (R, 3k)
-    e_mean = (n - n_star).reshape(R, 3 * k)
-    e_cur = -sphere_error(n_star, n).reshape(R, 3 * k)
-    return np.where(past[..., None], L_cur, L_mean), np.where(past, e_cur, e_mean)
 
 
 def simulate_runs(
