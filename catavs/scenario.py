@@ -174,19 +174,29 @@ class GainSpec(Strict):
 
 
 class ArmControlSpec(Strict):
-    """``features``: the feature set (``paper``: s = (B3, B4); ``sphere``: the unit normal n,
+    """``features``: the feature set (``paper``: s = (B3, B4); ``sphere``: the unit normal n;
+    ``invariant``: the pair products n_i . n_j and the rotation fitted to the normals,
     :mod:`catavs.feature_sets`). ``interaction``: where L_hat is taken (``estimated``: at the
     current pose with each line's h estimated online, :mod:`catavs.depth`, started from
-    ``h_guess_factor`` times the true h at the initial pose)."""
+    ``h_guess_factor`` times the true h at the initial pose; ``hybrid``, sphere set only: per
+    line the mean model within 90 degrees of the goal's normal, the current one past it)."""
 
     gain: GainSpec = GainSpec()
-    interaction: Literal["desired", "current", "mean", "estimated"] = "desired"
-    features: Literal["paper", "sphere"] = "paper"
+    interaction: Literal["desired", "current", "mean", "estimated", "hybrid"] = "desired"
+    features: Literal["paper", "sphere", "invariant"] = "paper"
     h_guess_factor: PositiveFloat = 1.5
     max_linear_mps: PositiveFloat = 0.5
     max_angular_radps: PositiveFloat = 1.0
     dt_s: PositiveFloat = 0.04
     max_steps: PositiveInt = Field(3000, le=1_000_000)
+
+    @model_validator(mode="after")
+    def _hybrid_is_the_sphere_sets(self) -> ArmControlSpec:
+        # hybrid (catavs.feature_sets.hybrid_rows) switches per line on n . n*: the sphere set's model
+        if self.interaction == "hybrid" and self.features != "sphere":
+            raise ValueError(f"interaction 'hybrid' is the sphere set's (features: sphere), "
+                             f"got features: {self.features}")
+        return self
 
 
 class FeatureSpec(Strict):

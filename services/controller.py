@@ -13,9 +13,11 @@ tracker, a cut link) get the same zero command once, mode "hold". ``s_star_file`
 s* on disk: a controller restarted in the middle of a run reads it back instead of stopping.
 
 controller-arm runs every feature set and interaction model of ``catavs sim``: ``control.features:
-sphere`` servoes on the fitted unit normals the features message carries (``n``, ``n_valid``), s*
-taught from them as in one process (frames oriented like the first, averaged, normalised); the
-models at the current pose (``current``, ``mean``, ``estimated``) and the sphere set's first
+sphere`` and ``invariant`` servo on the fitted unit normals the features message carries (``n``,
+``n_valid``), s* taught from them as in one process (frames oriented like the first, averaged,
+normalised; ``controller/features`` carries them in the sphere layout, error log_{n*}(n), for both;
+the invariant set's own error, pair products and log, is the status's error); the models at the
+current pose (``current``, ``mean``, ``estimated``, ``hybrid``) and the normal sets' first
 orientation take the current pose of the lines from the simulator's ``sim/view`` of the same
 step (as the in-process run takes the plant's pose): features that arrive before their view wait
 for it. With ``interaction: estimated`` the online depth estimates (h-hat, sigma, and the true h
@@ -38,7 +40,7 @@ from pydantic import Field
 from catavs.control.pioneer import PioneerState, pioneer_control_step
 from catavs.depth import StateDepthEstimator, depth_topic, horizontal_line_direction
 from catavs.errors import ScenarioError
-from catavs.feature_sets import sphere_error
+from catavs.feature_sets import NORMAL_SETS, sphere_error
 from catavs.features import normal_from_features
 from catavs.measurement import FeatureMeasurer, FeatureMode
 from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
@@ -208,7 +210,7 @@ class ArmControllerService(_Controller):
         self.task = arm_task(self.scenario)
         self.controller: ArmController | None = None
         ctrl = self.scenario.control
-        self.sphere = ctrl.features == "sphere"
+        self.sphere = ctrl.features in NORMAL_SETS  # sphere, invariant: servo on the fitted normals
         # the current pose of the lines: the models at the current pose, the sphere set's first sign
         self.needs_view = self.sphere or ctrl.interaction != "desired"
         self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
@@ -228,8 +230,8 @@ class ArmControllerService(_Controller):
         if not self.sphere:
             return super().measured(m)
         if not m.n:
-            raise ValueError(f"step {m.step}: control.features sphere needs the normals n in the features "
-                             "message (a features service that sends them)")
+            raise ValueError(f"step {m.step}: control.features {self.scenario.control.features} needs the normals n "
+                             "in the features message (a features service that sends them)")
         n = np.array(m.n, float).reshape(-1, 3)
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return n / np.where(norm > 0, norm, 1.0), np.array(m.n_valid, bool)

@@ -25,6 +25,7 @@ class InteractionModel(str, Enum):
     CURRENT = "current"
     MEAN = "mean"
     ESTIMATED = "estimated"  # at the current pose, with each line's h estimated online (catavs.depth)
+    HYBRID = "hybrid"  # sphere set: per line mean within 90 deg of n*, current past (feature_sets.hybrid_rows)
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,8 @@ def ibvs_step(
     """One step of eq. (20): ``tau = -lambda L_hat^+ (s - s*)`` with saturation.
 
     Parameters: s, s_star (2k,); for ``model=desired`` the prepared ``desired`` model; for
-    ``current`` (and ``estimated``, whose L_current uses estimated depths) the current stacked
+    ``current`` (and ``estimated``, whose L_current uses estimated depths; ``hybrid``, whose
+    L_current holds the rows :func:`catavs.feature_sets.hybrid_rows` chose) the current stacked
     matrix ``L_current`` (m, 6); for ``mean`` both ``L_current``
     and ``L_desired``. ``error`` (m,) replaces ``s - s*`` when given (the sphere feature set's
     error on the sphere, :func:`catavs.feature_sets.sphere_error`).
@@ -118,8 +120,8 @@ def ibvs_step(
         if desired is None:
             raise ValueError("model=desired needs the prepared desired model")
         info = desired
-    elif config.model in (InteractionModel.CURRENT, InteractionModel.ESTIMATED):
-        info = prepare_model(L_current)
+    elif config.model in (InteractionModel.CURRENT, InteractionModel.ESTIMATED, InteractionModel.HYBRID):
+        info = prepare_model(L_current)  # hybrid: L_current is the per-line choice of rows
     else:
         info = prepare_model(0.5 * (np.asarray(L_current) + np.asarray(L_desired)))
     task = info.L_pinv @ error

@@ -25,7 +25,15 @@ from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
 from catavs.depth import StateDepthEstimator
 from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
-from catavs.feature_sets import feature_set, model_lines_sphere, orient_normals, oriented_directions, sphere_error
+from catavs.feature_sets import (
+    NORMAL_SETS,
+    feature_set,
+    hybrid_rows,
+    model_lines_sphere,
+    orient_normals,
+    oriented_directions,
+    sphere_error,
+)
 from catavs.features import (
     eye_to_hand_interaction_matrix,
     interaction_matrix,
@@ -34,6 +42,7 @@ from catavs.features import (
 )
 from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp, twist_transform
 from catavs.lines import PluckerLine, stack_lines
+from catavs.pipeline.invariant import InvariantLaw
 from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
@@ -311,7 +320,7 @@ class ArmController:
         sc = task.scenario
         self.task, self.T_c_b = task, T_c_b
         self.fset = feature_set(sc.control.features)
-        self.sphere = self.fset.name == "sphere"
+        self.sphere = self.fset.name in NORMAL_SETS  # sphere, invariant: measured as oriented unit normals
         self.s_star = np.asarray(s_star, dtype=float).reshape(-1)
         s_star_k = self.s_star.reshape(-1, self.fset.dim)
         lines_c_star = task.lines_o.transformed(task.T_c_o_star)
@@ -327,8 +336,15 @@ class ArmController:
             L_star = stack_rows(model_lines(s_star_k, u_est_star, canon_star.h, canon_star.u))
         if not task.eye_in_hand:
             L_star = eye_to_hand_interaction_matrix(L_star, T_c_b)
+        #: the invariant set's law (its own translation model, rotation decoupled), else None
+        self.invariant: InvariantLaw | None = None
         try:
-            self.desired = prepare_model(L_star)
+            if self.fset.name == "invariant":
+                self.invariant = InvariantLaw(s_star_k, u_est_star, lines_c_star.h, lines_c_star.n, lines_c_star.u,
+                                              None if task.eye_in_hand else T_c_b)
+                self.desired = self.invariant.desired
+            else:
+                self.desired = prepare_model(L_star)
         except DegenerateConfigurationError as err:
             raise ScenarioError(f"lines: {err}") from None
         self.L_star = L_star
@@ -338,7 +354,9 @@ class ArmController:
         conv = sc.convergence
         self.tolerance = {"exact": conv.feature_error, "sampled": conv.noisy_feature_error,
                           "image": conv.image_feature_error}[mode]
-        if self.sphere:  # thresholds are in s = n_xy / n_z units: |dn| ~ n_z^2 |ds| (floor 0.05)
+        # thresholds are in s = n_xy / n_z units: |dn| ~ n_z^2 |ds| (floor 0.05); the invariant set
+        # compares the norm of its whole error (pair products and log_{n*}(n), InvariantLaw.error) to it
+        if self.sphere:
             self.tolerance *= max(float(np.mean(self.s_star.reshape(-1, 3)[:, 2] ** 2)), 0.05)
         self.window = conv.window_steps
         self._below = 0
@@ -388,26 +406,36 @@ class ArmController:
                                f"reached the mirror axis (|n_z| < {DEGENERATE_NZ_RUN:g}, "
                                f"|s| > {1 / DEGENERATE_NZ_RUN:g})")
             n_k = normal_from_features(s_k)
-        L_cur = None
+        L_cur = model_now = None
         if self.needs_current_lines:
             u_est_c = (T_c_o[:3, :3] @ self.u_est_o.T).T
             if estimated:
                 h_model = self._estimate_depths(n_k, u_est_c, lines_c)
             else:
                 h_model = lines_c.h
-            if self.sphere:
+            if self.invariant is not None:  # its translation model at the current pose (InvariantLaw)
+                model_now = (u_est_c, lines_c.n, h_model)
+            elif self.sphere:
                 L_cur = stack_rows(model_lines_sphere(n_k, u_est_c, h_model, lines_c.n, lines_c.u))
             else:
                 L_cur = stack_rows(model_lines(s_k, u_est_c, h_model, lines_c.canonical().u))
-            if not self.task.eye_in_hand:
+            if L_cur is not None and not self.task.eye_in_hand:
                 L_cur = eye_to_hand_interaction_matrix(L_cur, self.T_c_b)
         self._n_prev = n_k
         self.last_features = s_k.reshape(-1)
         h_hat = None if self.depth is None else self.depth.h_hat
         h_sig = None if self.depth is None else self.depth.h_sigma
         try:
-            cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star,
-                            self._sphere_task_error(s_k) if self.sphere else None)
+            if self.invariant is not None:
+                cmd = self.invariant.command(n_k, self.config, model_now)
+            else:
+                e_task = self._sphere_task_error(s_k) if self.sphere else None
+                if self.config.model is InteractionModel.HYBRID:  # sphere set: rows and error per line
+                    L_h, e_h = hybrid_rows(n_k[None], self.s_star.reshape(1, -1, 3), L_cur[None],
+                                           0.5 * (L_cur + self.L_star)[None])
+                    L_cur, e_task = L_h[0], e_h[0]
+                cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star,
+                                e_task)
         except DegenerateConfigurationError as err:
             return ArmStep(None, False, f"step {step}: {err}", h_hat, h_sig)
         self._twist_prev = self.camera_twist(cmd.twist_vw)

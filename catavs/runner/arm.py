@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from catavs.errors import CatavsError, ScenarioError
+from catavs.feature_sets import NORMAL_SETS
 from catavs.geometry import pose_error
 from catavs.lines import PluckerLine
 from catavs.measurement import FeatureMode
@@ -142,7 +143,7 @@ class ArmLoop:
         self.lines_scene = self.task.lines_o
         self.plant = ArmPlant(self.task)
         self.T_camera_scene_star = self.task.T_c_o_star
-        self.normals = scenario.control.features == "sphere"
+        self.normals = scenario.control.features in NORMAL_SETS  # sphere, invariant: the unit normals
         ctrl = scenario.control
         self.budget, self.dt = ctrl.max_steps, ctrl.dt_s
         N, k = self.budget, len(self.lines_scene)

@@ -37,7 +37,7 @@ def _ns(t_s: float) -> int:
 
 
 def _features(step: int, t_ns: int, s: np.ndarray, s_star: np.ndarray, feature_set: str = "paper") -> FeaturesMessage:
-    if feature_set == "sphere":
+    if feature_set in ("sphere", "invariant"):  # both servo on the normals: recorded as the sphere layout
         from catavs.feature_sets import sphere_error
 
         err = sphere_error(s.reshape(-1, 3), s_star.reshape(-1, 3)).reshape(-1)
