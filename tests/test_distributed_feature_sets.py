@@ -46,6 +46,8 @@ def _view(step: int, T: np.ndarray) -> View:
 
 
 @pytest.mark.parametrize("base,control", [("arm-eye-to-hand", {"features": "sphere", "interaction": "estimated"}),
+                                          ("arm-eye-to-hand", {"features": "invariant", "interaction": "mean"}),
+                                          ("arm-eye-to-hand", {"features": "sphere", "interaction": "hybrid"}),
                                           ("arm-eye-in-hand", {"interaction": "estimated"}),
                                           ("arm-eye-in-hand", {"interaction": "mean"})])
 def test_controller_service_steps_like_the_in_process_controller(tmp_path, base, control):
@@ -55,7 +57,7 @@ def test_controller_service_steps_like_the_in_process_controller(tmp_path, base,
     sc = load_scenario(str(path))
     res = simulate(sc, "sampled")  # the service filters as the image and sampled modes do (sigma_n 1e-3)
     assert res.converged, res.status
-    sphere = control.get("features") == "sphere"
+    sphere = control.get("features") in ("sphere", "invariant")  # both servo on the normals
     spath = tmp_path / "sc.json"
     spath.write_text(scenario_to_json(sc))
     c = ArmControllerService(ControllerParams(scenario=str(spath)))

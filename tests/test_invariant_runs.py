@@ -46,7 +46,7 @@ def test_invariant_set_converges(name, free, mode):
         # exact normals through a wrong calibration are fitted to image points whose sampling jumps
         # with the pose (steps of ~3e-4 in n): the normal sets (sphere too) stall near the goal,
         # ~3e-5 m / 0.05 deg, above the exact threshold (docs/features.md); that accuracy is checked
-        res = simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(update={"max_steps": 1200})}),
+        res = simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(update={"max_steps": 1000})}),
                            mode)
         assert res.translation_error_m[-1] < 1e-4 and res.rotation_error_deg[-1] < 0.1, res.status
         return
@@ -154,8 +154,8 @@ def test_invariant_law_refuses_planes_sharing_an_axis():
 
 # ------------------------------------------------------------------------------ hybrid
 def test_hybrid_is_the_mean_model_while_no_line_is_past_90_degrees():
-    mean = simulate_arm(_arm("arm-eye-to-hand", features="sphere", interaction="mean"), "exact")
-    hybrid = simulate_arm(_arm("arm-eye-to-hand", features="sphere", interaction="hybrid"), "exact")
+    mean = simulate_arm(_arm("arm-eye-in-hand", True, features="sphere", interaction="mean"), "exact")
+    hybrid = simulate_arm(_arm("arm-eye-in-hand", True, features="sphere", interaction="hybrid"), "exact")
     k = len(mean.lines_target)
     cos = np.einsum("tki,ki->tk", hybrid.s.reshape(-1, k, 3), hybrid.s_star.reshape(k, 3))
     assert cos.min() >= 0  # no line past 90 degrees along the run
@@ -163,11 +163,25 @@ def test_hybrid_is_the_mean_model_while_no_line_is_past_90_degrees():
     np.testing.assert_array_equal(hybrid.twist_commanded, mean.twist_commanded)
 
 
+def test_hybrid_differs_from_mean_on_arm_eye_to_hand_and_converges():
+    """arm-eye-to-hand starts with line 3 just past 90 degrees (n . n* = -0.04): its rows are the
+    current model's there, so the first commands differ from the mean model's; both converge."""
+    mean = simulate_arm(_arm("arm-eye-to-hand", features="sphere", interaction="mean"), "exact")
+    hybrid = simulate_arm(_arm("arm-eye-to-hand", features="sphere", interaction="hybrid"), "exact")
+    k = len(mean.lines_target)
+    cos0 = np.sum(hybrid.s[0].reshape(k, 3) * hybrid.s_star.reshape(k, 3), axis=1)
+    assert cos0[3] < 0 <= cos0[:3].min()
+    assert np.abs(hybrid.twist_commanded[0] - mean.twist_commanded[0]).max() > 1e-3
+    assert hybrid.converged and mean.converged, (hybrid.status, mean.status)
+    assert hybrid.translation_error_m[-1] < 1e-5 and hybrid.rotation_error_deg[-1] < 1e-3
+
+
 #: A start behind a line (camera beyond it as seen from the goal): a line's normal starts past 90
 #: degrees from the goal's; found by a search over random displacements of arm-eye-in-hand.
 BEHIND = {"translation_m": (0.141, -1.547, -0.465), "rotation_deg": (-44.0, -26.8, -46.0)}
 
 
+@pytest.mark.slow  # two runs of 1500 steps (~25 s on the loaded 2-core machine)
 def test_hybrid_converges_where_the_mean_model_does_not():
     mean = simulate_arm(_arm("arm-eye-in-hand", True, BEHIND, features="sphere", interaction="mean",
                              max_steps=1500), "exact")
