@@ -11,6 +11,10 @@ lifted dots), plus its interaction matrix:
 * ``sphere``: the unit normal itself, ``s = n`` (3 per line), with ``n_dot = L_n (v, w)``,
   ``L_n = ((1/h) (u x n) n^T, [n]x)`` (eq. (12)). Defined for every line not through the mirror
   centre, ``n_z = 0`` and images through the principal point included.
+* ``invariant``: translation from the pair products ``n_i . n_j`` (invariant to the camera's
+  rotation, :func:`invariant_features`, :func:`interaction_matrix_invariant`), rotation decoupled
+  from the normals (:func:`rotation_from_normals`, :func:`invariant_task`); measured as the sphere
+  set (the oriented normals). Its one-run law: :class:`catavs.pipeline.invariant.InvariantLaw`.
 
 Rank of the sphere set. ``n^T L_n = 0`` (``n . (u x n) = 0`` and ``n^T [n]x = 0``): each 3 x 6
 block has rank 2, its rows spanning the tangent plane of the sphere at n; the stacked 3k x 6
