@@ -206,3 +206,24 @@ def test_hybrid_needs_the_sphere_set(tmp_path):
     with pytest.raises(ScenarioError, match="hybrid"):
         load_scenario(str(path))
     _assert_one_line_error(run("sim", str(path)), "hybrid")
+
+
+# ------------------------------------------------------------------------------ distributed
+@pytest.mark.slow
+def test_distributed_invariant_equals_in_process(tmp_path):
+    """arm-eye-to-hand with ``features: invariant`` through the services (camera, tracker,
+    features, controller-arm, simulator, recorder), lock-step: the same run as
+    ``catavs sim --features image``, step for step."""
+    from catavs.recording.runs import result_from_recording
+    from tests.test_distributed_feature_sets import _distributed, _scenario_file
+
+    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="invariant", interaction="mean")
+    run_, rec = _distributed(tmp_path, path)
+    assert run_.end is not None and run_.end.converged, run_.end
+    dist = result_from_recording(rec)
+    ref = simulate_arm(load_scenario(str(path)), "image")
+    assert ref.converged, ref.status
+    assert dist.s.shape == ref.s.shape
+    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
+    assert dist.summary()["iterations"] == ref.summary()["iterations"]
