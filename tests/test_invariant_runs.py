@@ -150,6 +150,11 @@ def test_invariant_law_refuses_planes_sharing_an_axis():
     lines = PluckerLine.from_point_direction(P, np.tile([0.0, 0.0, 1.0], (4, 1)))  # vertical: planes hold Z
     with pytest.raises(DegenerateConfigurationError, match="rank < 3"):
         InvariantLaw(lines.n, lines.u, lines.h, lines.n, lines.u, None)
+    # the same lines as the current model of a law taught on general ones: the step is refused
+    good = _random_lines(np.random.default_rng(4), K, 0.5)
+    law = InvariantLaw(good.n, good.u, good.h, good.n, good.u, None)
+    with pytest.raises(DegenerateConfigurationError, match="current translation model has rank < 3"):
+        law.command(lines.n, IBVSConfig(ConstantGain(0.5), InteractionModel.CURRENT), (lines.u, lines.n, lines.h))
 
 
 # ------------------------------------------------------------------------------ hybrid
