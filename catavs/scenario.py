@@ -177,12 +177,15 @@ class ArmControlSpec(Strict):
     """``features``: the feature set (``paper``: s = (B3, B4); ``sphere``: the unit normal n,
     :mod:`catavs.feature_sets`). ``interaction``: where L_hat is taken (``estimated``: at the
     current pose with each line's h estimated online, :mod:`catavs.depth`, started from
-    ``h_guess_factor`` times the true h at the initial pose)."""
+    ``h_guess_factor`` times the true h at the initial pose). ``pose_source``: where the models at
+    the current pose take the pose of the lines (``view``: the simulator's true pose; ``lines``:
+    estimated from the measured normals and the model lines, :mod:`catavs.pose_lines`)."""
 
     gain: GainSpec = GainSpec()
     interaction: Literal["desired", "current", "mean", "estimated"] = "desired"
     features: Literal["paper", "sphere"] = "paper"
     h_guess_factor: PositiveFloat = 1.5
+    pose_source: Literal["view", "lines"] = "view"
     max_linear_mps: PositiveFloat = 0.5
     max_angular_radps: PositiveFloat = 1.0
     dt_s: PositiveFloat = 0.04

@@ -19,7 +19,9 @@ models at the current pose (``current``, ``mean``, ``estimated``) and the sphere
 orientation take the current pose of the lines from the simulator's ``sim/view`` of the same
 step (as the in-process run takes the plant's pose): features that arrive before their view wait
 for it. With ``interaction: estimated`` the online depth estimates (h-hat, sigma, and the true h
-the view gives) are published on ``controller/depth`` each step.
+the view gives) are published on ``controller/depth`` each step. With ``control.pose_source:
+lines`` the pose is estimated from the measured normals (:mod:`catavs.pose_lines`) and no
+``sim/view`` is needed (a real robot); ``controller/depth`` then carries no true h.
 """
 
 from __future__ import annotations
@@ -210,7 +212,7 @@ class ArmControllerService(_Controller):
         ctrl = self.scenario.control
         self.sphere = ctrl.features == "sphere"
         # the current pose of the lines: the models at the current pose, the sphere set's first sign
-        self.needs_view = self.sphere or ctrl.interaction != "desired"
+        self.needs_view = (self.sphere or ctrl.interaction != "desired") and ctrl.pose_source == "view"
         self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
         self.waiting: dict[int, FeatureEstimate] = {}  # run features whose view has not arrived yet
         self.features_without_view = 0  # run features dropped because their view never came

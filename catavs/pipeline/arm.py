@@ -34,6 +34,7 @@ from catavs.features import (
 )
 from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp, twist_transform
 from catavs.lines import PluckerLine, stack_lines
+from catavs.pose_lines import LinePoseTracker, NoPoseError
 from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
@@ -346,6 +347,8 @@ class ArmController:
         self._twist_prev: np.ndarray | None = None  # last commanded camera twist (6,)
         self.depth: StateDepthEstimator | None = None
         self._depth_noise = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}[mode]
+        # control.pose_source lines: the current pose estimated from the measured normals (first: from the desired pose)
+        self.pose_tracker = LinePoseTracker(task.lines_o, task.T_c_o_star) if ctrl.pose_source == "lines" else None
 
     def camera_twist(self, twist_vw: np.ndarray) -> np.ndarray:
         """The camera's body twist (6,) equivalent to a command (the camera's own twist
@@ -361,13 +364,19 @@ class ArmController:
 
     def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None) -> ArmStep:
         """The command for measured ``s_k`` (k, 2) at control step ``step``; ``T_c_o`` (the
-        current target pose in the camera) only for the current/mean interaction models."""
+        current target pose in the camera) only for the current/mean interaction models, and
+        ignored with ``control.pose_source: lines`` (the pose estimated from ``s_k``)."""
         s_k = np.asarray(s_k, dtype=float).reshape(-1, self.fset.dim)
         valid = np.asarray(valid, dtype=bool)
         if not valid.all():
             bad = ", ".join(str(i) for i in np.flatnonzero(~valid))
             return ArmStep(None, False, f"line {bad} lost at step {step} (out of view or degenerate)")
         estimated = self.config.model is InteractionModel.ESTIMATED
+        if self.pose_tracker is not None and (self.needs_current_lines or (self.sphere and self._n_prev is None)):
+            try:  # control.pose_source lines: T_c_o from the measured planes, not the simulator's
+                T_c_o = self.pose_tracker.estimate(s_k if self.sphere else normal_from_features(s_k)).T_c_o
+            except NoPoseError as err:
+                return ArmStep(None, False, f"step {step}: no pose from the lines: {err}")
         if self.needs_current_lines and T_c_o is None:
             raise ScenarioError(f"control.interaction {self.config.model.value!r} needs the current "
                                 "pose of the lines; only 'desired' runs without it")
