@@ -166,7 +166,7 @@ def _rotation(w: np.ndarray) -> np.ndarray:
 
 
 def pose_from_normals(n_c: np.ndarray, u_o: np.ndarray, m_o: np.ndarray, T_start: np.ndarray,
-                      max_iterations: int = 100, xtol: float = 1e-10) -> LinePose:
+                      max_iterations: int = 100, xtol: float = 1e-8) -> LinePose:
     """The pose ``T_c_o`` minimising sum |n_i x n_hat_i|^2 (eq. P2), Levenberg-Marquardt on SE(3)
     from ``T_start`` (4, 4) (module doc: shapes, frames, degenerate branches).
 
@@ -182,7 +182,7 @@ def pose_from_normals(n_c: np.ndarray, u_o: np.ndarray, m_o: np.ndarray, T_start
     R, t = T_start[:3, :3].copy(), T_start[:3, 3].copy()
     r, J, L = _residuals(n_c, u_o, m_o, R, t)
     cost = float(np.sum(r * r))
-    lam = 1e-3
+    lam = 1e-6  # nearly Gauss-Newton: a tracked start is close; far ones raise it
     for it in range(1, max_iterations + 1):
         S = np.array([L, L, L, 1.0, 1.0, 1.0])  # xi = S * x, x dimensionless
         Js = J.reshape(-1, 6) * S

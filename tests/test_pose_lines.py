@@ -189,13 +189,14 @@ def test_pose_matches_opencv_pnp_on_the_square_corners():
 # --- the search and the planar twin ----------------------------------------------------------------
 def test_search_finds_the_eye_to_hand_initial_pose_from_the_desired_one():
     """arm-eye-to-hand's initial pose (the target turned 100 deg, moved 1 m) is outside the local
-    basin around the desired pose; the search from the desired pose finds it (not its twin)."""
+    basin around the desired pose (from there the solver lands on its planar twin); the search from
+    the desired pose finds it (the twin is farther from the guess)."""
     task, u, m = _scenario_lines("arm-eye-to-hand")
     T0 = pose_inverse(task.T_w_c0) @ task.T_w_o0
     n = _normals(u, m, T0)
-    try:  # local from the desired pose: a wrong minimum, or no convergence
+    try:  # local from the desired pose: not the pose (a wrong minimum, the planar twin, or no convergence)
         local = pose_from_normals(n, u, m, task.T_c_o_star)
-        assert local.rms_rad > 1e-3
+        assert np.max(np.abs(local.T_c_o - T0)) > 0.1
     except NoPoseError:
         pass
     p = pose_from_normals_search(n, u, m, task.T_c_o_star)

@@ -255,6 +255,7 @@ def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[
         problems.append(f"service {kind} is placed nowhere: add it to hosts.base.services")
     if params is None:
         return problems
+    problems += pose_source_problems(load_scenario_of(m))
     keys = services.driver_ros_keys(load_scenario_of(m), params.ros2)
     listed = [zenoh.KeyExpr(t) for t in m.link.topics]
     for key in keys:
@@ -273,6 +274,21 @@ def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[
     problems += check_certs(cert_dir, {"base": m.hosts["base"].address})
     problems += check_users(cert_dir, m)
     return problems
+
+
+def pose_source_problems(scenario) -> list[str]:
+    """A real robot gives no ``sim/view``: an arm scenario whose model needs the current pose of
+    the lines (``interaction`` current / mean / estimated, or ``features: sphere``) must take it
+    from the lines (``control.pose_source: lines``, :mod:`catavs.pose_lines`). One sentence, or none."""
+    ctrl = scenario.control
+    if scenario.kind != "arm" or ctrl.pose_source != "view":
+        return []
+    needs = [f"interaction {ctrl.interaction}"] if ctrl.interaction != "desired" else []
+    needs += ["features sphere"] if ctrl.features == "sphere" else []
+    if not needs:
+        return []
+    return [f"scenario {scenario.name}: control {' and '.join(needs)} needs the current pose of the lines, "
+            "which a real robot does not give (no sim/view): set control.pose_source: lines"]
 
 
 def load_scenario_of(m: DeployManifest):
