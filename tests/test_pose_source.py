@@ -209,3 +209,35 @@ def test_deploy_check_refuses_it_on_one_line(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "set control.pose_source: lines" in r.stderr
+
+
+# --- distributed: the lock-step run through the services equals the in-process one -----------------
+@pytest.mark.slow
+def test_distributed_run_with_the_pose_from_lines_equals_in_process(tmp_path):
+    """arm-eye-to-hand, ``features: sphere``, ``interaction: estimated``, ``pose_source: lines``
+    through the services (camera, tracker, features, controller-arm, simulator, recorder):
+    controller-arm takes no sim/view, and the run is ``catavs sim --features image``'s, step for
+    step (1e-9), the depth estimates included."""
+    from catavs.depth import depth_topic
+    from catavs.recording.runs import result_from_recording
+    from catavs.recording.typed import recorded_messages
+    from catavs.runtime.launch import default_launch
+    from catavs.runtime.run import run_launch
+
+    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="sphere", interaction="estimated",
+                          pose_source="lines")
+    rec = tmp_path / "run.mcap"
+    launch = default_launch(str(path), record=str(rec)).model_copy(update={"namespace": f"test-{tmp_path.name}"})
+    run = run_launch(launch, "arm", log_dir=tmp_path / "logs", timeout_s=900)
+    assert run.end is not None and run.end.converged, run.end
+    dist = result_from_recording(rec)
+    ref = simulate(load_scenario(str(path)), "image")
+    assert ref.converged, ref.status
+    assert dist.s.shape == ref.s.shape
+    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
+    assert dist.summary()["iterations"] == ref.summary()["iterations"]
+    depth = {m.step: m for topic, _, m in recorded_messages(rec) if topic == depth_topic("arm")}
+    assert sorted(depth) == list(range(ref.t_s.size))
+    np.testing.assert_allclose([depth[i].h_hat_m for i in sorted(depth)], ref.h_hat, rtol=0, atol=1e-9)
+    assert all(depth[i].h_true_m == () for i in depth)  # no view: the controller knows no true h

@@ -281,7 +281,7 @@ def pose_source_problems(scenario) -> list[str]:
     the lines (``interaction`` current / mean / estimated, or ``features: sphere``) must take it
     from the lines (``control.pose_source: lines``, :mod:`catavs.pose_lines`). One sentence, or none."""
     ctrl = scenario.control
-    if scenario.kind != "arm" or ctrl.pose_source != "view":
+    if getattr(ctrl, "pose_source", None) != "view":  # lines, or a control with no pose source (Pioneer)
         return []
     needs = [f"interaction {ctrl.interaction}"] if ctrl.interaction != "desired" else []
     needs += ["features sphere"] if ctrl.features == "sphere" else []
