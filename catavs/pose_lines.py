@@ -327,13 +327,18 @@ def pose_from_normals_search(n_c: np.ndarray, u_o: np.ndarray, m_o: np.ndarray, 
 
 class LinePoseTracker:
     """The pose of the lines along a run (``control.pose_source: lines``): each estimate starts
-    from the previous one; the first (and any that fails) from the search around ``T_guess`` (4, 4),
-    the desired pose the scenario gives. ``lines_o``: the model lines in the target frame."""
+    from the previous one and is kept when it converges with an rms below ``track_rms_rad`` (the
+    continuous branch; a calibration error leaves a systematic misfit of a few 0.01 rad, which
+    must not stop a run); the first, and any that fails, comes from the search around ``T_guess``
+    (4, 4: the desired pose the scenario gives, then the last estimate), whose fits must be below
+    ``accept_rms_rad`` (a start that lands elsewhere misfits by tenths of a radian).
+    ``lines_o``: the model lines in the target frame."""
 
-    def __init__(self, lines_o: PluckerLine, T_guess: np.ndarray, accept_rms_rad: float = 0.02) -> None:
+    def __init__(self, lines_o: PluckerLine, T_guess: np.ndarray, accept_rms_rad: float = 0.02,
+                 track_rms_rad: float = 0.1) -> None:
         self.u_o, self.m_o = lines_o.u, lines_o.moment
         self.T_guess = np.asarray(T_guess, dtype=float)
-        self.accept_rms_rad = accept_rms_rad
+        self.accept_rms_rad, self.track_rms_rad = accept_rms_rad, track_rms_rad
         self.last: LinePose | None = None
         self.searches = 0  # how many estimates needed the search (the first one included)
 
@@ -342,7 +347,7 @@ class LinePoseTracker:
         if self.last is not None:
             try:
                 p = pose_from_normals(n_c, self.u_o, self.m_o, self.last.T_c_o)
-                if p.rms_rad < self.accept_rms_rad:
+                if p.rms_rad < self.track_rms_rad:
                     self.last = p
                     return p
             except PoseNotConverged:

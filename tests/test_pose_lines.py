@@ -311,3 +311,25 @@ def test_shapes_are_checked():
     with pytest.raises(ValueError, match=r"n_c \(4, 2\)"):
         pose_from_normals(np.ones((4, 2)), np.ones((4, 3)), np.ones((4, 3)), np.eye(4))
     _ = PluckerLine  # the model lines come from PluckerLine (u, moment) in the controller
+
+
+def test_tracker_keeps_a_systematic_misfit_and_searches_after_a_jump():
+    """A calibration error leaves a systematic misfit (here each normal turned by 0.1 rad: rms
+    above the search's 0.02, below the tracking 0.1): the tracker keeps following without a search.
+    A jump to a far pose (the local solution misfits, or does not converge) sends it to the search,
+    which finds the new pose."""
+    task, u, m = _scenario_lines("arm-eye-in-hand")
+    T = task.T_c_o_star
+    tracker = LinePoseTracker(task.lines_o, T)
+    tracker.estimate(_normals(u, m, T))
+    n = _normals(u, m, T)
+    axis = np.cross(n, [[0.3, 0.5, 0.8]])
+    n_bias = (so3_exp(0.1 * axis / np.linalg.norm(axis, axis=1, keepdims=True)) @ n[:, :, None])[:, :, 0]
+    p = tracker.estimate(n_bias)
+    assert 0.02 < p.rms_rad < 0.1 and tracker.searches == 1
+    with pytest.raises(PoseNotConverged):  # the search alone refuses that misfit
+        pose_from_normals_search(n_bias, u, m, T)
+    far = se3_exp(np.array([0.0, 0.0, 0.0, 2.5, 0.0, 0.0])) @ T  # locally: a minimum misfitting by 0.17 rad
+    got = tracker.estimate(_normals(u, m, far))
+    assert tracker.searches == 2
+    np.testing.assert_allclose(got.T_c_o, far, rtol=0, atol=1e-9)
