@@ -53,11 +53,13 @@ def _controller(tmp_path, base, **control):
 
 @pytest.mark.parametrize("base,features,interaction", [("arm-eye-in-hand", "paper", "current"),
                                                        ("arm-eye-to-hand", "sphere", "mean"),
+                                                       ("arm-eye-to-hand", "sphere", "desired"),
                                                        ("arm-eye-to-hand", "paper", "estimated")])
 def test_the_controller_with_lines_ignores_the_given_pose_and_commands_as_with_the_true_one(
         tmp_path, base, features, interaction):
-    """Exact normals at the initial pose: the controller with ``pose_source: lines`` (given no pose,
-    or a wrong one) gives the command of the controller given the true pose, to 1e-9."""
+    """Exact normals at the initial pose (the sphere set's of the opposite sign: oriented from the
+    pose): the controller with ``pose_source: lines`` (given no pose, or a wrong one) gives the
+    command of the controller given the true pose, to 1e-9."""
     task, ref = _controller(tmp_path / "v", base, features=features, interaction=interaction)
     _, est = _controller(tmp_path / "l", base, features=features, interaction=interaction, pose_source="lines")
     _, est2 = _controller(tmp_path / "l2", base, features=features, interaction=interaction, pose_source="lines")
@@ -71,8 +73,9 @@ def test_the_controller_with_lines_ignores_the_given_pose_and_commands_as_with_t
     np.testing.assert_allclose(b.command.twist_vw, a.command.twist_vw, rtol=0, atol=1e-9)
     np.testing.assert_allclose(c.command.twist_vw, a.command.twist_vw, rtol=0, atol=1e-9)
     np.testing.assert_allclose(est.pose_tracker.last.T_c_o, T0, rtol=0, atol=1e-9)
-    with pytest.raises(ScenarioError, match="needs the current pose"):  # pose_source view: the pose is required
-        ref.step(1, s0, valid, None)
+    if interaction != "desired":  # the sphere set's first orientation only, with desired
+        with pytest.raises(ScenarioError, match="needs the current pose"):  # pose_source view: the pose is required
+            ref.step(1, s0, valid, None)
 
 
 def test_the_controller_stops_when_the_lines_give_no_pose(tmp_path):
@@ -192,6 +195,15 @@ def test_a_real_robot_deployment_needs_the_pose_from_lines(tmp_path, control, re
     else:
         (p,) = problems
         assert refused in p and p.endswith("set control.pose_source: lines") and "\n" not in p
+
+
+def test_scenarios_without_a_pose_source_need_none():
+    """The Pioneer's control has no pose source (its law needs no pose); an arm with the paper's
+    defaults needs none either."""
+    from catavs.deploy.manifest import pose_source_problems
+
+    assert pose_source_problems(load_scenario("pioneer-experiment")) == []
+    assert pose_source_problems(load_scenario("arm-eye-to-hand")) == []
 
 
 def test_deploy_check_refuses_it_on_one_line(tmp_path):
