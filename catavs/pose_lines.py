@@ -18,8 +18,8 @@ angular noise on n (the great-circle fit's noise is nearly isotropic), so a pose
 of sigma_n (rad) times the scene's size follows; and it is blind to the sign of n (r flips with n,
 |r|^2 does not), the sign the paper's features lose (n_z > 0) and the sphere set fixes only later.
 
-Jacobian (left perturbation ``T <- se3_exp(xi) T``, xi = (v, w) in the camera frame, the camera
-moving by -xi relative to the target, eq. (12)'s twist convention up to sign)::
+Jacobian (left perturbation ``T <- se3_exp(xi) T``: xi = (v, w) a motion of the target expressed
+in the camera frame; eq. (12)'s camera twist moves the lines by the opposite one)::
 
     d d_c = w x d_c,    d m_c = w x m_c + v x d_c                               (P3)
     d r_i = [n_i]x (I - n_hat n_hat^T) / |m_c| d m_c
