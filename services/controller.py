@@ -325,9 +325,13 @@ class ArmControllerService(_Controller):
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
 
     def figures(self) -> dict[str, float]:
-        """``catavs status``: the last depth estimates (``interaction: estimated``), per line."""
+        """``catavs status``: the last depth estimates (``interaction: estimated``), per line; with
+        ``pose_source: lines`` the pose estimate's misfit (rms rad) and how many estimates searched."""
         d = self.last_depth
         lost = {"features_without_view": float(self.features_without_view)} if self.features_without_view else {}
+        tracker = None if self.controller is None else self.controller.pose_tracker
+        if tracker is not None and tracker.last is not None:
+            lost.update(pose_rms_rad=tracker.last.rms_rad, pose_searches=float(tracker.searches))
         if d is None:
             return lost
         return {**lost, **{f"h_hat_m[{i}]": v for i, v in enumerate(d.h_hat_m)},

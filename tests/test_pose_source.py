@@ -155,6 +155,8 @@ def test_controller_service_with_lines_needs_no_view_and_steps_like_in_process(t
         out = [o for _, o in c.handle("", message(i, -s if sphere else s, "run"))]
         twists.append([o for o in out if hasattr(o, "twist_vw")][0].twist_vw())
     np.testing.assert_allclose(twists, res.twist_commanded, rtol=0, atol=1e-9)
+    fig = c.figures()  # catavs status: the pose estimate's misfit and searches (one: the first estimate)
+    assert fig["pose_searches"] == 1.0 and 0 < fig["pose_rms_rad"] < 0.02, fig
 
 
 # --- deployments on a real robot --------------------------------------------------------------------
