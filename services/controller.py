@@ -21,7 +21,9 @@ current pose (``current``, ``mean``, ``estimated``, ``hybrid``) and the normal s
 orientation take the current pose of the lines from the simulator's ``sim/view`` of the same
 step (as the in-process run takes the plant's pose): features that arrive before their view wait
 for it. With ``interaction: estimated`` the online depth estimates (h-hat, sigma, and the true h
-the view gives) are published on ``controller/depth`` each step.
+the view gives) are published on ``controller/depth`` each step. With ``control.pose_source:
+lines`` the pose is estimated from the measured normals (:mod:`catavs.pose_lines`) and no
+``sim/view`` is needed (a real robot); ``controller/depth`` then carries no true h.
 """
 
 from __future__ import annotations
@@ -212,7 +214,7 @@ class ArmControllerService(_Controller):
         ctrl = self.scenario.control
         self.sphere = ctrl.features in NORMAL_SETS  # sphere, invariant: servo on the fitted normals
         # the current pose of the lines: the models at the current pose, the sphere set's first sign
-        self.needs_view = self.sphere or ctrl.interaction != "desired"
+        self.needs_view = (self.sphere or ctrl.interaction != "desired") and ctrl.pose_source == "view"
         self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
         self.waiting: dict[int, FeatureEstimate] = {}  # run features whose view has not arrived yet
         self.features_without_view = 0  # run features dropped because their view never came
@@ -325,9 +327,13 @@ class ArmControllerService(_Controller):
         return [*out, self._status(m, "servo", float(np.linalg.norm(c.error)), float(c.gain), r.converged, r.status)]
 
     def figures(self) -> dict[str, float]:
-        """``catavs status``: the last depth estimates (``interaction: estimated``), per line."""
+        """``catavs status``: the last depth estimates (``interaction: estimated``), per line; with
+        ``pose_source: lines`` the pose estimate's misfit (rms rad) and how many estimates searched."""
         d = self.last_depth
         lost = {"features_without_view": float(self.features_without_view)} if self.features_without_view else {}
+        tracker = None if self.controller is None else self.controller.pose_tracker
+        if tracker is not None and tracker.last is not None:
+            lost.update(pose_rms_rad=tracker.last.rms_rad, pose_searches=float(tracker.searches))
         if d is None:
             return lost
         return {**lost, **{f"h_hat_m[{i}]": v for i, v in enumerate(d.h_hat_m)},
