@@ -104,6 +104,7 @@ class SimulatorService(Service):
         self.dt = sc.control.dt_s
         self.wait_for = list(params.wait_for)
         self.inputs = [(self.keys.controller_all, (self.robot_spec.command_type, ControllerStatus, FeaturesMessage))]
+        self.ignored = [self.keys.controller_features, self.keys.depth]  # on controller/*, not needed: not decoded
         self.outputs = [self.keys.scenario, self.keys.view, self.keys.pose, self.keys.state, self.keys.command,
                         self.keys.end]
         self.plant = self.robot_spec.plant(sc)

@@ -43,6 +43,12 @@ host receive it through shared memory, others (the two-host link) over the netwo
 When the pool is full (subscribers still hold its buffers) or shared memory is unavailable, the
 message goes as plain bytes (counted: ``shm_fallback``).
 
+Ignored keys: a sample on a key listed in ``Service.ignored`` (exact keys a subscription's key
+expression matches but the service has no use for, e.g. the controller's features on the
+simulator's ``controller/*``) is counted (``received``, ``ignored``, ``ignored:<key>``) and neither
+copied nor decoded: decoding a message only to throw it away cost ~0.1-0.2 ms on the simulator's
+lock-step path, between the controller's command and its status.
+
 Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
 camera image) is skipped when a newer sample on the same key is already waiting in the
 subscription's channel (the receiving thread drains the backlog before each sample it handles):
@@ -93,6 +99,7 @@ class Service:
     watch: Sequence[str] = ()
     tick_period_s: float | None = None
     newest_only: Sequence[str] = ()
+    ignored: Sequence[str] = ()
     shared_memory: bool = True
     done: bool = False
 
@@ -221,6 +228,7 @@ class _Runner:
         limit = max(payload_limit(c) for c in classes)
         classes = by_schema_tag(classes)
         newest, backlog = set(self.service.newest_only), []
+        ignored = frozenset(self.service.ignored)
         while True:
             if backlog:
                 sample = backlog.pop(0)
@@ -230,6 +238,12 @@ class _Runner:
                 except zenoh.ZError:  # the subscriber was undeclared: stop
                     return
             key = str(sample.key_expr)
+            if key in ignored:  # no use for it (module doc): counted, not decoded
+                with self.lock:
+                    self.counters["received"] += 1
+                    self.counters["ignored"] += 1
+                    self.counters[f"ignored:{key}"] += 1
+                continue
             if key in newest:  # newest wins (module doc): drain what is waiting
                 try:
                     while (more := handler.try_recv()) is not None:

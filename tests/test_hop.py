@@ -1,0 +1,94 @@
+"""The cost of one hop (issue 13): what the service framework does per message, kept to what is
+needed. Ignored keys (``Service.ignored``) are counted, never decoded; the simulator ignores the
+controller's features and depth it has no use for."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import zenoh
+from zenoh_inbox import Inbox
+
+from catavs.runtime import RouterProcess, Service, decode, encode, run_service, status_key, topic, zenoh_config
+from catavs.schemas import FeaturesMessage, PoseInFrame, Timestamp
+from catavs.schemas.runtime import ServiceStatus
+
+TIMEOUT_S = 20.0
+BASE = topic("test", "hop", "x").rsplit("/", 1)[0]
+USED, UNUSED, OUT = f"{BASE}/used", f"{BASE}/unused", topic("test", "hopout", "out")
+
+
+def features(step: int) -> FeaturesMessage:
+    return FeaturesMessage(timestamp=Timestamp.from_ns(step), step=step, s=[0.1, 0.2], s_star=[0.0, 0.0],
+                           error=[0.1, 0.2], error_norm=0.2, valid=[True])
+
+
+class Picky(Service):
+    """Subscribes ``<base>/*`` for features, ignores ``<base>/unused``; records what it handled."""
+
+    name = "picky"
+    inputs = [(f"{BASE}/*", FeaturesMessage)]
+    outputs = [OUT]
+    ignored = [UNUSED]
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[str, int]] = []
+
+    def handle(self, key, message):
+        self.seen.append((key, message.step))
+        return [(OUT, message)]
+
+
+@pytest.fixture(scope="module")
+def router():
+    with RouterProcess() as r:
+        yield r
+
+
+def test_ignored_keys_are_counted_not_decoded_and_the_rest_is_handled_in_order(router):
+    ns, svc, stop = "t_hop_ignored", Picky(), threading.Event()
+    result: dict = {}
+    with zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
+        status = Inbox(session.declare_subscriber(status_key("picky"), zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
+        out = Inbox(session.declare_subscriber(OUT, zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
+        thread = threading.Thread(target=lambda: result.update(
+            run_service(svc, router.port, stop, ns, status_period_s=0.1)), daemon=True)
+        thread.start()
+        try:
+            status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+            pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+                    for k in (USED, UNUSED)}
+            garbage = [(b"{not json", "application/json;catavs.Features/1"),  # would be bad_json
+                       encode(PoseInFrame(timestamp=Timestamp.from_ns(1), frame_id="w",  # would be wrong_schema
+                                          pose={"position": {"x": 0, "y": 0, "z": 0},
+                                                "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}))]
+            for k in range(6):
+                payload, enc = encode(features(k))
+                pubs[USED].put(payload, encoding=enc)
+                bad, bad_enc = garbage[k % 2] if k % 3 else encode(features(100 + k))  # valid ones too
+                pubs[UNUSED].put(bad, encoding=bad_enc)
+            answers = [decode(out.get().payload.to_bytes(), "application/json;catavs.Features/1", FeaturesMessage)
+                       for _ in range(6)]
+
+            def done(s):
+                st = decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus)
+                return st.counters.get("received", 0) == 12 and st
+            final = decode((last := status.wait_for(done)).payload.to_bytes(), str(last.encoding), ServiceStatus)
+        finally:
+            stop.set()
+            thread.join(TIMEOUT_S)
+    assert [a.step for a in answers] == list(range(6))
+    assert svc.seen == [(USED, k) for k in range(6)]  # nothing of the ignored key reached handle
+    assert final.counters["ignored"] == 6 and final.counters[f"ignored:{UNUSED}"] == 6
+    assert final.counters["dropped"] == 0  # not decoded: neither bad_json nor wrong_schema
+    assert result["ignored"] == 6
+
+
+def test_the_simulator_ignores_the_controllers_features_and_depth():
+    from catavs.services.simulator import SimulatorParams, SimulatorService
+
+    for mode in ("lockstep", "realtime"):
+        sim = SimulatorService(SimulatorParams(scenario="arm-eye-in-hand", mode=mode))
+        assert set(sim.ignored) == {sim.keys.controller_features, sim.keys.depth}
+        assert sim.keys.controller_command not in sim.ignored and sim.keys.controller_status not in sim.ignored
