@@ -41,27 +41,47 @@ def schema_tag(cls: type[Message]) -> str:
     return f"{cls.SCHEMA_NAME}/{cls.SCHEMA_VERSION}"
 
 
+#: Per message class: its binary field (or None) and its Zenoh encoding, looked up once (a missing
+#: class attribute of a pydantic model costs ~5-10 us through the metaclass's ``__getattr__``).
+_PER_CLASS: dict[type, tuple[str | None, zenoh.Encoding]] = {}
+#: Parsed encodings (:func:`parse_encoding`), at most ``_MAX_PARSED`` (the few a run uses).
+_PARSED: dict[str, tuple[str, str | None]] = {}
+_MAX_PARSED = 256
+
+
+def _class_wire(cls: type[Message]) -> tuple[str | None, zenoh.Encoding]:
+    """``(binary field or None, Zenoh encoding)`` of ``cls``, cached."""
+    found = _PER_CLASS.get(cls)
+    if found is None:
+        field = getattr(cls, "BINARY_FIELD", None)
+        mime = zenoh.Encoding.APPLICATION_JSON if field is None else zenoh.Encoding.APPLICATION_OCTET_STREAM
+        found = _PER_CLASS[cls] = (field, mime.with_schema(schema_tag(cls)))
+    return found
+
+
 def _binary_field(cls: type[Message]) -> str | None:
-    return getattr(cls, "BINARY_FIELD", None)
+    return _class_wire(cls)[0]
 
 
 def encode(message: Message) -> tuple[bytes, zenoh.Encoding]:
     """Payload bytes and Zenoh encoding of ``message`` (see the module docstring)."""
-    cls = type(message)
-    field = _binary_field(cls)
+    field, encoding = _class_wire(type(message))
     if field is None:
-        return (message.model_dump_json().encode("utf-8"),
-                zenoh.Encoding.APPLICATION_JSON.with_schema(schema_tag(cls)))
+        return message.model_dump_json().encode("utf-8"), encoding
     header = message.model_dump_json(exclude={field}).encode("utf-8")
-    return (_LEN.pack(len(header)) + header + getattr(message, field),
-            zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(schema_tag(cls)))
+    return _LEN.pack(len(header)) + header + getattr(message, field), encoding
 
 
 def parse_encoding(encoding: str) -> tuple[str, str | None]:
     """Split ``"application/json;catavs.Features/1"`` into ``("application/json",
     "catavs.Features/1")``; the schema part is None when absent."""
-    mime, sep, schema = str(encoding).partition(";")
-    return mime, (schema if sep and schema else None)
+    found = _PARSED.get(encoding) if type(encoding) is str else None
+    if found is None:
+        mime, sep, schema = str(encoding).partition(";")
+        found = mime, (schema if sep and schema else None)
+        if type(encoding) is str and len(_PARSED) < _MAX_PARSED:
+            _PARSED[encoding] = found
+    return found
 
 
 class DecodeError(ValueError):
@@ -112,9 +132,8 @@ def _decode_any(payload: bytes, encoding: str, classes) -> Message:
     mime, schema = parse_encoding(encoding)
     by_tag = classes if isinstance(classes, dict) else by_schema_tag(classes)
     cls = by_tag.get(schema or "")
-    expected = " or ".join(sorted(by_tag))
     if cls is None:
-        raise DecodeError("wrong_schema", f"encoding {encoding!r}, expected schema {expected}")
+        raise DecodeError("wrong_schema", f"encoding {encoding!r}, expected schema {' or '.join(sorted(by_tag))}")
     field = _binary_field(cls)
     try:
         if mime == JSON:
