@@ -5,7 +5,8 @@ the same as in one process whatever the services' speed. The simulator waits for
 ``wait_for`` (liveliness), publishes the scenario, then ``teach_frames`` views of the desired
 pose ("teach", s* taught), then a view per step of the run ("run"); after each controller status
 it applies the step's command (limits applied and reported in the executed command) and publishes
-the next view, with the true pose and the robot state. The run ends when the controller reports
+the next view (first: what the loop waits for), with the true pose, then the executed command and
+the robot state. The run ends when the controller reports
 convergence or stops, the step budget runs out, or the plant ends it (the Pioneer covered its
 distance or crossed under the line, :meth:`~catavs.pipeline.pioneer.PioneerPlant.end_of_run`):
 RunEnd.
@@ -219,7 +220,9 @@ class SimulatorService(Service):
         self.command = None
         self.step += 1
         done = self._done(st.step, st.converged and self.plant.converges_by_controller, st.status)
-        return out + (self._end(*done) if done else self._view(self.step, "run"))
+        # the next view first: it is what the loop waits for (the camera renders it); the executed
+        # command and the state of the step only go to the recorder and the viewers
+        return out + self._end(*done) if done else self._view(self.step, "run") + out
 
     def _done(self, step: int, converged: bool = False, status: str = "") -> tuple[bool, str] | None:
         """The end-of-run rule after step ``step`` was applied: the controller's convergence
