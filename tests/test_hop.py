@@ -92,3 +92,24 @@ def test_the_simulator_ignores_the_controllers_features_and_depth():
         sim = SimulatorService(SimulatorParams(scenario="arm-eye-in-hand", mode=mode))
         assert set(sim.ignored) == {sim.keys.controller_features, sim.keys.depth}
         assert sim.keys.controller_command not in sim.ignored and sim.keys.controller_status not in sim.ignored
+
+
+def test_one_configurations_joint_frames_are_the_batched_paths_bit_for_bit():
+    """The simulator's kinematics of one configuration (its own fast path) gives exactly the
+    numbers of the batched path (lock-step runs must not change): random and awkward q."""
+    import numpy as np
+
+    from catavs.sim.arm import joint_frames, ur10
+
+    arm = ur10()
+    rng = np.random.default_rng(13)
+    qs = np.concatenate([rng.uniform(-2 * np.pi, 2 * np.pi, (300, 6)),
+                         np.zeros((1, 6)), np.full((1, 6), np.pi / 2), np.full((1, 6), -np.pi),
+                         np.array([[0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0, 0.0]]),  # the arm stretched up
+                         rng.uniform(-1e-12, 1e-12, (5, 6))])
+    batched = joint_frames(arm, qs)
+    assert batched.shape == (len(qs), 7, 4, 4)
+    for q, want in zip(qs, batched, strict=True):
+        got = joint_frames(arm, q)
+        assert got.shape == (7, 4, 4)
+        assert np.array_equal(got, want)  # bit for bit, not to a tolerance

@@ -84,10 +84,14 @@ def joint_frames(arm: DHArm, q: np.ndarray) -> np.ndarray:
     """All DH frames ``T_base_i`` for i = 0..6 (frame 0 = base, identity; frame 6 = flange).
 
     q: (..., 6) rad. Returns (..., 7, 4, 4). Joint i+1 rotates about the z axis of frame i.
+    One configuration (q of shape (6,), the simulator's every step) takes :func:`_joint_frames_one`:
+    the same numbers, bit for bit, without the batched path's per-row ``np.stack``.
     """
     theta = _as_q(q) + arm.offset
     ct, st = np.cos(theta), np.sin(theta)
     ca, sa = np.cos(arm.alpha), np.sin(arm.alpha)
+    if theta.shape == (6,):
+        return _joint_frames_one(arm, ct, st, ca, sa)
     out = np.zeros(theta.shape[:-1] + (7, 4, 4))
     out[..., 0, :, :] = _IDENTITY
     for i in range(6):
@@ -98,6 +102,23 @@ def joint_frames(arm: DHArm, q: np.ndarray) -> np.ndarray:
         A[..., 2, 1:] = [sa[i], ca[i], arm.d[i]]
         A[..., 3, 3] = 1.0
         out[..., i + 1, :, :] = out[..., i, :, :] @ A
+    return out
+
+
+def _joint_frames_one(arm: DHArm, ct: np.ndarray, st: np.ndarray, ca: np.ndarray, sa: np.ndarray) -> np.ndarray:
+    """:func:`joint_frames` of one configuration: (7, 4, 4) from cos/sin of theta (6,) and alpha
+    (6,). Each link matrix A_i holds the same products as the batched path's rows, and the chain
+    the same (4, 4) @ (4, 4) products, so the result is identical (tests/test_hop.py)."""
+    out = np.empty((7, 4, 4))
+    out[0] = _IDENTITY
+    a, d = arm.a, arm.d
+    for i in range(6):
+        c, s = ct[i], st[i]
+        A = np.array([[c, -s * ca[i], s * sa[i], a[i] * c],
+                      [s, c * ca[i], -c * sa[i], a[i] * s],
+                      [0.0, sa[i], ca[i], d[i]],
+                      [0.0, 0.0, 0.0, 1.0]])
+        out[i + 1] = out[i] @ A
     return out
 
 
