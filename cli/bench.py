@@ -65,6 +65,8 @@ def loop(
     lines: int = typer.Option(None, "--lines", min=1, help="Use the scenario's first N lines."),
     as_json: bool = typer.Option(False, "--json"),
     view: bool = typer.Option(False, "--view", help="Loop rate with a Foxglove viewer connected vs without."),
+    hop_trace: bool = typer.Option(False, "--hop-trace", help="Where each hop's time goes (transit, decode, "
+                                   "handle, encode, put: us p50/p99)."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; per-stage p50/p99, each service's CPU% and memory over the run.
@@ -90,12 +92,14 @@ def loop(
             "without (Hz)": out["without_view"]["loop_rate_hz"], "with (Hz)": out["with_view"]["loop_rate_hz"],
             "ratio": out["rate_ratio_with_view"], "viewer messages": out["viewer"]["messages_received"]})
         return
-    out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines)
+    out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
+                     hop_trace=hop_trace)
     if as_json:
         print_json(out)
     else:
         hops = out["distributed"]["stages_plus_hops"]
-        print_summary("distributed", {k: v for k, v in out["distributed"].items() if k != "stages_plus_hops"})
+        print_summary("distributed", {k: v for k, v in out["distributed"].items()
+                                      if k not in ("stages_plus_hops", "hop_trace")})
         print_summary("stage + hops (ms p50/p99)", {k: f"{v['p50_ms']:.2f}/{v['p99_ms']:.2f}" for k, v in hops.items()
                                                     if v["n"]})
         print_summary("in one process", {k: v for k, v in out["in_process"].items() if k != "stages_ms"})
@@ -105,6 +109,16 @@ def loop(
         if "realtime" in out:
             print_summary("real time", out["realtime"])
         print_summary("CPU %", {k: f"{v:.0f}" for k, v in out["cpu_percent"].items()})
+        print_summary("CPU ms per step", {k: f"{v:.2f}" for k, v in out["cpu_ms_per_step"].items()})
+        trace = out["distributed"].get("hop_trace")
+        if trace is not None:
+            def us(f):
+                return "-" if f["p50_us"] is None else f"{f['p50_us']:.0f}/{f['p99_us']:.0f}"
+            print_summary("hops received (us p50/p99: transit decode handle publish)",
+                          {k: " ".join(us(v[m]) for m in ("transit", "decode", "handle", "publish"))
+                           for k, v in trace["received"].items()})
+            print_summary("hops sent (us p50/p99: encode put)",
+                          {k: f"{us(v['encode'])} {us(v['put'])}" for k, v in trace["sent"].items()})
         mem = out["memory_mb"]
         print_summary("memory (MB)", {k: f"{v['first']:.0f} -> peak {v['peak']:.0f} -> {v['last']:.0f}"
                                       for k, v in mem.items()})

@@ -113,3 +113,63 @@ def test_one_configurations_joint_frames_are_the_batched_paths_bit_for_bit():
         got = joint_frames(arm, q)
         assert got.shape == (7, 4, 4)
         assert np.array_equal(got, want)  # bit for bit, not to a tolerance
+
+
+def test_hop_table_matches_each_receipt_to_the_latest_put_before_it(tmp_path):
+    """Synthetic traces (ns): transit = receipt - the latest put of the same message before it
+    (teach images share run step 0's stamp), decode/handle/publish/encode/put the differences."""
+    import json
+
+    from catavs.bench.hops import hop_table
+
+    cam = [["put", "k/image", 0, "", 100, 1_000, 2_000],  # a teach image, stamp 0
+           ["put", "k/image", 0, "", 50_000, 51_000, 53_000],  # run step 0's image, stamp 0 too
+           ["put", "k/view", 7, "teach", 0, 10, 20]]  # teach phase: left out
+    trk = [["recv", "k/image", 0, "", 3_000, 4_000, 9_000, 9_500],
+           ["recv", "k/image", 0, "", 55_000, 57_000, 60_000, 61_000],
+           ["recv", "k/other", 5, "run", 10, 20, 30, 40]]  # no put traced: transit unknown
+    (tmp_path / "camera.json").write_text(json.dumps(cam))
+    (tmp_path / "tracker.json").write_text(json.dumps(trk))
+    t = hop_table(tmp_path)
+    img = t["received"]["tracker <- k/image"]
+    assert img["transit"]["n"] == 2 and img["transit"]["p50_us"] == (2.0 + 4.0) / 2  # 3000-1000, 55000-51000
+    assert img["decode"]["p50_us"] == 1.5 and img["handle"]["p50_us"] == 4.0 and img["publish"]["p50_us"] == 0.75
+    assert t["received"]["tracker <- k/other"]["transit"] == {"n": 0, "p50_us": None, "p99_us": None}
+    sent = t["sent"]["camera -> k/image"]
+    assert sent["encode"]["n"] == 2 and sent["encode"]["p50_us"] == 0.95 and sent["put"]["p50_us"] == 1.5
+    assert "camera -> k/view" not in t["sent"]
+
+
+def test_a_service_writes_its_hop_trace_when_asked(router, tmp_path, monkeypatch):
+    """CATAVS_HOP_TRACE set: the service's receipts and puts, one row each, in <dir>/<name>.json."""
+    import json
+
+    from catavs.runtime.service import HOP_TRACE_ENV
+
+    monkeypatch.setenv(HOP_TRACE_ENV, str(tmp_path))
+    ns, svc, stop = "t_hop_trace", Picky(), threading.Event()
+    with zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
+        status = Inbox(session.declare_subscriber(status_key("picky"), zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
+        out = Inbox(session.declare_subscriber(OUT, zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
+        thread = threading.Thread(target=run_service, args=(svc, router.port, stop, ns),
+                                  kwargs={"status_period_s": 0.1}, daemon=True)
+        thread.start()
+        try:
+            status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+            pub = session.declare_publisher(USED, congestion_control=zenoh.CongestionControl.BLOCK)
+            for k in range(3):
+                payload, enc = encode(features(k))
+                pub.put(payload, encoding=enc)
+                out.get()
+        finally:
+            stop.set()
+            thread.join(TIMEOUT_S)
+    rows = json.loads((tmp_path / "picky.json").read_text())
+    recv = [r for r in rows if r[0] == "recv"]
+    puts = [r for r in rows if r[0] == "put"]
+    assert [(r[1], r[2], r[3]) for r in recv] == [(USED, k, "run") for k in range(3)]  # stamp k ns, its phase
+    assert [(r[1], r[2]) for r in puts] == [(OUT, k) for k in range(3)]
+    for r in recv:
+        assert r[4] <= r[5] <= r[6] <= r[7]  # received, decoded, handled, published
+    for r in puts:
+        assert r[4] <= r[5] <= r[6]  # encoding, put, put returned

@@ -7,12 +7,16 @@ to arrival of its command: tracker, features and controller plus two hops), the 
 stage's output per step (``stages_plus_hops``: view -> image is render + 2 hops, image -> sites
 track + 1 hop, ...), the driver's own frame-to-command latency (capture stamp of the frame to the
 command's arrival at the driver, ``frame_to_command_ms`` of the executed commands), the loop's
-rate, each service's CPU% and resident memory (first/peak/last) over the run, the tracker's kernel
+rate, each service's CPU% and resident memory (first/peak/last) over the run, its CPU time per
+step (``cpu_ms_per_step``: CPU % / steps per second, frames per second in real time; less
+sensitive than the wall-clock figures to other work on the machine), the tracker's kernel
 compile time; then the same stages in one process (render, track, features, control, plant) for
 the same number of steps: per-stage p50/p99, per-step cost and rate, and the ratio. Real time adds
 ``realtime``: the rate asked and sustained (images observed), frames the tracker dropped
 (superseded by newer ones), the driver's frame-to-command p50/p99.
 ``resolution`` (intrinsics scaled) and ``lines`` (the first N) make variants of the scenario.
+``hop_trace`` adds ``distributed.hop_trace``: per hop, transit, decode, handle, encode and put
+(:mod:`catavs.bench.hops`).
 
 record: a recorder process (``catavs service recorder``) fed VGA mono images (binary wire form)
 at rising rates, plus a 100 Hz small-message topic: published vs recorded, throughput, the
@@ -23,8 +27,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -42,6 +48,7 @@ from catavs.runtime.config import free_port, loopback, zenoh_config
 from catavs.runtime.launch import default_launch
 from catavs.runtime.router import RouterProcess, wait_for_router
 from catavs.runtime.run import run_launch
+from catavs.runtime.service import HOP_TRACE_ENV
 from catavs.runtime.wire import encode
 from catavs.scenario import ArmScenario, load_scenario, scenario_to_json
 from catavs.schemas import RawImage, RunEnd, Timestamp
@@ -61,10 +68,13 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
 
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
-               lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None) -> dict:
+               lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
+               hop_trace: bool = False) -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
-    first ``lines`` lines; then the same stages in one process. Module doc for the figures."""
+    first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
+    their hops (``CATAVS_HOP_TRACE``) and ``distributed.hop_trace`` gives where each hop's time goes
+    (:func:`catavs.bench.hops.hop_table`). Module doc for the figures."""
     if mode not in ("lockstep", "realtime"):
         raise CatavsError(f"--mode {mode!r}: use lockstep or realtime")
     sc = load_scenario(scenario)
@@ -117,10 +127,19 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
                 except psutil.Error:
                     pass
 
+    trace_dir = tempfile.mkdtemp(prefix="hop-trace-", dir=workdir) if hop_trace else None
+    env_before = os.environ.get(HOP_TRACE_ENV)
+    if trace_dir is not None:
+        os.environ[HOP_TRACE_ENV] = trace_dir  # the launched services inherit it
     t0 = time.perf_counter()
     try:
         run = run_launch(launch, robot, during=during)
     finally:
+        if trace_dir is not None:
+            if env_before is None:
+                os.environ.pop(HOP_TRACE_ENV, None)
+            else:
+                os.environ[HOP_TRACE_ENV] = env_before
         if path is not None:
             path.unlink(missing_ok=True)
     wall = time.perf_counter() - t0
@@ -158,6 +177,12 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         "compile_s": {name: st.figures["kernel_compile_s"] for name, st in run.statuses.items()
                       if "kernel_compile_s" in st.figures},
     }
+    per_s = rate if mode == "lockstep" else None  # steps (frames) per second, for CPU ms per step
+    if trace_dir is not None:
+        from .hops import hop_table
+
+        out["distributed"]["hop_trace"] = hop_table(trace_dir)
+        shutil.rmtree(trace_dir, ignore_errors=True)
     if mode == "realtime":
         img_times = sorted(t["image_all"])
         dropped = sum(st.counters.get("superseded", 0) for st in run.statuses.values())
@@ -167,6 +192,10 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
             "dropped_frames": dropped, "frame_to_command_ms_p50": _pct(driver, 50) if driver else _pct(lat, 50),
             "frame_to_command_ms_p99": _pct(driver, 99) if driver else _pct(lat, 99),
             "stale_commands": getattr(run.end, "stale_commands", None)}
+        per_s = out["realtime"]["fps_sustained"]
+    # CPU time per step (frame) of each service: less sensitive to other work on the machine than
+    # the wall-clock figures (CPU % over the run / steps per second)
+    out["cpu_ms_per_step"] = {name: 10.0 * pct / per_s for name, pct in out["cpu_percent"].items()} if per_s else {}
     return out
 
 

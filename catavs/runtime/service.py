@@ -49,6 +49,14 @@ simulator's ``controller/*``) is counted (``received``, ``ignored``, ``ignored:<
 copied nor decoded: decoding a message only to throw it away cost ~0.1-0.2 ms on the simulator's
 lock-step path, between the controller's command and its status.
 
+Hop trace (measurement, off by default): with the environment variable ``CATAVS_HOP_TRACE`` set to
+a directory when :func:`run_service` starts, the service records, per sample it handles, when
+``recv`` returned it, when it was decoded, handled and its outputs published, and per output when
+encoding and ``put`` began and ended (``time.perf_counter_ns``: CLOCK_MONOTONIC, one clock for every
+process of a host), and writes them to ``<dir>/<service>.json`` when it stops
+(:class:`HopTrace`; :func:`catavs.bench.hops.hop_table` matches puts to receipts: ``catavs bench
+loop --hop-trace``). Off, it costs nothing per message.
+
 Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
 camera image) is skipped when a newer sample on the same key is already waiting in the
 subscription's channel (the receiving thread drains the backlog before each sample it handles):
@@ -61,6 +69,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections import Counter
@@ -76,8 +85,8 @@ from catavs.schemas.runtime import ServiceStatus
 from .config import ROOT, live_key, loopback, status_key, zenoh_config
 from .wire import DecodeError, by_schema_tag, decode, decode_any, encode, parse_encoding, schema_tag
 
-__all__ = ["DecodeError", "Service", "StepService", "decode", "decode_any", "encode", "parse_encoding",
-           "run_service", "schema_tag", "wait_alive"]
+__all__ = ["HOP_TRACE_ENV", "DecodeError", "HopTrace", "Service", "StepService", "decode", "decode_any", "encode",
+           "parse_encoding", "run_service", "schema_tag", "wait_alive"]
 
 log = logging.getLogger(__name__)
 Output = tuple[str, Message]
@@ -85,6 +94,38 @@ Output = tuple[str, Message]
 SHM_MIN_BYTES = 64 * 1024
 #: Size of each service's shared-memory pool (~200 VGA mono frames).
 SHM_POOL_BYTES = 64 * 1024 * 1024
+
+
+#: The environment variable naming the hop trace's directory (module doc).
+HOP_TRACE_ENV = "CATAVS_HOP_TRACE"
+
+
+class HopTrace:
+    """A service's hop trace (module doc): rows ``["recv", key, stamp_ns, phase, t_recv, t_decoded,
+    t_handled, t_published]`` and ``["put", key, stamp_ns, phase, t_encode, t_put, t_put_done]``
+    (times: ``time.perf_counter_ns``; a message is named by its key, ``timestamp`` in ns and
+    ``phase``, "" when it has none), written as JSON to ``path`` by :meth:`write`."""
+
+    def __init__(self, path) -> None:
+        self.path, self.rows = path, []
+
+    @staticmethod
+    def _id(message: Message) -> tuple[int | None, str]:
+        stamp = getattr(message, "timestamp", None)
+        return (stamp.to_ns() if stamp is not None else None,
+                str(getattr(message, "phase", "")) if "phase" in type(message).model_fields else "")
+
+    def received(self, key: str, message: Message, *times: int) -> None:
+        self.rows.append(["recv", key, *self._id(message), *times])
+
+    def put(self, key: str, message: Message, *times: int) -> None:
+        self.rows.append(["put", key, *self._id(message), *times])
+
+    def write(self) -> None:
+        import json
+
+        with open(self.path, "w", encoding="utf-8") as f:
+            json.dump(self.rows, f)
 
 
 class Service:
@@ -168,6 +209,8 @@ class _Runner:
             self.publisher(key)
         self.status_pub = session.declare_publisher(status_key(service.name))
         self._shm = None  # the shared-memory pool, made on the first large binary output (False: unavailable)
+        trace_dir = os.environ.get(HOP_TRACE_ENV)
+        self.trace = HopTrace(os.path.join(trace_dir, f"{service.name}.json")) if trace_dir else None
         self.fatal: str | None = None  # why a receive or liveliness thread died (see guarded)
 
     def publisher(self, key: str) -> zenoh.Publisher:
@@ -187,11 +230,18 @@ class _Runner:
                         self.service.name, key, reason, n, detail)
 
     def publish(self, outputs: list[Output]) -> None:
+        trace = self.trace
         for out_key, out in outputs:
+            if trace is not None:
+                t_encode = time.perf_counter_ns()
             payload, encoding = encode(out)
             if len(payload) >= SHM_MIN_BYTES and self.service.shared_memory and getattr(out, "BINARY_FIELD", None):
                 payload = self.shm_payload(payload)
+            if trace is not None:
+                t_put = time.perf_counter_ns()
             self.publisher(out_key).put(payload, encoding=encoding)
+            if trace is not None:
+                trace.put(out_key, out, t_encode, t_put, time.perf_counter_ns())
             self.counters["published"] += 1
             self.counters[f"published:{out_key}"] += 1
 
@@ -229,6 +279,7 @@ class _Runner:
         classes = by_schema_tag(classes)
         newest, backlog = set(self.service.newest_only), []
         ignored = frozenset(self.service.ignored)
+        trace = self.trace
         while True:
             if backlog:
                 sample = backlog.pop(0)
@@ -237,6 +288,8 @@ class _Runner:
                     sample = handler.recv()
                 except zenoh.ZError:  # the subscriber was undeclared: stop
                     return
+            if trace is not None:
+                t_recv = time.perf_counter_ns()
             key = str(sample.key_expr)
             if key in ignored:  # no use for it (module doc): counted, not decoded
                 with self.lock:
@@ -271,8 +324,14 @@ class _Runner:
                     self.drop(key, "decoder_error", f"{type(exc).__name__}: {exc}")
                     continue
                 try:
+                    if trace is not None:
+                        t_decoded = time.perf_counter_ns()
                     outputs = self.service.handle(key, message)
+                    if trace is not None:
+                        t_handled = time.perf_counter_ns()
                     self.publish(outputs)
+                    if trace is not None:
+                        trace.received(key, message, t_recv, t_decoded, t_handled, time.perf_counter_ns())
                 except Exception as exc:  # a bug in handle must not stop the service
                     reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
                     self.drop(key, reason, f"{type(exc).__name__}: {exc}")
@@ -402,4 +461,9 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
                 thread.join()
             runner.call(service.on_stop, "on_stop")
             runner.publish_status("stopped")
+            if runner.trace is not None:
+                try:
+                    runner.trace.write()
+                except OSError as exc:  # a measurement aid: never fails the service
+                    log.warning("%s: hop trace not written: %s", service.name, exc)
     return dict(runner.counters)
