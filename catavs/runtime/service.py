@@ -200,6 +200,8 @@ def _classes(spec: Any) -> tuple[type[Message], ...]:
 class _Runner:
     """The wiring of one running service (see :func:`run_service`)."""
 
+    trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
+
     def __init__(self, service: Service, session: zenoh.Session) -> None:
         self.service, self.session = service, session
         self.counters: Counter[str] = Counter(received=0, published=0, dropped=0)
