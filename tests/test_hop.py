@@ -173,3 +173,17 @@ def test_a_service_writes_its_hop_trace_when_asked(router, tmp_path, monkeypatch
         assert r[4] <= r[5] <= r[6] <= r[7]  # received, decoded, handled, published
     for r in puts:
         assert r[4] <= r[5] <= r[6]  # encoding, put, put returned
+
+
+def test_the_hop_trace_keeps_at_most_its_row_limit(tmp_path, monkeypatch):
+    import json
+
+    from catavs.runtime.service import HopTrace
+
+    monkeypatch.setattr(HopTrace, "MAX_ROWS", 3)
+    trace = HopTrace(tmp_path / "x.json")
+    for k in range(5):
+        trace.put("k", features(k), 1, 2, 3)
+    trace.write()
+    rows = json.loads((tmp_path / "x.json").read_text())
+    assert [r[2] for r in rows] == [0, 1, 2] and trace.truncated == 2

@@ -104,10 +104,14 @@ class HopTrace:
     """A service's hop trace (module doc): rows ``["recv", key, stamp_ns, phase, t_recv, t_decoded,
     t_handled, t_published]`` and ``["put", key, stamp_ns, phase, t_encode, t_put, t_put_done]``
     (times: ``time.perf_counter_ns``; a message is named by its key, ``timestamp`` in ns and
-    ``phase``, "" when it has none), written as JSON to ``path`` by :meth:`write`."""
+    ``phase``, "" when it has none), written as JSON to ``path`` by :meth:`write`. At most
+    ``MAX_ROWS`` rows (a measurement of a bench run, not a log: later rows are counted in
+    ``truncated``). A sample drained into a newest-wins backlog is stamped when taken from it."""
+
+    MAX_ROWS = 500_000
 
     def __init__(self, path) -> None:
-        self.path, self.rows = path, []
+        self.path, self.rows, self.truncated = path, [], 0
 
     @staticmethod
     def _id(message: Message) -> tuple[int | None, str]:
@@ -115,17 +119,25 @@ class HopTrace:
         return (stamp.to_ns() if stamp is not None else None,
                 str(getattr(message, "phase", "")) if "phase" in type(message).model_fields else "")
 
+    def _add(self, row: list) -> None:
+        if len(self.rows) < self.MAX_ROWS:
+            self.rows.append(row)
+        else:
+            self.truncated += 1
+
     def received(self, key: str, message: Message, *times: int) -> None:
-        self.rows.append(["recv", key, *self._id(message), *times])
+        self._add(["recv", key, *self._id(message), *times])
 
     def put(self, key: str, message: Message, *times: int) -> None:
-        self.rows.append(["put", key, *self._id(message), *times])
+        self._add(["put", key, *self._id(message), *times])
 
     def write(self) -> None:
         import json
 
         with open(self.path, "w", encoding="utf-8") as f:
             json.dump(self.rows, f)
+        if self.truncated:
+            log.warning("hop trace %s: %d rows past the first %d not kept", self.path, self.truncated, self.MAX_ROWS)
 
 
 class Service:
