@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from catavs.errors import ShapeError
+from catavs.geometry import pose_inverse, skew, so3_exp, so3_log
 
 #: rho is kept within these multiples of its initial value (a guard against a wild update before
 #: the filter has seen any motion; far outside any +-50 % initial error).
@@ -61,6 +62,25 @@ def depth_measurement(n0: np.ndarray, n1: np.ndarray, u: np.ndarray, twist_vw: n
     z = (n1 - n0) / dt_s + np.cross(w, nm)
     phi = (nm @ v)[:, None] * np.cross(um, nm)
     return z, phi
+
+
+def executed_body_twist(T_c_o_0: np.ndarray, T_c_o_1: np.ndarray, dt_s: float) -> np.ndarray:
+    """The constant camera body twist (6,) (v m/s, w rad/s, camera frame at the start) that moves
+    the camera from its pose relative to the scene at the start of a step to the one at its end:
+    ``log(T_o_c_0^-1 T_o_c_1) / dt`` (the inverse of :func:`catavs.geometry.se3_exp`), from the
+    scene-in-camera poses T_c_o_0, T_c_o_1 (4, 4). The filters' twist when the executed motion is
+    known (a robot's odometry): a UR10 holds joint velocities over a step, not the commanded
+    twist (issue #14: up to 25 % apart near the damped singularity, 2 % at the start of a run)."""
+    D = np.asarray(T_c_o_0, dtype=float) @ pose_inverse(np.asarray(T_c_o_1, dtype=float))
+    w = so3_log(D[:3, :3])
+    theta = float(np.linalg.norm(w))
+    W = skew(w)
+    if theta < 1e-6:  # series of (1 - cos)/theta^2 and (theta - sin)/theta^3
+        b, c = 0.5 - theta**2 / 24.0, 1.0 / 6.0 - theta**2 / 120.0
+    else:
+        b, c = (1.0 - np.cos(theta)) / theta**2, (theta - np.sin(theta)) / theta**3
+    V = np.eye(3) + b * W + c * (W @ W)
+    return np.concatenate([np.linalg.solve(V, D[:3, 3]), w]) / dt_s
 
 
 @dataclass
@@ -168,13 +188,15 @@ class StateDepthEstimator(DepthEstimator):
     normal is one measurement of the state, with independent noise sigma_n per component.
 
     Model (eq. (12) and the moment's motion, as the module docstring): ``n' = rho (v . n)(u x n)
-    - w x n``, ``rho' = rho^2 v . (u x n)``, integrated over the step with the midpoint rule
-    (RK2), Jacobian ``F = I + dt A`` at the midpoint, ``A = [[rho ((u x n) v^T + (v . n)[u]x)
+    - w x n``, ``rho' = rho^2 v . (u x n)`` with ``u' = -w x u`` (u, given at the start of the
+    step, rotated exactly: ``u(t) = exp(-[w] t) u``), integrated over the step with the classical
+    Runge-Kutta rule (RK4), Jacobian ``F = I + dt A`` at the midpoint, ``A = [[rho ((u x n) v^T + (v . n)[u]x)
     - [w]x, (v . n)(u x n)], [rho^2 (v x u)^T, 2 rho v . (u x n)]]``; measurement ``n_meas = n +
     noise`` (H = [I 0], R = sigma_n^2 I), then n renormalised. The first normal of a line (or the
     first after it was not valid) initialises its n with covariance sigma_n^2 I; rho starts at
     ``1 / h0`` with relative sigma ``rel_sigma0``. Same interface as :class:`DepthEstimator`
-    (``step(n0, n1, u, twist, dt)``: n0 is used only to initialise). Process noise: ``q`` on rho
+    (``step(n0, n1, u, twist, dt)``: n0 is used only to initialise; u and the twist are the
+    directions at the start of the step and the camera's body twist over it). Process noise: ``q`` on rho
     (a random walk; the arm uses 0: it lets weakly excited, biased steps overwrite well-excited
     ones), ``(sigma_n^2 / 100) dt`` on n (unmodelled motion), and the model direction's error
     ``sigma_u`` per component, which acts only while the camera translates: variance
@@ -230,11 +252,19 @@ class StateDepthEstimator(DepthEstimator):
         n = np.where(ok[:, None], self.n_state, [0.0, 0.0, 1.0])
         uu = np.where(ok[:, None], u, [1.0, 0.0, 0.0])
         uu = _unit(uu - np.sum(uu * n, axis=-1, keepdims=True) * n)
-        # predict (RK2 midpoint) and the Jacobian at the midpoint
-        dn, dr = self._f(n, self.rho, uu, v, w)
-        n_mid, rho_mid = n + 0.5 * dt_s * dn, self.rho + 0.5 * dt_s * dr
-        dn, dr = self._f(n_mid, rho_mid, uu, v, w)
-        n_pred, rho_pred = n + dt_s * dn, self.rho + dt_s * dr
+        # predict (classical RK4) and the Jacobian at the midpoint. u is the direction at the start
+        # of the step and moves too, u' = -w x u: u(t) = exp(-[w] t) u, exactly (issue #14: held
+        # fixed, as before, the prediction was only first-order in w dt, the midpoint rule RK2
+        # left O((|twist| dt)^3) per step: both far above exact mode's sigma_n = 1e-6)
+        u_mid, u_end = uu @ so3_exp(-0.5 * dt_s * w).T, uu @ so3_exp(-dt_s * w).T
+        k1n, k1r = self._f(n, self.rho, uu, v, w)
+        n_mid, rho_mid = n + 0.5 * dt_s * k1n, self.rho + 0.5 * dt_s * k1r
+        k2n, k2r = self._f(n_mid, rho_mid, u_mid, v, w)
+        k3n, k3r = self._f(n + 0.5 * dt_s * k2n, self.rho + 0.5 * dt_s * k2r, u_mid, v, w)
+        k4n, k4r = self._f(n + dt_s * k3n, self.rho + dt_s * k3r, u_end, v, w)
+        n_pred = n + (dt_s / 6.0) * (k1n + 2.0 * k2n + 2.0 * k3n + k4n)
+        rho_pred = self.rho + (dt_s / 6.0) * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
+        uu = u_mid
         p, vn = np.cross(uu, n_mid), n_mid @ v
         A = np.zeros((n.shape[0], 4, 4))
         A[:, :3, :3] = rho_mid[:, None, None] * (p[:, :, None] * v[None, None, :] + vn[:, None, None] * _skew(uu)) \
@@ -302,4 +332,4 @@ def horizontal_line_direction(n: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["DepthEstimator", "StateDepthEstimator", "depth_measurement", "depth_topic", "horizontal_line_direction",
-           "RHO_CLAMP"]
+           "RHO_CLAMP", "executed_body_twist"]

@@ -23,7 +23,7 @@ import numpy as np
 from catavs.camera import CentralCamera
 from catavs.control.gains import gain_from_spec
 from catavs.control.ibvs import IBVSCommand, IBVSConfig, InteractionModel, ibvs_step, prepare_model
-from catavs.depth import StateDepthEstimator
+from catavs.depth import StateDepthEstimator, executed_body_twist
 from catavs.errors import DegenerateConfigurationError, GeometryError, ScenarioError
 from catavs.feature_sets import (
     NORMAL_SETS,
@@ -410,7 +410,7 @@ class ArmController:
         if self.needs_current_lines:
             u_est_c = (T_c_o[:3, :3] @ self.u_est_o.T).T
             if estimated:
-                h_model = self._estimate_depths(n_k, u_est_c, lines_c)
+                h_model = self._estimate_depths(n_k, u_est_c, lines_c, T_c_o)
             else:
                 h_model = lines_c.h
             if self.invariant is not None:  # its translation model at the current pose (InvariantLaw)
@@ -456,10 +456,18 @@ class ArmController:
             return (n_k - n_star).reshape(-1)
         return -sphere_error(n_star, n_k).reshape(-1)
 
-    def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine) -> np.ndarray:
+    def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine,
+                         T_c_o: np.ndarray) -> np.ndarray:
         """The online depth estimates (k,) m for this step: the filter started at the first step
         from ``control.h_guess_factor`` times the true h, then updated with the motion of the
-        oriented normals under the previous command (:class:`catavs.depth.StateDepthEstimator`)."""
+        oriented normals over the step just executed (:class:`catavs.depth.StateDepthEstimator`).
+
+        The step's twist is the executed one, from the target poses T_c_o (4, 4) at its start and
+        end (:func:`catavs.depth.executed_body_twist`: the robot's odometry, which the controller
+        already reads for u at the current pose), not the command held over the step: the UR10
+        holds joint velocities, which moves the camera up to 25 % off the commanded twist (issue
+        #14; with exact normals that bias made h 1-8 % wrong and the mean NIS ~1e6). u is the
+        model's direction at the start of the step (the filter rotates it with w over the step)."""
         if self.depth is None:
             # q = 0: rho is a constant of the rigid scene up to its modelled motion (a random walk
             # forgets the well-excited steps; with a wrong calibration the weakly excited late
@@ -467,7 +475,9 @@ class ArmController:
             self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
                                              sigma_n=self._depth_noise, q=0.0,
                                              sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
-        elif self._n_prev is not None and self._twist_prev is not None:
-            u = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
-            self.depth.step(self._n_prev, n_k, u, self._twist_prev, self.task.scenario.control.dt_s)
+        elif self._n_prev is not None and getattr(self, "_T_c_o_prev", None) is not None:
+            twist = executed_body_twist(self._T_c_o_prev, T_c_o, self.task.scenario.control.dt_s)
+            self.depth.step(self._n_prev, n_k, self._u_prev, twist, self.task.scenario.control.dt_s)
+        self._T_c_o_prev = np.array(T_c_o, dtype=float)
+        self._u_prev = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
         return self.depth.h_hat
