@@ -348,7 +348,7 @@ def _pioneer_depth_step(depth, n_prev, n_now, twist_prev, h_guess: float, sigma_
     if depth is None:
         depth = StateDepthEstimator(np.array([h_guess / lateral]), sigma_n=sigma_n, q=1e-8)
     elif n_prev is not None and twist_prev is not None:
-        depth.step(n_prev, n_now, horizontal_line_direction(n_now), twist_prev, dt)
+        depth.step(n_prev, n_now, horizontal_line_direction(n_prev), twist_prev, dt)  # u at the step's start
     return depth, float(depth.h_hat[0]) * lateral, float(depth.h_sigma[0]) * lateral
 
 

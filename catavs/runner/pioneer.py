@@ -170,7 +170,7 @@ class PioneerLoop:
                 self.depth = StateDepthEstimator(np.array([c.h_hat_m / lateral]),
                                                  sigma_n=_PIONEER_DEPTH_NOISE[self.mode.value], q=1e-8)
             elif self.n_prev is not None:
-                self.depth.step(self.n_prev, n_now, horizontal_line_direction(n_now), self.twist_prev, self.dt)
+                self.depth.step(self.n_prev, n_now, horizontal_line_direction(self.n_prev), self.twist_prev, self.dt)
             self.n_prev = n_now
             self.config = replace(self.config, h_hat=float(self.depth.h_hat[0]) * lateral)
             self.h_rows.append((float(self.depth.h_hat[0]) * lateral, float(self.depth.h_sigma[0]) * lateral))
