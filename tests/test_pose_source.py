@@ -94,21 +94,33 @@ CASES = [("arm-eye-in-hand", "sphere", "mean"), ("arm-eye-in-hand", "paper", "es
          ("arm-eye-to-hand", "paper", "estimated"), ("arm-eye-to-hand", "sphere", "estimated")]
 
 
+#: Not within 2x of the view run (measured after the depth filter took the executed motion, s20nis):
+#: with ``pose_source: lines`` the filter has only the commanded twist (differencing poses estimated
+#: from noisy normals would be noise / dt), the view run the executed one; paper features, sampled.
+_NOT_WITHIN_2X = {("arm-eye-in-hand", "paper", "estimated", "sampled"): "4.71 mm against 1.53 mm (3.1x)",
+                  ("arm-eye-to-hand", "paper", "estimated", "sampled"): "2.84 mm against 0.35 mm (8.2x)"}
+RUN_CASES = [pytest.param(*c, m, marks=[pytest.mark.xfail(strict=True, reason=_NOT_WITHIN_2X[(*c, m)])]
+                          if (*c, m) in _NOT_WITHIN_2X else []) for c in CASES for m in ("exact", "sampled")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["exact", "sampled"])
-@pytest.mark.parametrize("base,features,interaction", CASES)
+@pytest.mark.parametrize("base,features,interaction,mode", RUN_CASES)
 def test_runs_with_the_pose_from_lines_converge_like_with_the_view(tmp_path, base, features, interaction, mode):
     """Every arm scenario, sphere + mean and estimated (paper and sphere), exact and sampled: the
     run with ``pose_source: lines`` converges; exact, it is the run with the simulator's pose (the
-    estimate is exact to 1e-9: same iterations, errors within 1e-9 m / deg of each other); sampled,
-    its final errors within 2x of the view run's (plus the mode's noise floor 1 mm / 0.1 deg)."""
+    estimate is exact to 1e-9: same iterations, errors within 1e-9 m / deg of each other) except
+    with ``estimated``, whose depth filter takes the commanded twist with ``lines`` and the executed
+    one with ``view`` (then within 2x plus 1 um / 1e-4 deg); sampled, its final errors within 2x of
+    the view run's (plus the mode's noise floor 1 mm / 0.1 deg; two cases not: ``_NOT_WITHIN_2X``)."""
     control = {"features": features, "interaction": interaction}
     ref = simulate(load_scenario(str(_scenario_file(tmp_path / "v", base, **control))), mode).summary()
     got = simulate(load_scenario(str(_scenario_file(tmp_path / "l", base, **control, pose_source="lines"))),
                    mode).summary()
     assert ref["converged"] and got["converged"], (ref["status"], got["status"])
     te, re = got["final_translation_error_m"], got["final_rotation_error_deg"]
-    if mode == "exact":
+    if mode == "exact" and interaction == "estimated":
+        assert te < 2 * ref["final_translation_error_m"] + 1e-6 and re < 2 * ref["final_rotation_error_deg"] + 1e-4
+    elif mode == "exact":
         assert got["iterations"] == ref["iterations"]
         assert abs(te - ref["final_translation_error_m"]) < 1e-9 and abs(re - ref["final_rotation_error_deg"]) < 1e-9
     else:

@@ -476,7 +476,10 @@ class ArmController:
         already reads for u at the current pose), not the command held over the step: the UR10
         holds joint velocities, which moves the camera up to 25 % off the commanded twist (issue
         #14; with exact normals that bias made h 1-8 % wrong and the mean NIS ~1e6). u is the
-        model's direction at the start of the step (the filter rotates it with w over the step)."""
+        model's direction at the start of the step (the filter rotates it with w over the step).
+        With ``control.pose_source: lines`` the poses are themselves estimated from the measured
+        normals (mm-level noise in sampled mode: differenced over one step, metres per second of
+        noise), so the filter takes the commanded twist of the step instead."""
         if self.depth is None:
             # q = 0: rho is a constant of the rigid scene up to its modelled motion (a random walk
             # forgets the well-excited steps; with a wrong calibration the weakly excited late
@@ -485,8 +488,10 @@ class ArmController:
                                              sigma_n=self._depth_noise, q=0.0,
                                              sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
         elif self._n_prev is not None and getattr(self, "_T_c_o_prev", None) is not None:
-            twist = executed_body_twist(self._T_c_o_prev, T_c_o, self.task.scenario.control.dt_s)
-            self.depth.step(self._n_prev, n_k, self._u_prev, twist, self.task.scenario.control.dt_s)
+            twist = (self._twist_prev if self.pose_tracker is not None
+                     else executed_body_twist(self._T_c_o_prev, T_c_o, self.task.scenario.control.dt_s))
+            if twist is not None:  # (no command was issued yet: nothing to learn from)
+                self.depth.step(self._n_prev, n_k, self._u_prev, twist, self.task.scenario.control.dt_s)
         self._T_c_o_prev = np.array(T_c_o, dtype=float)
         self._u_prev = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
         return self.depth.h_hat
