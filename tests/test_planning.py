@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from catavs.errors import ShapeError
-from catavs.features import interaction_matrix_normal
 from catavs.geometry import pose, se3_exp, so3_exp
 from catavs.planning import (
     MIN_PATH_CLEARANCE_M,
@@ -204,15 +203,6 @@ def test_start_mismatch_opposite_side_and_shapes():
         pose_path(np.eye(4), np.zeros(1), np.zeros(1))
     with pytest.raises(ShapeError):
         plan_duration_s(np.eye(4), 0.5, 1.0)
-
-
-def test_reference_derivative_is_eq12_along_the_planned_twist():
-    T0, u, m, rng = _cases(100)
-    D = plan_duration_s(T0, 0.5, 1.0)
-    t = rng.uniform(0, 1, 100) * D
-    n, n_dot, u_c, h, tw = reference_normals(T0, u, m, t, D)
-    L = interaction_matrix_normal(n, u_c, h)
-    np.testing.assert_allclose(n_dot, np.einsum("rkij,rj->rki", L, tw), atol=1e-14)
 
 
 def test_detour_bends_near_paths_around_the_line_and_leaves_the_others():

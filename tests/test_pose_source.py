@@ -97,8 +97,7 @@ CASES = [("arm-eye-in-hand", "sphere", "mean"), ("arm-eye-in-hand", "paper", "es
 #: Not within 2x of the view run (measured after the depth filter took the executed motion, s20nis):
 #: with ``pose_source: lines`` the filter has only the commanded twist (differencing poses estimated
 #: from noisy normals would be noise / dt), the view run the executed one; paper features, sampled.
-_NOT_WITHIN_2X = {("arm-eye-in-hand", "paper", "estimated", "sampled"): "4.71 mm against 1.53 mm (3.1x)",
-                  ("arm-eye-to-hand", "paper", "estimated", "sampled"): "2.84 mm against 0.35 mm (8.2x)"}
+_NOT_WITHIN_2X = {("arm-eye-to-hand", "paper", "estimated", "sampled"): "1.87 mm against 0.35 mm (5.4x)"}
 RUN_CASES = [pytest.param(*c, m, marks=[pytest.mark.xfail(strict=True, reason=_NOT_WITHIN_2X[(*c, m)])]
                           if (*c, m) in _NOT_WITHIN_2X else []) for c in CASES for m in ("exact", "sampled")]
 
@@ -111,7 +110,7 @@ def test_runs_with_the_pose_from_lines_converge_like_with_the_view(tmp_path, bas
     estimate is exact to 1e-9: same iterations, errors within 1e-9 m / deg of each other) except
     with ``estimated``, whose depth filter takes the commanded twist with ``lines`` and the executed
     one with ``view`` (then within 2x plus 1 um / 1e-4 deg); sampled, its final errors within 2x of
-    the view run's (plus the mode's noise floor 1 mm / 0.1 deg; two cases not: ``_NOT_WITHIN_2X``)."""
+    the view run's (plus the mode's noise floor 1 mm / 0.1 deg; one case not: ``_NOT_WITHIN_2X``)."""
     control = {"features": features, "interaction": interaction}
     ref = simulate(load_scenario(str(_scenario_file(tmp_path / "v", base, **control))), mode).summary()
     got = simulate(load_scenario(str(_scenario_file(tmp_path / "l", base, **control, pose_source="lines"))),
@@ -194,6 +193,9 @@ def _ros2_problems(tmp_path: Path, scenario: str) -> list[str]:
 @pytest.mark.parametrize("control,refused", [
     ({"interaction": "mean"}, "control interaction mean needs the current pose"),
     ({"features": "sphere"}, "control features sphere needs the current pose"),
+    ({"features": "invariant"}, "control features invariant needs the current pose"),
+    ({"features": "sphere", "interaction": "hybrid"}, "control interaction hybrid and features sphere"),
+    ({"features": "invariant", "pose_source": "lines"}, None),
     ({"features": "sphere", "interaction": "estimated"}, "control interaction estimated and features sphere"),
     ({"interaction": "current", "pose_source": "lines"}, None),
     ({"features": "sphere", "interaction": "estimated", "pose_source": "lines"}, None),

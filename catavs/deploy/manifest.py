@@ -47,6 +47,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from catavs.errors import CatavsError
+from catavs.feature_sets import NORMAL_SETS
 from catavs.runtime.config import endpoint_of
 from catavs.runtime.launch import RestartPolicy, ServiceEntry
 from catavs.runtime.registry import ServiceRegistry
@@ -278,13 +279,14 @@ def _check_ros2(m: DeployManifest, base_dir: Path, kinds: set[str], needed: set[
 
 def pose_source_problems(scenario) -> list[str]:
     """A real robot gives no ``sim/view``: an arm scenario whose model needs the current pose of
-    the lines (``interaction`` current / mean / estimated, or ``features: sphere``) must take it
+    the lines (``interaction`` current / mean / hybrid / estimated, or ``features`` sphere / invariant,
+    whose first orientation is the model's at the current pose) must take it
     from the lines (``control.pose_source: lines``, :mod:`catavs.pose_lines`). One sentence, or none."""
     ctrl = scenario.control
     if getattr(ctrl, "pose_source", None) != "view":  # lines, or a control with no pose source (Pioneer)
         return []
     needs = [f"interaction {ctrl.interaction}"] if ctrl.interaction != "desired" else []
-    needs += ["features sphere"] if ctrl.features == "sphere" else []
+    needs += [f"features {ctrl.features}"] if ctrl.features in NORMAL_SETS else []
     if not needs:
         return []
     return [f"scenario {scenario.name}: control {' and '.join(needs)} needs the current pose of the lines, "

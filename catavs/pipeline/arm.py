@@ -484,8 +484,11 @@ class ArmController:
             # q = 0: rho is a constant of the rigid scene up to its modelled motion (a random walk
             # forgets the well-excited steps; with a wrong calibration the weakly excited late
             # steps are biased); the model's direction error enters while the camera translates
+            # (pose_source lines: the filter has the command only, whose mismatch with the executed
+            # motion the random walk of the commanded-twist filter absorbs: its q as before s20)
+            q = 0.0 if self.pose_tracker is None else 1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2
             self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
-                                             sigma_n=self._depth_noise, q=0.0,
+                                             sigma_n=self._depth_noise, q=q,
                                              sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
         elif self._n_prev is not None and getattr(self, "_T_c_o_prev", None) is not None:
             twist = (self._twist_prev if self.pose_tracker is not None
