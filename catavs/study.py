@@ -394,6 +394,9 @@ def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.
     and ``mean`` models take): the duration (:func:`catavs.planning.plan_duration_s`) and the
     blend's start mismatch between the measured normals (R, k, 3), oriented like the model's,
     and the modelled lines' (u_m, m_m, goal frame) at T0 (:func:`catavs.planning.start_mismatch`).
+    Known flaw (docs/features.md, "The planned model"): the error is taken on the measured normals
+    as the run orients them, so a line whose measured normal is past 90 degrees from the model's
+    at T0 gets a reference starting antipodal to it (2.2 % of the default draws).
     Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m of the straight path,
     detour offsets (R, 3) m or None (:data:`catavs.planning.DETOUR_MARGIN_M` = 0))."""
     T0 = np.array(T0, dtype=float)
