@@ -241,6 +241,7 @@ def _long_run_manifest(tmp_path: Path, gain: float = 0.2) -> Path:
     return write_manifest(tmp_path, manifest_dict(params={"scenario": str(scenario)}))
 
 
+@pytest.mark.slow  # a two-host deployment run, ~35 s
 @needs_netns
 def test_split_pipeline_converges(pair, tmp_path):
     from sockets import descendants, listening, sockets

@@ -50,7 +50,7 @@ def test_mean_nis_is_nan_before_any_update_and_counts_only_valid_lines():
     assert est.nis_count.tolist() == [1, 0]
 
 
-@pytest.mark.slow  # statistical, 7-15 s each: the fast suite stays under ~10 min
+@pytest.mark.slow  # statistical, 7-15 s each (make test: 13 min before)
 def test_a_consistent_filter_has_a_mean_nis_of_two():
     """Calibrated noisy normals, exact model: the innovation of a unit normal has two degrees of
     freedom, so each line's mean NIS over 150 steps is chi-square(2) / 150 around 2 (sd 0.16)."""
@@ -59,7 +59,7 @@ def test_a_consistent_filter_has_a_mean_nis_of_two():
     assert np.mean(within) > 0.9
 
 
-@pytest.mark.slow  # statistical, 7-15 s each: the fast suite stays under ~10 min
+@pytest.mark.slow  # statistical, 7-15 s each (make test: 13 min before)
 def test_nis_flags_normals_read_through_a_wrong_calibration():
     """The same motion read through a 12 % wrong calibration: the innovations are far larger than
     the filter's covariance says (median NIS > 10), the inconsistency the summary reports."""
@@ -67,7 +67,7 @@ def test_nis_flags_normals_read_through_a_wrong_calibration():
     assert np.median(nis) > 10
 
 
-@pytest.mark.slow  # statistical, 7-15 s each: the fast suite stays under ~10 min
+@pytest.mark.slow  # statistical, 7-15 s each (make test: 13 min before)
 def test_the_model_direction_error_in_the_noise_model_keeps_the_filter_consistent():
     """u off by U(-0.05, 0.05) per component (arm-eye-in-hand's line_direction_error): without it
     in the noise model the filter is overconfident (NIS >> 2, half its errors beyond 3 sigma);
