@@ -4,15 +4,12 @@ controller's features and depth it has no use for."""
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 import zenoh
-from zenoh_inbox import Inbox
+from zenoh_inbox import Inbox, running_service, status_when_received
 
-from catavs.runtime import RouterProcess, Service, decode, encode, run_service, status_key, topic, zenoh_config
+from catavs.runtime import RouterProcess, Service, decode, encode, topic, zenoh_config
 from catavs.schemas import FeaturesMessage, PoseInFrame, Timestamp
-from catavs.schemas.runtime import ServiceStatus
 
 TIMEOUT_S = 20.0
 BASE = topic("test", "hop", "x").rsplit("/", 1)[0]
@@ -47,16 +44,10 @@ def router():
 
 
 def test_ignored_keys_are_counted_not_decoded_and_the_rest_is_handled_in_order(router):
-    ns, svc, stop = "t_hop_ignored", Picky(), threading.Event()
-    result: dict = {}
+    ns, svc = "t_hop_ignored", Picky()
     with zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
-        status = Inbox(session.declare_subscriber(status_key("picky"), zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
         out = Inbox(session.declare_subscriber(OUT, zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
-        thread = threading.Thread(target=lambda: result.update(
-            run_service(svc, router.port, stop, ns, status_period_s=0.1)), daemon=True)
-        thread.start()
-        try:
-            status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+        with running_service(session, svc, router.port, ns, TIMEOUT_S) as (status, result):
             pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
                     for k in (USED, UNUSED)}
             garbage = [(b"{not json", "application/json;catavs.Features/1"),  # would be bad_json
@@ -70,14 +61,7 @@ def test_ignored_keys_are_counted_not_decoded_and_the_rest_is_handled_in_order(r
                 pubs[UNUSED].put(bad, encoding=bad_enc)
             answers = [decode(out.get().payload.to_bytes(), "application/json;catavs.Features/1", FeaturesMessage)
                        for _ in range(6)]
-
-            def done(s):
-                st = decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus)
-                return st.counters.get("received", 0) == 12 and st
-            final = decode((last := status.wait_for(done)).payload.to_bytes(), str(last.encoding), ServiceStatus)
-        finally:
-            stop.set()
-            thread.join(TIMEOUT_S)
+            final = status_when_received(status, 12)
     assert [a.step for a in answers] == list(range(6))
     assert svc.seen == [(USED, k) for k in range(6)]  # nothing of the ignored key reached handle
     assert final.counters["ignored"] == 6 and final.counters[f"ignored:{UNUSED}"] == 6
@@ -147,23 +131,15 @@ def test_a_service_writes_its_hop_trace_when_asked(router, tmp_path, monkeypatch
     from catavs.runtime.service import HOP_TRACE_ENV
 
     monkeypatch.setenv(HOP_TRACE_ENV, str(tmp_path))
-    ns, svc, stop = "t_hop_trace", Picky(), threading.Event()
+    ns, svc = "t_hop_trace", Picky()
     with zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
-        status = Inbox(session.declare_subscriber(status_key("picky"), zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
         out = Inbox(session.declare_subscriber(OUT, zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
-        thread = threading.Thread(target=run_service, args=(svc, router.port, stop, ns),
-                                  kwargs={"status_period_s": 0.1}, daemon=True)
-        thread.start()
-        try:
-            status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+        with running_service(session, svc, router.port, ns, TIMEOUT_S):
             pub = session.declare_publisher(USED, congestion_control=zenoh.CongestionControl.BLOCK)
             for k in range(3):
                 payload, enc = encode(features(k))
                 pub.put(payload, encoding=enc)
                 out.get()
-        finally:
-            stop.set()
-            thread.join(TIMEOUT_S)
     rows = json.loads((tmp_path / "picky.json").read_text())
     recv = [r for r in rows if r[0] == "recv"]
     puts = [r for r in rows if r[0] == "put"]

@@ -9,11 +9,10 @@ import time
 
 import pytest
 import zenoh
-from zenoh_inbox import Inbox
+from zenoh_inbox import Inbox, running_service, status_when_received
 
-from catavs.runtime import RouterProcess, Service, decode, encode, run_service, status_key, topic, zenoh_config
+from catavs.runtime import RouterProcess, Service, encode, topic, zenoh_config
 from catavs.schemas import FrameInfo, RawImage, Timestamp
-from catavs.schemas.runtime import ServiceStatus
 
 TIMEOUT_S = 20.0
 IMG, INFO, OUT = topic("test", "nw", "image"), topic("test", "nw", "frame"), topic("test", "nw", "out")
@@ -53,16 +52,10 @@ def router():
 
 
 def test_newest_wins_skips_superseded_images_and_keeps_the_rest_in_order(router):
-    ns, svc, stop = "t_newest", Slow(), threading.Event()
-    result: dict = {}
+    ns, svc = "t_newest", Slow()
     with zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
-        status = Inbox(session.declare_subscriber(status_key("slow"), zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
         mine = Inbox(session.declare_subscriber(IMG, zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
-        thread = threading.Thread(target=lambda: result.update(
-            run_service(svc, router.port, stop, ns, status_period_s=0.1)), daemon=True)
-        thread.start()
-        try:
-            status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+        with running_service(session, svc, router.port, ns, TIMEOUT_S) as (status, result):
             pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
                     for k in (IMG, INFO)}
             payload, enc = encode(image(0))
@@ -76,15 +69,7 @@ def test_newest_wins_skips_superseded_images_and_keeps_the_rest_in_order(router)
             for _ in range(11):  # every image reached this process's subscriber too
                 mine.get()
             svc.gate.set()
-
-            def done(s):
-                st = decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus)
-                return st.counters.get("received", 0) == 21 and st
-            last = status.wait_for(done)
-            final = decode(last.payload.to_bytes(), str(last.encoding), ServiceStatus)
-        finally:
-            stop.set()
-            thread.join(TIMEOUT_S)
+            final = status_when_received(status, 21)
     infos = [v for k, v in svc.seen if k == INFO]
     images = [v for k, v in svc.seen if k == IMG]
     assert infos == list(range(1, 11))  # every FrameInfo, in order

@@ -3,6 +3,7 @@ so tests wait on them with timeouts (never on sleeps) and never work inside a Ze
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -36,3 +37,35 @@ class Inbox:
             sample = self.queue.get(timeout=max(0.0, deadline - time.monotonic()))
             if predicate(sample):
                 return sample
+
+
+@contextlib.contextmanager
+def running_service(session, service, port: int, namespace: str, timeout_s: float = 10.0):
+    """``service`` run by ``run_service`` in a thread (status every 0.1 s) on ``session``'s router
+    ``port``, in ``namespace``; yields (status Inbox, result dict: run_service's return value once
+    stopped) after the service's status says "running"; stops and joins it on exit."""
+    from catavs.runtime import decode, run_service, status_key
+    from catavs.schemas.runtime import ServiceStatus
+
+    status = Inbox(session.declare_subscriber(status_key(service.name), zenoh.handlers.FifoChannel(256)), timeout_s)
+    stop, result = threading.Event(), {}
+    thread = threading.Thread(target=lambda: result.update(
+        run_service(service, port, stop, namespace, status_period_s=0.1) or {}), daemon=True)
+    thread.start()
+    try:
+        status.wait_for(lambda s: decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).state == "running")
+        yield status, result
+    finally:
+        stop.set()
+        thread.join(timeout_s)
+
+
+def status_when_received(status: Inbox, n: int):
+    """The first ServiceStatus on ``status`` whose ``received`` counter is ``n``."""
+    from catavs.runtime import decode
+    from catavs.schemas.runtime import ServiceStatus
+
+    def done(s):
+        return decode(s.payload.to_bytes(), str(s.encoding), ServiceStatus).counters.get("received", 0) == n
+    last = status.wait_for(done)
+    return decode(last.payload.to_bytes(), str(last.encoding), ServiceStatus)
