@@ -78,3 +78,46 @@ def test_bank_noise_is_opt_in_gaussian_and_reproducible():
         assert not np.array_equal(a, fresh)  # other pixels than the default: hence opt-in
         frames.append(a)
     assert not np.array_equal(frames[0], frames[1])
+
+
+def _frames(seeds):
+    camera = _camera(640, 480)
+    scene, _ = _scene(4, np.random.default_rng(11))
+    T = pose_from_translation_rotvec(np.array([0.01, 0.0, 0.0]), np.array([0.0, 0.0, 0.05]))
+    return [rn.render(scene, camera, T, rn.RenderOptions(0.8, 3.0), np.random.default_rng(s)).image for s in seeds]
+
+
+def test_renders_from_several_threads_get_their_own_noise():
+    """The noise is drawn in the process's one noise thread (render._noise_worker) into the
+    calling thread's buffer: renders from four threads at once give the frames one thread gives."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    seeds = list(range(16))
+    want = _frames(seeds)
+    assert len({w.tobytes() for w in want}) == len(seeds)  # the seeds give other noise
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda s: _frames([s])[0], seeds))
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+
+
+def _child(queue):
+    queue.put(_frames([3])[0].tobytes())
+
+
+def test_a_forked_child_renders_with_its_own_noise_thread():
+    """A child forked after the parent's noise thread exists (a study's workers) makes its own."""
+    import multiprocessing as mp
+
+    want = _frames([3])[0]  # the parent's noise thread now exists
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_child, args=(queue,))
+    child.start()
+    try:
+        got = queue.get(timeout=120)  # a child reusing the parent's dead thread would never answer
+    finally:
+        child.join(timeout=30)
+        if child.is_alive():
+            child.kill()
+    assert got == want.tobytes()
