@@ -44,8 +44,10 @@ from __future__ import annotations
 import numpy as np
 
 from catavs.errors import ShapeError
-from catavs.features import interaction_matrix_normal
+from catavs.feature_sets import model_lines_sphere, orient_normals, oriented_directions
+from catavs.features import interaction_matrix, interaction_matrix_normal, normal_from_features, stack_rows
 from catavs.geometry import pose, so3_exp, so3_log
+from catavs.lines import MIN_LINE_DISTANCE_M
 
 #: Peak rate of the quintic time law, max d(sigma)/d(tau) = 15/8.
 QUINTIC_PEAK_RATE = 15.0 / 8.0
@@ -181,7 +183,7 @@ def path_clearance_m(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray) -> np.nda
 
 def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: float | np.ndarray,
                       duration_s: np.ndarray, mismatch: np.ndarray | None = None,
-                      offset_m: np.ndarray | None = None):
+                      offset_m: np.ndarray | None = None, rotation: np.ndarray | None = None):
     """The planned reference at time t_s: normals n_ref (R, k, 3), their time derivatives (R, k, 3)
     (1/s), and the modelled lines at the planned pose (u_c (R, k, 3), h (R, k) m) with the planned
     body twist (R, 6).
@@ -193,7 +195,14 @@ def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: flo
     ``(I - n_ref n_ref^T) (dn*/dt - sigma' d) / |a|``. Degenerate branches: a line with
     ``n_measured(0) . n*(0) <= 0`` (the model's normal on the other side: no continuous blend
     between them) gets d = 0 (the caller passes it as such: :func:`start_mismatch`); h = 0 (the path
-    through the line) gives n_ref = 0 and a zero derivative for that line (never divides by 0)."""
+    through the line) gives n_ref = 0 and a zero derivative for that line (never divides by 0).
+
+    With ``rotation`` r0 (R, k, 3) instead (the geodesic blend, :func:`start_rotation`: the rotation
+    vector taking the model's normal at t = 0 onto the measured one), the reference is n* turned
+    back by the remaining part of that rotation, ``n_ref = Q n*``, ``Q = exp((1 - sigma) [r0]x)``
+    (unit by construction, defined for any start angle below and at 180 degrees), and
+    ``dn_ref/dt = Q dn*/dt - sigma' r0 x n_ref`` (``dQ/dt = -sigma' [r0]x Q``). ``mismatch`` and
+    ``rotation`` are exclusive."""
     T0 = np.asarray(T0, dtype=float)
     R = T0.shape[0]
     t = np.broadcast_to(np.asarray(t_s, dtype=float), (R,))
@@ -203,6 +212,14 @@ def reference_normals(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, t_s: flo
     through = h <= 0
     L = interaction_matrix_normal(n, u_c, np.where(through, 1.0, h))  # (R, k, 3, 6)
     n_dot = np.einsum("rkij,rj->rki", L, twist)
+    if mismatch is not None and rotation is not None:
+        raise ValueError("reference_normals: pass the chord blend's mismatch or the geodesic blend's "
+                         "rotation, not both")
+    if rotation is not None:
+        # (R, k, 3, 3); exactly I at sigma = 1
+        Q = so3_exp((1.0 - sigma)[:, None, None] * np.asarray(rotation, dtype=float))
+        n = np.einsum("rkij,rkj->rki", Q, n)
+        n_dot = np.einsum("rkij,rkj->rki", Q, n_dot) - rate[:, None, None] * np.cross(rotation, n)
     if mismatch is not None:
         a = n + (1.0 - sigma)[:, None, None] * mismatch
         na = np.linalg.norm(a, axis=-1, keepdims=True)
@@ -260,6 +277,111 @@ def start_mismatch(n_measured: np.ndarray, n_model: np.ndarray) -> np.ndarray:
     return np.where(same_side[..., None], d, 0.0)
 
 
-__all__ = ["DEFAULT_SPEED_FRACTION", "MIN_PATH_CLEARANCE_M", "QUINTIC_PEAK_RATE", "ZERO_PATH_LENGTH",
-           "detour_offsets", "lines_in_camera", "path_clearance_m", "plan_duration_s", "pose_path", "quintic_time_law",
-           "reference_normals", "start_mismatch"]
+def make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.ndarray, max_lin: float,
+               max_ang: float, geodesic: bool = False) -> tuple:
+    """The ``planned`` model's plan from the initial poses T0 (R, 4, 4) (the pose the ``current``
+    and ``mean`` models take): the duration (:func:`plan_duration_s`) and the
+    blend of the start mismatch between the measured normals (R, k, 3) and the modelled lines'
+    (u_m, m_m, goal frame) at T0.
+
+    ``geodesic`` (the ``sphere`` set): the measured normals are taken as the run orients them (the
+    error is taken on them) and the reference starts exactly at them, turned onto the model's
+    along the sphere's geodesic (:func:`start_rotation`), whatever the angle.
+    Before (the chord blend for every set), the measurement was flipped towards the model's
+    normal, so where that was more than 90 degrees from the true one (the camera between a true
+    line and its modelled one: 44 of the 2000 default draws) the reference started antipodal to
+    the measurement. Otherwise (``paper``, whose s = n_xy / n_z does not see the normal's sign):
+    the measured normals oriented like the model's and the chord blend
+    (:func:`start_mismatch`).
+    Returns (T0, duration (R,) s, mismatch (R, k, 3) or None, clearance (R, k) m of the straight
+    path, detour offsets (R, 3) m or None (:data:`DETOUR_MARGIN_M` = 0), start
+    rotations (R, k, 3) rad or None)."""
+    T0 = np.array(T0, dtype=float)
+    n_model, u_model, _ = lines_in_camera(T0, u_m, m_m)
+    w = None
+    if DETOUR_MARGIN_M > 0:
+        w = detour_offsets(T0, u_m, m_m, DETOUR_MARGIN_M)
+    D = plan_duration_s(T0, max_lin, max_ang, DEFAULT_SPEED_FRACTION, w)
+    if geodesic:
+        return T0, D, None, path_clearance_m(T0, u_m, m_m), w, start_rotation(n_measured, n_model, u_model)
+    n_measured = orient_normals(n_measured, n_model)
+    return T0, D, start_mismatch(n_measured, n_model), path_clearance_m(T0, u_m, m_m), w, None
+
+
+def planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float, sphere: bool):
+    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6),
+    min |n_ref_z| over the lines (R,)) with
+    L_hat the model lines' interaction matrix at the planned pose (eq. (12) for ``sphere``, eqs.
+    (15)-(17) for ``paper``, d = 3 or 2). ``paper``: ``s = (n_x, n_y) / n_z`` of the reference
+    normals, ``s' = (n_xy' n_z - n_xy n_z') / n_z^2``; a reference with |n_z| < 1e-9 (the path
+    crosses the paper set's singularity) is held at that floor (finite); the caller loses the run
+    (reason 7) as soon as the reference's |n_z| < :data:`catavs.study.LOST_NZ`."""
+    T0, duration, mismatch, _, w, rotation = plan
+    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch, w, rotation)
+    R, k = n.shape[:2]
+    hs = np.maximum(h, MIN_LINE_DISTANCE_M)
+    if sphere:
+        L = stack_rows(model_lines_sphere(n, u_c, hs, n, u_c))
+        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L, np.min(np.abs(n[..., 2]), axis=1)
+    nz = n[..., 2:]
+    nz = np.where(np.abs(nz) < 1e-9, np.where(nz < 0, -1e-9, 1e-9), nz)
+    s_ref = n[..., :2] / nz
+    s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
+    u_or = oriented_directions(n, u_c, n, u_c)
+    # catavs.pipeline.arm.model_lines(s_ref, u_or, hs, u_ref): u made orthogonal to the n_z > 0
+    # normal of s_ref and oriented like u_ref = +-u_or (the paper's consistent pair), eqs. (15)-(17)
+    u_ref = np.where(nz < 0, -u_or, u_or)
+    n_pos = normal_from_features(s_ref)
+    u = u_or - np.sum(u_or * n_pos, axis=-1, keepdims=True) * n_pos
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    u = np.where(np.sum(u * u_ref, axis=-1, keepdims=True) < 0, -u, u)
+    L = stack_rows(interaction_matrix(s_ref, u, hs))
+    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L, np.min(np.abs(n[..., 2]), axis=1)
+
+
+#: Below this |n* x n| the two start normals are parallel or antipodal (the geodesic's axis undefined).
+PARALLEL_SINE = 1e-9
+
+
+def start_rotation(n_measured: np.ndarray, n_model: np.ndarray, u_model: np.ndarray) -> np.ndarray:
+    """The geodesic blend's start rotations r0 (R, k, 3) rad: per line the rotation vector of the
+    shortest rotation taking the model's normal n*(0) onto the measured normal n(0) (both unit,
+    (R, k, 3), the measured one oriented as the run's error takes it, NOT flipped towards the
+    model), ``r0 = theta a``, ``a = n* x n / |n* x n|``, ``theta = atan2(|n* x n|, n* . n)`` in
+    [0, pi]; :func:`reference_normals` turns n*(t) by ``(1 - sigma) r0``.
+
+    Why not the chord blend ``n* + (1 - sigma) d`` (:func:`start_mismatch`): it needs the two
+    normals within 90 degrees (else it passes through 0), so the measurement had to be flipped
+    towards the model; where the camera starts between a true line and its modelled one (the
+    model's normal more than 90 degrees from the true one) the reference then started antipodal
+    to the measurement the error is taken on (issue #14's known flaw, 44 of the 2000 default
+    draws). The geodesic exists for every angle.
+
+    Degenerate branches: ``|n* x n| <= PARALLEL_SINE`` with ``n* . n > 0`` (the same normal):
+    ``r0 = n* x n`` (the small-angle limit, 0 when equal); with ``n* . n < 0`` (antipodal: every
+    half turn about an axis orthogonal to n* is a geodesic) the half turn about the model's line
+    direction ``u_model`` (R, k, 3) at t = 0 made orthogonal to n* (so n_ref stays orthogonal to
+    it), or about any axis orthogonal to n* if u is parallel to n*."""
+    n = np.asarray(n_measured, dtype=float)
+    ns = np.asarray(n_model, dtype=float)
+    c = np.cross(ns, n)
+    sin = np.linalg.norm(c, axis=-1)
+    cos = np.einsum("rki,rki->rk", ns, n)
+    theta = np.arctan2(sin, cos)
+    parallel = sin <= PARALLEL_SINE
+    r = c * (theta / np.where(parallel, 1.0, sin))[..., None]
+    # antipodal: a half turn about u made orthogonal to n* (else about e_x or e_y made orthogonal)
+    axis = np.asarray(u_model, dtype=float)
+    axis = axis - np.einsum("rki,rki->rk", axis, ns)[..., None] * ns
+    other = np.where(np.abs(ns[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    other = other - np.einsum("rki,rki->rk", other, ns)[..., None] * ns
+    axis = np.where((np.linalg.norm(axis, axis=-1) > 1e-6)[..., None], axis, other)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    r = np.where((parallel & (cos > 0))[..., None], c, r)
+    return np.where((parallel & (cos <= 0))[..., None], np.pi * axis, r)
+
+
+__all__ = ["DEFAULT_SPEED_FRACTION", "MIN_PATH_CLEARANCE_M", "PARALLEL_SINE", "QUINTIC_PEAK_RATE", "ZERO_PATH_LENGTH",
+           "detour_offsets", "lines_in_camera", "make_plan", "path_clearance_m", "plan_duration_s",
+           "planned_reference", "pose_path", "quintic_time_law", "reference_normals", "start_mismatch",
+           "start_rotation"]

@@ -92,7 +92,6 @@ from catavs.feature_sets import (
     invariant_features,
     invariant_task,
     model_lines_sphere,
-    orient_normals,
     oriented_directions,
     pinv_batch,
     sphere_error,
@@ -100,14 +99,7 @@ from catavs.feature_sets import (
 from catavs.features import stack_rows
 from catavs.geometry import pose, pose_error, se3_exp, so3_exp
 from catavs.lines import MIN_LINE_DISTANCE_M, conic_pixels
-from catavs.planning import (
-    MIN_PATH_CLEARANCE_M,
-    lines_in_camera,
-    path_clearance_m,
-    plan_duration_s,
-    reference_normals,
-    start_mismatch,
-)
+from catavs.planning import MIN_PATH_CLEARANCE_M
 from catavs.runner.arm import build_lines, model_lines
 from catavs.runner.robots import robot_of
 from catavs.scenario import ArmScenario
@@ -388,50 +380,10 @@ def _paper_normals(s: np.ndarray, R: int, k: int) -> np.ndarray:
     return _unit(np.concatenate([s.reshape(R, k, 2), np.ones((R, k, 1))], axis=-1))
 
 
-def _make_plan(T0: np.ndarray, u_m: np.ndarray, m_m: np.ndarray, n_measured: np.ndarray, max_lin: float,
-               max_ang: float) -> tuple:
-    """The ``planned`` model's plan from the initial poses T0 (R, 4, 4) (the pose the ``current``
-    and ``mean`` models take): the duration (:func:`catavs.planning.plan_duration_s`) and the
-    blend's start mismatch between the measured normals (R, k, 3), oriented like the model's,
-    and the modelled lines' (u_m, m_m, goal frame) at T0 (:func:`catavs.planning.start_mismatch`).
-    Known flaw (docs/features.md, "The planned model"): the error is taken on the measured normals
-    as the run orients them, so a line whose measured normal is past 90 degrees from the model's
-    at T0 gets a reference starting antipodal to it (2.2 % of the default draws).
-    Returns (T0, duration (R,) s, mismatch (R, k, 3), clearance (R, k) m of the straight path,
-    detour offsets (R, 3) m or None (:data:`catavs.planning.DETOUR_MARGIN_M` = 0))."""
-    T0 = np.array(T0, dtype=float)
-    n_model, _, _ = lines_in_camera(T0, u_m, m_m)
-    n_measured = orient_normals(n_measured, n_model)
-    w = None
-    if planning.DETOUR_MARGIN_M > 0:
-        w = planning.detour_offsets(T0, u_m, m_m, planning.DETOUR_MARGIN_M)
-    return (T0, plan_duration_s(T0, max_lin, max_ang, planning.DEFAULT_SPEED_FRACTION, w),
-            start_mismatch(n_measured, n_model),
-            path_clearance_m(T0, u_m, m_m), w)
-
-
-def _planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float, sphere: bool):
-    """The ``planned`` model at time t_s: (s_ref (R, d k), ds_ref/dt (R, d k), L_hat (R, d k, 6),
-    min |n_ref_z| over the lines (R,)) with
-    L_hat the model lines' interaction matrix at the planned pose (eq. (12) for ``sphere``, eqs.
-    (15)-(17) for ``paper``, d = 3 or 2). ``paper``: ``s = (n_x, n_y) / n_z`` of the reference
-    normals, ``s' = (n_xy' n_z - n_xy n_z') / n_z^2``; a reference with |n_z| < 1e-9 (the path
-    crosses the paper set's singularity) is held at that floor (finite); the caller loses the run
-    (reason 7) as soon as the reference's |n_z| < :data:`LOST_NZ`."""
-    T0, duration, mismatch, _, w = plan
-    n, n_dot, u_c, h, _ = reference_normals(T0, u_m, m_m, t_s, duration, mismatch, w)
-    R, k = n.shape[:2]
-    hs = np.maximum(h, MIN_LINE_DISTANCE_M)
-    if sphere:
-        L = stack_rows(model_lines_sphere(n, u_c, hs, n, u_c))
-        return n.reshape(R, 3 * k), n_dot.reshape(R, 3 * k), L, np.min(np.abs(n[..., 2]), axis=1)
-    nz = n[..., 2:]
-    nz = np.where(np.abs(nz) < 1e-9, np.where(nz < 0, -1e-9, 1e-9), nz)
-    s_ref = n[..., :2] / nz
-    s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
-    u_or = oriented_directions(n, u_c, n, u_c)
-    L = stack_rows(model_lines(s_ref, u_or, hs, np.where(nz < 0, -u_or, u_or)))
-    return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L, np.min(np.abs(n[..., 2]), axis=1)
+#: The plan and the reference at time t (moved to :mod:`catavs.planning`, shared with
+#: :mod:`catavs.pipeline.planned`; kept under these names).
+_make_plan = planning.make_plan
+_planned_reference = planning.planned_reference
 
 
 def simulate_runs(
@@ -462,7 +414,8 @@ def simulate_runs(
     path from the initial pose (the pose the ``current`` and ``mean`` models take, at that step
     only) to the goal is planned and projected into reference normals n*(t) by the modelled lines
     (u_hat, h_hat, the goal normals the taught s*), the start mismatch with the first measurement
-    blended out (:mod:`catavs.planning`, :func:`_make_plan`); every step
+    blended out (sphere: along the geodesic from the measured normal, paper: the chord;
+    :mod:`catavs.planning`, :func:`_make_plan`); every step
     ``tau = -lambda L^+ e + L^+ ds*/dt`` with ``e = log_{s*(t)}(n)`` (sphere) or ``s - s*(t)``
     (paper), L the model lines' matrix at the planned pose (:func:`_planned_reference`) and
     lambda the scenario's gain times :data:`catavs.planning.FEEDBACK_GAIN_FACTOR` while t < D;
@@ -621,7 +574,8 @@ def simulate_runs(
                 s = (A[..., :2] / safe[..., None]).reshape(R, 2 * k)
         if planned:
             if step == 0:
-                plan = _make_plan(T, u_m, m_m, n_hat if sphere else _paper_normals(s, R, k), max_lin, max_ang)
+                plan = _make_plan(T, u_m, m_m, n_hat if sphere else _paper_normals(s, R, k), max_lin, max_ang,
+                                  geodesic=sphere)
             ref = _planned_reference(plan, u_m, m_m, step * dt, sphere)
             ref = (np.where((step * dt >= plan[1])[:, None], s_star, ref[0]),) + ref[1:]  # the end: s* exactly
             if not sphere:  # the paper set's reference is undefined where its plane reaches the axis

@@ -23,8 +23,10 @@ from catavs.study import (
 
 #: Draws of the study's default distribution (300 draws, seed 0) that the ``hybrid`` model loses
 #: and ``planned`` converges (measured with the defaults of catavs.planning: 32 such draws of
-#: 300, 5 the other way round; the six below all start behind a line).
-WINS = [26, 27, 28, 73, 77, 80]
+#: 300, 5 the other way round; the ones below all start behind a line). 27 and 73 were in this
+#: list before the sphere set's geodesic start blend (catavs.planning.start_rotation); with it
+#: they diverge (the 300-draw total is unchanged, 287: other draws converge instead).
+WINS = [26, 28, 77, 80]
 
 
 def _converged(out: dict) -> np.ndarray:
