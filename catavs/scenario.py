@@ -179,13 +179,15 @@ class ArmControlSpec(Strict):
     :mod:`catavs.feature_sets`). ``interaction``: where L_hat is taken (``estimated``: at the
     current pose with each line's h estimated online, :mod:`catavs.depth`, started from
     ``h_guess_factor`` times the true h at the initial pose; ``hybrid``, sphere set only: per
-    line the mean model within 90 degrees of the goal's normal, the current one past it).
+    line the mean model within 90 degrees of the goal's normal, the current one past it;
+    ``planned``, paper and sphere sets: a reference s*(t) along a pose path planned at the first
+    step from the first measurement, with a feedforward term, :mod:`catavs.pipeline.planned`).
     ``pose_source``: where the models at the current pose take the pose of the lines (``view``:
     the simulator's true pose; ``lines``: estimated from the measured normals and the model lines,
     :mod:`catavs.pose_lines`)."""
 
     gain: GainSpec = GainSpec()
-    interaction: Literal["desired", "current", "mean", "estimated", "hybrid"] = "desired"
+    interaction: Literal["desired", "current", "mean", "estimated", "hybrid", "planned"] = "desired"
     features: Literal["paper", "sphere", "invariant"] = "paper"
     h_guess_factor: PositiveFloat = 1.5
     pose_source: Literal["view", "lines"] = "view"
@@ -200,6 +202,9 @@ class ArmControlSpec(Strict):
         if self.interaction == "hybrid" and self.features != "sphere":
             raise ValueError(f"interaction 'hybrid' is the sphere set's (features: sphere), "
                              f"got features: {self.features}")
+        if self.interaction == "planned" and self.features == "invariant":  # catavs.pipeline.planned
+            raise ValueError("interaction 'planned' is implemented for the paper and sphere sets, "
+                             "got features: invariant")
         return self
 
 

@@ -26,6 +26,7 @@ class InteractionModel(str, Enum):
     MEAN = "mean"
     ESTIMATED = "estimated"  # at the current pose, with each line's h estimated online (catavs.depth)
     HYBRID = "hybrid"  # sphere set: per line mean within 90 deg of n*, current past (feature_sets.hybrid_rows)
+    PLANNED = "planned"  # a reference s*(t) along a planned pose path, feedforward (catavs.pipeline.planned)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from catavs.features import (
 from catavs.geometry import pose, pose_error, pose_inverse, skew, so3_exp, twist_transform
 from catavs.lines import PluckerLine, stack_lines
 from catavs.pipeline.invariant import InvariantLaw
+from catavs.pipeline.planned import PlannedLaw
 from catavs.pose_lines import LinePoseTracker, NoPoseError
 from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
@@ -352,6 +353,13 @@ class ArmController:
         ctrl = sc.control
         self.config = IBVSConfig(gain_from_spec(ctrl.gain), InteractionModel(ctrl.interaction),
                                  ctrl.max_linear_mps, ctrl.max_angular_radps)
+        #: interaction planned: the reference along a planned path (catavs.pipeline.planned), else None
+        self.planned: PlannedLaw | None = None
+        if self.config.model is InteractionModel.PLANNED:
+            pair = lines_c_star if self.sphere else canon_star  # the model's consistent (n, u) at the goal
+            self.planned = PlannedLaw(s_star_k, u_est_star, pair.h, pair.n, pair.u, self.sphere,
+                                      None if task.eye_in_hand else T_c_b, ctrl.dt_s, ctrl.max_linear_mps,
+                                      ctrl.max_angular_radps)
         conv = sc.convergence
         self.tolerance = {"exact": conv.feature_error, "sampled": conv.noisy_feature_error,
                           "image": conv.image_feature_error}[mode]
@@ -378,7 +386,13 @@ class ArmController:
     @property
     def needs_current_lines(self) -> bool:
         """The interaction model uses L_hat at the current pose (the current lines are needed)."""
-        return self.config.model is not InteractionModel.DESIRED
+        return self.config.model not in (InteractionModel.DESIRED, InteractionModel.PLANNED)
+
+    @property
+    def needs_first_pose(self) -> bool:
+        """The pose of the lines is needed at the first step only (the sphere sets' first sign,
+        the planned model's plan)."""
+        return self._n_prev is None and (self.sphere or self.planned is not None)
 
     def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None) -> ArmStep:
         """The command for measured ``s_k`` (k, 2) at control step ``step``; ``T_c_o`` (the
@@ -390,7 +404,7 @@ class ArmController:
             bad = ", ".join(str(i) for i in np.flatnonzero(~valid))
             return ArmStep(None, False, f"line {bad} lost at step {step} (out of view or degenerate)")
         estimated = self.config.model is InteractionModel.ESTIMATED
-        if self.pose_tracker is not None and (self.needs_current_lines or (self.sphere and self._n_prev is None)):
+        if self.pose_tracker is not None and (self.needs_current_lines or self.needs_first_pose):
             try:  # control.pose_source lines: T_c_o from the measured planes, not the simulator's
                 T_c_o = self.pose_tracker.estimate(s_k if self.sphere else normal_from_features(s_k)).T_c_o
             except NoPoseError as err:
@@ -398,9 +412,12 @@ class ArmController:
         if self.needs_current_lines and T_c_o is None:
             raise ScenarioError(f"control.interaction {self.config.model.value!r} needs the current "
                                 "pose of the lines; only 'desired' runs without it")
-        first_sphere = self.sphere and self._n_prev is None
+        first_sphere = self.needs_first_pose
         lines_c = (self.task.lines_o.transformed(T_c_o)
                    if T_c_o is not None and (self.needs_current_lines or first_sphere) else None)
+        if self.planned is not None and not self.planned.started and T_c_o is None:
+            raise ScenarioError("control.interaction 'planned' needs the pose of the lines at the first step "
+                                "(its plan starts there)")
         if self.sphere:
             # the sign of n: continuous along the run; at the first step, the model's (or s*'s)
             ref = self._n_prev if self._n_prev is not None else (
@@ -430,6 +447,8 @@ class ArmController:
                 L_cur = stack_rows(model_lines(s_k, u_est_c, h_model, lines_c.canonical().u))
             if L_cur is not None and not self.task.eye_in_hand:
                 L_cur = eye_to_hand_interaction_matrix(L_cur, self.T_c_b)
+        if self.planned is not None and not self.planned.started:
+            self.planned.start(step, T_c_o, self.task.T_c_o_star, n_k)
         self._n_prev = n_k
         self.last_features = s_k.reshape(-1)
         h_hat = None if self.depth is None else self.depth.h_hat
@@ -437,6 +456,8 @@ class ArmController:
         try:
             if self.invariant is not None:
                 cmd = self.invariant.command(n_k, self.config, model_now)
+            elif self.planned is not None:
+                cmd = self.planned.command(step, s_k, self.config)
             else:
                 e_task = self._sphere_task_error(s_k) if self.sphere else None
                 if self.config.model is InteractionModel.HYBRID:  # sphere set: rows and error per line
@@ -448,7 +469,9 @@ class ArmController:
         except DegenerateConfigurationError as err:
             return ArmStep(None, False, f"step {step}: {err}", h_hat, h_sig)
         self._twist_prev = self.camera_twist(cmd.twist_vw)
-        self._below = self._below + 1 if float(np.linalg.norm(cmd.error)) < self.tolerance else 0
+        # planned: the error is to the reference, small all along the path: counted from its end on
+        on_goal = self.planned is None or self.planned.past_end(step)
+        self._below = self._below + 1 if on_goal and float(np.linalg.norm(cmd.error)) < self.tolerance else 0
         if self._below >= self.window:
             return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps",
                            h_hat, h_sig)
