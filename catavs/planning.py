@@ -22,12 +22,19 @@ the interaction matrix is always used near where it was built. Here the path is 
   body twist (:func:`reference_normals`). The sign of n* is that of the moment, continuous along the
   path as long as it does not pass through the line (h* > 0: :func:`path_clearance_m`);
 * the model's mismatch at the start (the modelled normals at the initial pose differ from the
-  measured ones through the calibration and 3-D model errors) is blended out along the path:
-  ``n_ref = (n* + (1 - sigma) d) / |n* + (1 - sigma) d|``, ``d = n_measured(0) - n*(0)``, so
-  ``n_ref(0)`` is the first measurement and ``n_ref(D)`` the model's normal at the goal, which the
-  study builds from the taught s* (so the reference ends exactly at s*).
+  measured ones through the calibration and 3-D model errors) is blended out along the path, so
+  that ``n_ref(0)`` is the first measurement and ``n_ref(D)`` the model's normal at the goal,
+  built from the taught s* (so the reference ends exactly at s*). The sphere set: along the
+  sphere's geodesic, ``n_ref = exp((1 - sigma) [r0]x) n*`` with r0 the shortest rotation taking
+  n*(0) onto the measured normal as the run orients it (:func:`start_rotation`: any angle, the
+  antipodal start included); the paper set (whose s does not see the normal's sign, so the
+  measurement is oriented like the model's, within 90 degrees): the chord,
+  ``n_ref = (n* + (1 - sigma) d) / |n* + (1 - sigma) d|``, ``d = n_measured(0) - n*(0)``
+  (:func:`start_mismatch`). :func:`make_plan` and :func:`planned_reference` put it together for
+  the study and for one run (:mod:`catavs.pipeline.planned`).
 
-The control (:func:`catavs.study.simulate_runs`, ``interaction="planned"``):
+The control (:func:`catavs.study.simulate_runs`, ``interaction="planned"``; one run:
+:class:`catavs.pipeline.planned.PlannedLaw`):
 ``tau = -lambda L^+ e + L^+ dn_ref/dt``, ``e = log_{n_ref}(n)`` (the sphere set's error,
 :func:`catavs.feature_sets.sphere_error`), L the modelled lines' eq. (12) at the planned pose, so
 that without mismatch ``L^+ dn*/dt`` is the planned twist itself; lambda is scaled by
