@@ -23,7 +23,12 @@ step (as the in-process run takes the plant's pose): features that arrive before
 for it. With ``interaction: estimated`` the online depth estimates (h-hat, sigma, and the true h
 the view gives) are published on ``controller/depth`` each step. With ``control.pose_source:
 lines`` the pose is estimated from the measured normals (:mod:`catavs.pose_lines`) and no
-``sim/view`` is needed (a real robot); ``controller/depth`` then carries no true h.
+``sim/view`` is needed (a real robot); ``controller/depth`` then carries no true h. With
+``pose_source: lines`` and ``interaction: estimated`` on a UR10, the depth filter takes the motion
+the robot executed from its joint states (``sim/state``, the simulator's or the real-time driver's
+``catavs.ArmState``: the joints at the start of step i and their velocities over it, so the joints
+at its end): the features of step i wait for the state of step i - 1, as for their view; features
+whose state never came are dropped and counted (``features_without_state``).
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ from catavs.errors import ScenarioError
 from catavs.feature_sets import NORMAL_SETS, sphere_error
 from catavs.features import normal_from_features
 from catavs.measurement import FeatureMeasurer, FeatureMode
-from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
+from catavs.pipeline.arm import ArmController, arm_task, camera_from_base, needs_joint_states
 from catavs.pipeline.pioneer import desired_view, pioneer_config, pioneer_target
 from catavs.pipeline.scene import pioneer_line
 from catavs.pipeline.streams import model_rng
@@ -53,6 +58,7 @@ from catavs.runtime.service import Service
 from catavs.scenario import Scenario, cameras
 from catavs.schemas import (
     ArmCommandMessage,
+    ArmStateMessage,
     ControllerStatus,
     DepthEstimateMessage,
     FeatureEstimate,
@@ -218,10 +224,16 @@ class ArmControllerService(_Controller):
         self.views: dict[int, np.ndarray] = {}  # run step -> T_camera_target (4, 4), from sim/view
         self.waiting: dict[int, FeatureEstimate] = {}  # run features whose view has not arrived yet
         self.features_without_view = 0  # run features dropped because their view never came
+        # pose_source lines, estimated, UR10: the joint states of each executed step (sim/state)
+        self.needs_joints = needs_joint_states(self.scenario)
+        self.joint_steps: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # step -> (q at start, q at end) rad
+        self.features_without_state = 0  # run features dropped because the state of their previous step never came
         self.depth_key = depth_topic("arm")
         self.last_depth: DepthEstimateMessage | None = None
         if self.needs_view:
             self.inputs = [*self.inputs, (self.keys.view, View)]
+        if self.needs_joints:
+            self.inputs = [*self.inputs, (self.keys.state, ArmStateMessage)]
         if ctrl.interaction == "estimated":
             self.outputs = [*self.outputs, self.depth_key]
 
@@ -265,13 +277,29 @@ class ArmControllerService(_Controller):
         return self.controller.s_star
 
     # --- the current pose of the lines (sim/view) --------------------------------------------------
+    def _ready(self, step: int) -> bool:
+        """The run features of ``step`` have what they wait for: their view (``needs_view``) and the
+        joint states of the step before (``needs_joints``; none before the first step)."""
+        return ((not self.needs_view or step in self.views)
+                and (not self.needs_joints or step == 0 or step - 1 in self.joint_steps))
+
     def handle(self, key: str, m) -> list:
         if isinstance(m, View):
             return self._view(m)
-        if self.needs_view and m.phase == "run" and self.stopped is None and m.step not in self.views:
-            self.waiting[m.step] = m  # its view is on its way (another path through the router)
+        if isinstance(m, ArmStateMessage):
+            return self._joint_state(m)
+        if (self.needs_view or self.needs_joints) and m.phase == "run" and self.stopped is None \
+                and not self._ready(m.step):
+            self.waiting[m.step] = m  # its view / state is on its way (another path through the router)
             return []
         return super().handle(key, m)
+
+    def _release(self) -> list:
+        """The waiting features that are now ready, in step order."""
+        out = []
+        for step in sorted(s for s in self.waiting if self._ready(s)):
+            out += super().handle(self.keys.estimate, self.waiting.pop(step))
+        return out
 
     def _view(self, v: View) -> list:
         if v.phase != "run":
@@ -279,13 +307,29 @@ class ArmControllerService(_Controller):
         self.views[v.step] = matrix_from_pose(v.T_camera_scene)
         for old in [s for s in self.views if s < v.step - VIEWS_KEPT]:  # real time: frames lag their views
             del self.views[old]
-        m = self.waiting.pop(v.step, None)
-        for old in [s for s in self.waiting if s < v.step]:  # its view never came (dropped): counted
+        for old in [s for s in self.waiting if s < v.step and s not in self.views]:  # its view never came: counted
             del self.waiting[old]
             self.features_without_view += 1
             log.warning("controller-arm: dropped the features of step %d: no sim/view for that step came "
                         "(%d so far)", old, self.features_without_view)
-        return [] if m is None else super().handle(self.keys.estimate, m)
+        return self._release()
+
+    def _joint_state(self, st: ArmStateMessage) -> list:
+        """The joints at the start of step ``st.step`` and at its end (``q + q_dot dt``); features
+        that waited for them go on."""
+        q0, qd = np.array(st.joint_positions, float), np.array(st.joint_velocities, float)
+        if q0.shape != (6,) or not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qd))):
+            raise ValueError(f"sim/state step {st.step}: expected 6 finite joint positions and velocities, "
+                             f"got {q0.size}")
+        self.joint_steps[st.step] = (q0, q0 + qd * self.scenario.control.dt_s)
+        for old in [s for s in self.joint_steps if s < st.step - VIEWS_KEPT]:
+            del self.joint_steps[old]
+        for old in [s for s in self.waiting if 0 < s <= st.step and s - 1 not in self.joint_steps]:
+            del self.waiting[old]  # the state of the step before it never came: counted
+            self.features_without_state += 1
+            log.warning("controller-arm: dropped the features of step %d: no sim/state for step %d came "
+                        "(%d so far)", old, old - 1, self.features_without_state)
+        return self._release()
 
     def zero_command(self, m: FeatureEstimate):
         return (self.keys.controller_command, ArmCommandMessage.from_twist(
@@ -305,7 +349,8 @@ class ArmControllerService(_Controller):
 
     def control(self, m: FeatureEstimate, s: np.ndarray, valid: np.ndarray) -> list:
         T_c_o = self.views.get(m.step) if self.needs_view else None
-        r = self.controller.step(m.step, s, valid, T_c_o)
+        motion = self.joint_steps.get(m.step - 1) if self.needs_joints else None
+        r = self.controller.step(m.step, s, valid, T_c_o, motion)
         # the features as the controller used them (the sphere set: oriented normals)
         used = self.controller.last_features if r.command is not None else s.reshape(-1)
         out = [self.features_message(m, used, valid)]
@@ -331,6 +376,8 @@ class ArmControllerService(_Controller):
         ``pose_source: lines`` the pose estimate's misfit (rms rad) and how many estimates searched."""
         d = self.last_depth
         lost = {"features_without_view": float(self.features_without_view)} if self.features_without_view else {}
+        if self.features_without_state:
+            lost["features_without_state"] = float(self.features_without_state)
         tracker = None if self.controller is None else self.controller.pose_tracker
         if tracker is not None and tracker.last is not None:
             lost.update(pose_rms_rad=tracker.last.rms_rad, pose_searches=float(tracker.searches))

@@ -20,7 +20,7 @@ from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
 from catavs.pipeline.streams import model_rng
 from catavs.runner import simulate
 from catavs.scenario import load_scenario, scenario_to_json
-from catavs.schemas import FeatureEstimate, Timestamp, View
+from catavs.schemas import ArmStateMessage, FeatureEstimate, Timestamp, View
 from catavs.services.controller import ArmControllerService, ControllerParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -94,12 +94,10 @@ CASES = [("arm-eye-in-hand", "sphere", "mean"), ("arm-eye-in-hand", "paper", "es
          ("arm-eye-to-hand", "paper", "estimated"), ("arm-eye-to-hand", "sphere", "estimated")]
 
 
-#: Not within 2x of the view run (measured after the depth filter took the executed motion, s20nis):
-#: with ``pose_source: lines`` the filter has only the commanded twist (differencing poses estimated
-#: from noisy normals would be noise / dt), the view run the executed one; paper features, sampled.
-_NOT_WITHIN_2X = {("arm-eye-to-hand", "paper", "estimated", "sampled"): "1.87 mm against 0.35 mm (5.4x)"}
-RUN_CASES = [pytest.param(*c, m, marks=[pytest.mark.xfail(strict=True, reason=_NOT_WITHIN_2X[(*c, m)])]
-                          if (*c, m) in _NOT_WITHIN_2X else []) for c in CASES for m in ("exact", "sampled")]
+#: Every case within 2x of the view run since the depth filter takes the executed motion from the
+#: joint states (issue #14, s21joint: arm-eye-to-hand paper / estimated sampled 0.365 mm against
+#: 0.347 mm, was 1.87 mm with the commanded twist).
+RUN_CASES = [(*c, m) for c in CASES for m in ("exact", "sampled")]
 
 
 @pytest.mark.slow
@@ -107,19 +105,17 @@ RUN_CASES = [pytest.param(*c, m, marks=[pytest.mark.xfail(strict=True, reason=_N
 def test_runs_with_the_pose_from_lines_converge_like_with_the_view(tmp_path, base, features, interaction, mode):
     """Every arm scenario, sphere + mean and estimated (paper and sphere), exact and sampled: the
     run with ``pose_source: lines`` converges; exact, it is the run with the simulator's pose (the
-    estimate is exact to 1e-9: same iterations, errors within 1e-9 m / deg of each other) except
-    with ``estimated``, whose depth filter takes the commanded twist with ``lines`` and the executed
-    one with ``view`` (then within 2x plus 1 um / 1e-4 deg); sampled, its final errors within 2x of
-    the view run's (plus the mode's noise floor 1 mm / 0.1 deg; one case not: ``_NOT_WITHIN_2X``)."""
+    estimate is exact to 1e-9: same iterations, errors within 1e-9 m / deg of each other), with
+    ``estimated`` too (its depth filter takes the executed motion from the joint states with
+    ``lines``, from the simulator's poses with ``view``); sampled, its final errors within 2x of
+    the view run's (plus the mode's noise floor 1 mm / 0.1 deg)."""
     control = {"features": features, "interaction": interaction}
     ref = simulate(load_scenario(str(_scenario_file(tmp_path / "v", base, **control))), mode).summary()
     got = simulate(load_scenario(str(_scenario_file(tmp_path / "l", base, **control, pose_source="lines"))),
                    mode).summary()
     assert ref["converged"] and got["converged"], (ref["status"], got["status"])
     te, re = got["final_translation_error_m"], got["final_rotation_error_deg"]
-    if mode == "exact" and interaction == "estimated":
-        assert te < 2 * ref["final_translation_error_m"] + 1e-6 and re < 2 * ref["final_rotation_error_deg"] + 1e-4
-    elif mode == "exact":
+    if mode == "exact":
         assert got["iterations"] == ref["iterations"]
         assert abs(te - ref["final_translation_error_m"]) < 1e-9 and abs(re - ref["final_rotation_error_deg"]) < 1e-9
     else:
@@ -141,7 +137,8 @@ def test_catavs_sim_runs_sphere_mean_with_the_pose_from_lines(tmp_path):
                                           ("arm-eye-in-hand", {"interaction": "mean"})])
 def test_controller_service_with_lines_needs_no_view_and_steps_like_in_process(tmp_path, base, control):
     """controller-arm with ``pose_source: lines`` subscribes to no ``sim/view``; fed the in-process
-    sampled run's features alone it gives that run's commands (1e-9)."""
+    sampled run's features alone (and, with ``estimated``, the joint states of each step, as the
+    simulator's ``sim/state`` carries them) it gives that run's commands (1e-9)."""
     path = _scenario_file(tmp_path, base, **control, pose_source="lines")
     sc = load_scenario(str(path))
     res = simulate(sc, "sampled")
@@ -160,11 +157,19 @@ def test_controller_service_with_lines_needs_no_view_and_steps_like_in_process(t
         return FeatureEstimate(timestamp=Timestamp.from_ns(i), step=i, phase=phase, s=np.asarray(s).tolist(),
                                valid=[True] * k)
 
+    assert c.needs_joints == (control["interaction"] == "estimated")
+    assert any(t is ArmStateMessage for _, t in c.inputs) == c.needs_joints
+    dt = sc.control.dt_s
     c.handle("", message(0, res.s_star, "teach"))
     twists = []
     for i, s in enumerate(res.s):
         out = [o for _, o in c.handle("", message(i, -s if sphere else s, "run"))]
         twists.append([o for o in out if hasattr(o, "twist_vw")][0].twist_vw())
+        if c.needs_joints:  # the simulator's state of step i: the joints before it, their velocities over it
+            q0, q1 = res.joints_rad[i], res.joints_rad[i + 1]
+            assert c.handle("", ArmStateMessage(timestamp=Timestamp.from_ns(i), step=i, joint_positions=q0.tolist(),
+                                                joint_velocities=((q1 - q0) / dt).tolist(), translation_error_m=0.0,
+                                                rotation_error_deg=0.0)) == []
     np.testing.assert_allclose(twists, res.twist_commanded, rtol=0, atol=1e-9)
     fig = c.figures()  # catavs status: the pose estimate's misfit and searches (one: the first estimate)
     assert fig["pose_searches"] == 1.0 and 0 < fig["pose_rms_rad"] < 0.02, fig

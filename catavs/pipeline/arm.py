@@ -45,11 +45,12 @@ from catavs.lines import PluckerLine, stack_lines
 from catavs.pipeline.invariant import InvariantLaw
 from catavs.pose_lines import LinePoseTracker, NoPoseError
 from catavs.scenario import ArmScenario, cameras
-from catavs.sim.arm import SimulatedArm, inverse_kinematics, ur10
+from catavs.sim.arm import SimulatedArm, forward_kinematics, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
 
 __all__ = ["DEGENERATE_NZ_RUN", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task", "camera_from_base",
-           "build_lines", "model_lines", "near_degenerate", "perturb_directions"]
+           "build_lines", "camera_scene_from_joints", "executed_twist_from_joints", "model_lines",
+           "near_degenerate", "needs_joint_states", "perturb_directions"]
 
 #: A run stops when a measured line's |n_z| falls below this (|s| ~ 1 / |n_z|): a discrete step
 #: never lands exactly on n_z = 0, it jumps over it with |s| in the thousands.
@@ -158,6 +159,44 @@ def camera_from_base(task: ArmTask) -> np.ndarray:
     spec = task.scenario.robot
     T_world_base = spec.base_in_world.matrix() if spec.kind == "ur10" else np.eye(4)
     return pose_inverse(task.T_w_c_star) @ T_world_base
+
+
+def camera_scene_from_joints(task: ArmTask, q_rad: np.ndarray) -> np.ndarray:
+    """``T_c_o`` (4, 4): the target in the camera frame for the UR10's joint angles ``q_rad`` (6,)
+    (forward kinematics of the scenario's arm: ``T_world_tool = T_world_base FK(q) T_flange_tool``);
+    eye-in-hand the tool is the camera (``T_c_o = T_world_tool^-1 T_world_o``), eye-to-hand the
+    target (``T_c_o = T_world_c^-1 T_world_tool``, the camera fixed). The same products as
+    :meth:`ArmPlant.T_camera_target`. Raises ScenarioError for a robot without joints."""
+    spec = task.scenario.robot
+    if spec.kind != "ur10":
+        raise ScenarioError(f"robot: a {spec.kind} has no joint states (forward kinematics needs the UR10)")
+    q = np.asarray(q_rad, dtype=float)
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        raise ScenarioError(f"joint states: expected 6 finite angles (rad), got shape {q.shape}")
+    T_world_tool = spec.base_in_world.matrix() @ forward_kinematics(ur10(), q) @ spec.tool_in_flange.matrix()
+    if task.eye_in_hand:
+        return pose_inverse(T_world_tool) @ task.T_w_o_star
+    return pose_inverse(task.T_w_c_star) @ T_world_tool
+
+
+def executed_twist_from_joints(task: ArmTask, q_start_rad: np.ndarray, q_end_rad: np.ndarray,
+                               dt_s: float) -> np.ndarray:
+    """The camera's body twist (6,) (v m/s, w rad/s, camera frame at the step's start, relative to
+    the target) that the robot executed over one step of ``dt_s`` s, from its joint states at the
+    step's start and end (6,) rad: :func:`catavs.depth.executed_body_twist` of the target poses
+    :func:`camera_scene_from_joints` gives (issue #14: what the depth filter needs with
+    ``control.pose_source: lines``, where the poses of the lines are estimated and too noisy to
+    difference). To first order it is the body Jacobian's ``J_b(q) q_dot`` of the tool (eye-in-hand)."""
+    return executed_body_twist(camera_scene_from_joints(task, q_start_rad), camera_scene_from_joints(task, q_end_rad),
+                               dt_s)
+
+
+def needs_joint_states(scenario: ArmScenario) -> bool:
+    """The controller's depth filter takes the robot's joint states (the executed motion by forward
+    kinematics): ``interaction: estimated`` with ``pose_source: lines`` on a UR10 (a free flyer has
+    no joints: its filter takes the commanded twist)."""
+    ctrl = scenario.control
+    return ctrl.interaction == "estimated" and ctrl.pose_source == "lines" and scenario.robot.kind == "ur10"
 
 
 @dataclass(frozen=True)
@@ -367,6 +406,9 @@ class ArmController:
         self._depth_noise = {"exact": 1e-6, "sampled": 1e-3, "image": 1e-3}[mode]
         # control.pose_source lines: the current pose estimated from the measured normals (first: from the desired pose)
         self.pose_tracker = LinePoseTracker(task.lines_o, task.T_c_o_star) if ctrl.pose_source == "lines" else None
+        #: pose_source lines on a UR10: the depth filter takes the executed twist from the joint states
+        self.uses_joint_states = needs_joint_states(sc)
+        self.joint_gaps = 0  # steps whose joint states were missing (the depth filter held, not updated)
 
     def camera_twist(self, twist_vw: np.ndarray) -> np.ndarray:
         """The camera's body twist (6,) equivalent to a command (the camera's own twist
@@ -380,10 +422,14 @@ class ArmController:
         """The interaction model uses L_hat at the current pose (the current lines are needed)."""
         return self.config.model is not InteractionModel.DESIRED
 
-    def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None) -> ArmStep:
+    def step(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray | None = None,
+             joint_motion: tuple[np.ndarray, np.ndarray] | None = None) -> ArmStep:
         """The command for measured ``s_k`` (k, 2) at control step ``step``; ``T_c_o`` (the
         current target pose in the camera) only for the current/mean interaction models, and
-        ignored with ``control.pose_source: lines`` (the pose estimated from ``s_k``)."""
+        ignored with ``control.pose_source: lines`` (the pose estimated from ``s_k``).
+        ``joint_motion`` (q at the start, q at the end of the step just executed, (6,) rad each):
+        the robot's joint states, which the depth filter takes with ``pose_source: lines`` on a UR10
+        (:func:`needs_joint_states`; ignored otherwise; None at the first step)."""
         s_k = np.asarray(s_k, dtype=float).reshape(-1, self.fset.dim)
         valid = np.asarray(valid, dtype=bool)
         if not valid.all():
@@ -419,7 +465,7 @@ class ArmController:
         if self.needs_current_lines:
             u_est_c = (T_c_o[:3, :3] @ self.u_est_o.T).T
             if estimated:
-                h_model = self._estimate_depths(n_k, u_est_c, lines_c, T_c_o)
+                h_model = self._estimate_depths(n_k, u_est_c, lines_c, T_c_o, joint_motion)
             else:
                 h_model = lines_c.h
             if self.invariant is not None:  # its translation model at the current pose (InvariantLaw)
@@ -466,7 +512,7 @@ class ArmController:
         return -sphere_error(n_star, n_k).reshape(-1)
 
     def _estimate_depths(self, n_k: np.ndarray, u_est_c: np.ndarray, lines_c: PluckerLine,
-                         T_c_o: np.ndarray) -> np.ndarray:
+                         T_c_o: np.ndarray, joint_motion: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The online depth estimates (k,) m for this step: the filter started at the first step
         from ``control.h_guess_factor`` times the true h, then updated with the motion of the
         oriented normals over the step just executed (:class:`catavs.depth.StateDepthEstimator`).
@@ -479,22 +525,36 @@ class ArmController:
         model's direction at the start of the step (the filter rotates it with w over the step).
         With ``control.pose_source: lines`` the poses are themselves estimated from the measured
         normals (mm-level noise in sampled mode: differenced over one step, metres per second of
-        noise), so the filter takes the commanded twist of the step instead."""
+        noise), so the filter takes the executed twist from the robot's joint states instead
+        (``joint_motion``, :func:`executed_twist_from_joints`: forward kinematics of the UR10, the
+        camera on the flange eye-in-hand, the target eye-to-hand), with q = 0 as with the view; a
+        step without them holds the filter (counted in ``joint_gaps``). A robot without joints
+        (the free flyer) gives the commanded twist of the step, with a random walk on rho."""
         if self.depth is None:
             # q = 0: rho is a constant of the rigid scene up to its modelled motion (a random walk
             # forgets the well-excited steps; with a wrong calibration the weakly excited late
             # steps are biased); the model's direction error enters while the camera translates
             # (pose_source lines: the filter has the command only, whose mismatch with the executed
             # motion the random walk of the commanded-twist filter absorbs: its q as before s20)
-            q = 0.0 if self.pose_tracker is None else 1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2
+            q = (0.0 if self.pose_tracker is None or self.uses_joint_states
+                 else 1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
             self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
                                              sigma_n=self._depth_noise, q=q,
                                              sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
         elif self._n_prev is not None and getattr(self, "_T_c_o_prev", None) is not None:
-            twist = (self._twist_prev if self.pose_tracker is not None
-                     else executed_body_twist(self._T_c_o_prev, T_c_o, self.task.scenario.control.dt_s))
+            dt = self.task.scenario.control.dt_s
+            if self.pose_tracker is None:  # the simulator's poses (view)
+                twist = executed_body_twist(self._T_c_o_prev, T_c_o, dt)
+            elif self.uses_joint_states:  # the robot's joint states (lines)
+                twist = None if joint_motion is None else executed_twist_from_joints(self.task, *joint_motion, dt)
+                if twist is None:  # not given: the filter holds (its normals restart from the next step)
+                    self.joint_gaps += 1
+                    k = n_k.shape[0]
+                    self.depth.step(self._n_prev, n_k, self._u_prev, np.zeros(6), dt, valid=np.zeros(k, bool))
+            else:  # no joints (free flyer): the command held over the step
+                twist = self._twist_prev
             if twist is not None:  # (no command was issued yet: nothing to learn from)
-                self.depth.step(self._n_prev, n_k, self._u_prev, twist, self.task.scenario.control.dt_s)
+                self.depth.step(self._n_prev, n_k, self._u_prev, twist, dt)
         self._T_c_o_prev = np.array(T_c_o, dtype=float)
         self._u_prev = oriented_directions(n_k, u_est_c, lines_c.n, lines_c.u)
         return self.depth.h_hat

@@ -171,7 +171,9 @@ class ArmLoop:
         return T_c_o, self.lines_scene.transformed(T_c_o)
 
     def control(self, step: int, s_k: np.ndarray, valid: np.ndarray, T_c_o: np.ndarray) -> LoopStep:
-        out = self.controller.step(step, s_k, valid, T_c_o)
+        joints = self.joints  # the joint states of the step just executed (pose_source lines: the depth filter)
+        motion = (joints[step - 1], joints[step]) if joints is not None and step >= 1 else None
+        out = self.controller.step(step, s_k, valid, T_c_o, motion)
         if out.h_hat is not None:
             self.H_hat[step], self.H_sig[step] = out.h_hat, out.h_sigma
             self.H_true[step] = self.lines_scene.transformed(T_c_o).h
