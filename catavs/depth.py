@@ -207,6 +207,10 @@ class StateDepthEstimator(DepthEstimator):
     #: Per-component standard deviation of the model's line direction u (dimensionless; 0: u
     #: exact). It enters the propagation as motion-proportional process noise (see :meth:`step`).
     sigma_u: float = 0.0
+    #: Relative error of the modelled motion of n (dimensionless; 0: the model exact): a camera
+    #: calibration known to about this fraction lifts normals whose motion departs from eq. (12)'s
+    #: by about that fraction of it. Process noise ``(sigma_flow |n'| dt)^2`` per component of n.
+    sigma_flow: float = 0.0
     n_state: np.ndarray = field(init=False)
     S: np.ndarray = field(init=False)
     nis: np.ndarray = field(init=False)
@@ -283,6 +287,9 @@ class StateDepthEstimator(DepthEstimator):
             var_r = (self.sigma_u * dt_s * rho_mid**2 * np.linalg.norm(np.cross(n_mid, v), axis=1)) ** 2
             S[:, :3, :3] += var_n[:, None, None] * np.eye(3)
             S[:, 3, 3] += var_r
+        if self.sigma_flow > 0:  # a calibration error: the lifted normals' motion off by a fraction of n'
+            var_f = (self.sigma_flow * dt_s * np.linalg.norm(k2n, axis=1)) ** 2
+            S[:, :3, :3] += var_f[:, None, None] * np.eye(3)
         # update with the measured normal (oriented like the prediction)
         meas = np.where((np.sum(n1 * n_pred, axis=1) < 0)[:, None], -n1, n1)
         meas = np.where(ok[:, None], meas, n_pred)

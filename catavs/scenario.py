@@ -189,6 +189,10 @@ class ArmControlSpec(Strict):
     features: Literal["paper", "sphere", "invariant"] = "paper"
     h_guess_factor: PositiveFloat = 1.5
     pose_source: Literal["view", "lines"] = "view"
+    #: ``estimated``: the relative uncertainty of the controller's calibration (0: taken as exact);
+    #: the depth filter's normals may move off eq. (12)'s flow by about this fraction of it
+    #: (:attr:`catavs.depth.StateDepthEstimator.sigma_flow`, issue #14).
+    calibration_sigma: float = Field(0.0, ge=0.0, lt=1.0)
     max_linear_mps: PositiveFloat = 0.5
     max_angular_radps: PositiveFloat = 1.0
     dt_s: PositiveFloat = 0.04

@@ -540,7 +540,8 @@ class ArmController:
                  else 1e-6 * float(np.mean(1.0 / lines_c.h)) ** 2)
             self.depth = StateDepthEstimator(self.task.scenario.control.h_guess_factor * lines_c.h,
                                              sigma_n=self._depth_noise, q=q,
-                                             sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0))
+                                             sigma_u=self.task.scenario.line_direction_error / np.sqrt(3.0),
+                                             sigma_flow=self.task.scenario.control.calibration_sigma)
         elif self._n_prev is not None and getattr(self, "_T_c_o_prev", None) is not None:
             dt = self.task.scenario.control.dt_s
             if self.pose_tracker is None:  # the simulator's poses (view)
