@@ -152,7 +152,10 @@ def test_miscalibrated_exact_with_estimated_h_converges_and_forgets_the_guess(mi
     "issue 14's 2x target, NOT met since the filter propagates with the executed motion (s20nis): "
     "0.46 / 0.70 um against 0.17 um with known h (2.8x / 4.1x), rotation 1.6x / 2.04x; it held "
     "with the commanded twist, which left the calibrated runs inconsistent (NIS ~1e6, h up to 7.9 % "
-    "off). strict: this fails the suite if the target is reached, so the docs get updated"))
+    "off). Measured why (s21joint, docs/features.md): the calibration error biases h (line 4 -20.7 %), "
+    "which sets the residual's direction at the stop (h forced to the true values: the known-h run; "
+    "a uniform -1 % on every h already doubles the rotation error). strict: this fails the suite "
+    "if the target is reached, so the docs get updated"))
 def test_miscalibrated_exact_with_estimated_h_within_twice_known_h(miscalibrated_exact_runs):
     """Final pose errors within 2x of the known-h run from h started +-50 % (issue 14's target)."""
     known, runs = miscalibrated_exact_runs
