@@ -286,7 +286,7 @@ class ArmControllerService(_Controller):
     def handle(self, key: str, m) -> list:
         if isinstance(m, View):
             return self._view(m)
-        if isinstance(m, ArmStateMessage):
+        if self.needs_joints and key == self.keys.state:  # catavs.ArmState (sim/state)
             return self._joint_state(m)
         if (self.needs_view or self.needs_joints) and m.phase == "run" and self.stopped is None \
                 and not self._ready(m.step):

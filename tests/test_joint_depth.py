@@ -214,7 +214,7 @@ def test_controller_service_waits_for_the_joint_state_and_counts_those_that_neve
     s.append(_features(task, plant.T_camera_target()))
     assert c.handle("", _fe(1, s[1])) == []  # waits for the state of step 0
     assert 1 in c.waiting
-    (cmd1,) = _commands(c.handle("", _state(0, q[0], q[1], dt)))  # released
+    (cmd1,) = _commands(c.handle(c.keys.state, _state(0, q[0], q[1], dt)))  # released
     assert c.waiting == {}
     # the in-process controller given the same features and joint motion commands the same
     ref = ArmController(task, _s_star(task), camera_from_base(task), model_rng(0), "image")
@@ -224,10 +224,10 @@ def test_controller_service_waits_for_the_joint_state_and_counts_those_that_neve
                                rtol=0, atol=1e-12)
     # step 2's features arrive, the state of step 1 is lost; the state of step 2 shows it never came
     assert c.handle("", _fe(2, s[1])) == []
-    assert c.handle("", _state(2, q[1], q[1], dt)) == []
+    assert c.handle(c.keys.state, _state(2, q[1], q[1], dt)) == []
     assert c.features_without_state == 1 and c.waiting == {}
     assert c.figures()["features_without_state"] == 1.0
     assert len(_commands(c.handle("", _fe(3, s[1])))) == 1  # step 3 has the state of step 2: runs
     with pytest.raises(ValueError, match="expected 6 finite joint positions"):
-        c.handle("", ArmStateMessage(timestamp=Timestamp.from_ns(4), step=4, joint_positions=[0.0] * 5,
+        c.handle(c.keys.state, ArmStateMessage(timestamp=Timestamp.from_ns(4), step=4, joint_positions=[0.0] * 5,
                                      joint_velocities=[0.0] * 5, translation_error_m=0.0, rotation_error_deg=0.0))

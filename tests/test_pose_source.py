@@ -167,9 +167,10 @@ def test_controller_service_with_lines_needs_no_view_and_steps_like_in_process(t
         twists.append([o for o in out if hasattr(o, "twist_vw")][0].twist_vw())
         if c.needs_joints:  # the simulator's state of step i: the joints before it, their velocities over it
             q0, q1 = res.joints_rad[i], res.joints_rad[i + 1]
-            assert c.handle("", ArmStateMessage(timestamp=Timestamp.from_ns(i), step=i, joint_positions=q0.tolist(),
-                                                joint_velocities=((q1 - q0) / dt).tolist(), translation_error_m=0.0,
-                                                rotation_error_deg=0.0)) == []
+            state = ArmStateMessage(timestamp=Timestamp.from_ns(i), step=i, joint_positions=q0.tolist(),
+                                    joint_velocities=((q1 - q0) / dt).tolist(), translation_error_m=0.0,
+                                    rotation_error_deg=0.0)
+            assert c.handle(c.keys.state, state) == []
     np.testing.assert_allclose(twists, res.twist_commanded, rtol=0, atol=1e-9)
     fig = c.figures()  # catavs status: the pose estimate's misfit and searches (one: the first estimate)
     assert fig["pose_searches"] == 1.0 and 0 < fig["pose_rms_rad"] < 0.02, fig
