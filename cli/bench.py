@@ -67,11 +67,13 @@ def loop(
     view: bool = typer.Option(False, "--view", help="Loop rate with a Foxglove viewer connected vs without."),
     hop_trace: bool = typer.Option(False, "--hop-trace", help="Where each hop's time goes (transit, decode, "
                                    "handle, encode, put: us p50/p99)."),
+    compose: bool = typer.Option(False, "--compose", help="Camera, tracker, features and controller in one "
+                                 "process, messages handed over as objects (layout: composed)."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; per-stage p50/p99, each service's CPU% and memory over the run.
 
-    Example: catavs bench loop --resolution 640x480 --lines 4 --json;
+    Example: catavs bench loop --resolution 640x480 --lines 4 --json [--compose];
     catavs bench loop --mode realtime --fps 100 --duration 10 --resolution 640x480
     """
     from catavs.bench.loop import bench_loop
@@ -93,7 +95,7 @@ def loop(
             "ratio": out["rate_ratio_with_view"], "viewer messages": out["viewer"]["messages_received"]})
         return
     out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
-                     hop_trace=hop_trace)
+                     hop_trace=hop_trace, compose=compose)
     if as_json:
         print_json(out)
     else:

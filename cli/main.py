@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("catavs.cli.launch:up", "Alias of up (ROS 2 habit): catavs launch FILE name:=value ..."),
     "dataset": ("catavs.cli.launch:dataset", "Record a dataset through the distributed services."),
     "service": ("catavs.cli.runtime:service", "Run one service (catavs service NAME --help lists its --set keys)."),
+    "service-group": ("catavs.cli.group:service_group", "Several services in one process (a process group)."),
     "router": ("catavs.cli.runtime:router", "Run a Zenoh router on 127.0.0.1 until Ctrl-C."),
     "deploy": ("catavs.cli.deploy:deploy", "Start one host of a robot + base-station deployment, or check it."),
     "certs": ("catavs.cli.deploy:certs_app", "Certificates and passwords of a deployment's link."),

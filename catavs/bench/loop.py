@@ -17,6 +17,14 @@ the same number of steps: per-stage p50/p99, per-step cost and rate, and the rat
 ``resolution`` (intrinsics scaled) and ``lines`` (the first N) make variants of the scenario.
 ``hop_trace`` adds ``distributed.hop_trace``: per hop, transit, decode, handle, encode and put
 (:mod:`catavs.bench.hops`).
+``compose`` runs the same loop with camera, tracker, features and controller in one process group
+(:mod:`catavs.runtime.compose`): ``layout`` says which ran ("separate" or "composed"). Composed,
+the image, sites and estimate are put on Zenoh only after the command has left (the hand-off goes
+first), so the observer cannot time image -> command: ``frame_to_command_ms_p50/p99`` are then
+the driver's (the frame's capture stamp to the command's arrival at the simulator, the figure
+``driver_frame_to_command_ms_*`` gives in both layouts: compare that one), and
+``stages_plus_hops`` only shows the view -> image and command -> executed hops meaningfully;
+``memory_mb`` and ``cpu_percent`` name the group ``pipeline``.
 
 record: a recorder process (``catavs service recorder``) fed VGA mono images (binary wire form)
 at rising rates, plus a 100 Hz small-message topic: published vs recorded, throughput, the
@@ -69,7 +77,7 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
                lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
-               hop_trace: bool = False) -> dict:
+               hop_trace: bool = False, compose: bool = False) -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
     first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
@@ -91,7 +99,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     keys = pipeline_keys(robot)
     sim_params = {"mode": mode, "command_timeout_s": max(0.2, 5 * sc.control.dt_s)} if mode == "realtime" else None
     launch = default_launch(str(path) if path else scenario, record=None, max_steps=max_steps,
-                            simulator_params=sim_params)
+                            simulator_params=sim_params, compose=compose)
     watched = {keys.view: "view", keys.image: "image", keys.sites: "sites", keys.estimate: "estimate",
                keys.controller_command: "command", keys.command: "executed"}
     arrivals: list[tuple[float, str, bytes]] = []
@@ -117,7 +125,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
             holder["sampled"] = now
             for p in lx.procs:
-                name, pid = p.entry.name, p.popen.pid
+                name, pid = p.name, p.popen.pid
                 rss = _rss_mb(pid)
                 if rss is not None:
                     memory.setdefault(name, []).append(rss)
@@ -149,6 +157,9 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     t = _arrivals_by_step(arrivals, sc.control.dt_s)
     t_img, t_cmd = t["image"], t["command"]
     lat = [1e3 * (t_cmd[k] - t_img[k]) for k in t_cmd if k in t_img]
+    driver = [m for m in t["driver_ms"] if m is not None]
+    if compose:  # the image is put after the command (module doc): the driver's figure
+        lat = driver
     steps = sorted(t_cmd)
     rate = (len(steps) - 1) / (t_cmd[steps[-1]] - t_cmd[steps[0]]) if len(steps) > 1 else None
     hops = {}
@@ -156,10 +167,10 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
                  ("command", "executed")):
         d = [1e3 * (t[b][k] - t[a][k]) for k in t[b] if k in t[a]]
         hops[f"{a}_to_{b}"] = summary(d)
-    driver = [m for m in t["driver_ms"] if m is not None]
     inproc = _in_process(sc, len(steps))
     out = {
-        "scenario": scenario, "mode": mode, "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
+        "scenario": scenario, "mode": mode, "layout": "composed" if compose else "separate",
+        "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
         "lines": len(sc.lines) + len(sc.line_marks),
         "distributed": {"steps": len(steps), "frame_to_command_ms_p50": _pct(lat, 50),
                         "frame_to_command_ms_p99": _pct(lat, 99), "loop_rate_hz": rate, "wall_s_incl_startup": wall,

@@ -26,6 +26,23 @@ Each child runs in its own process group (a terminal's Ctrl-C reaches only the s
 stops them in order) and dies with the supervisor even when it is SIGKILLed
 (``PR_SET_PDEATHSIG``: SIGTERM, which every service handles as a clean stop).
 
+Process groups (composition, :mod:`catavs.runtime.compose`): entries with the same ``process:
+<group>`` run in ONE child process, ``python -m catavs.cli service-group --group GROUP --member
+JSON ...``, on one Zenoh session; a member publishing on a key another member takes hands the
+message object over directly (no encoding, no hop), then puts it for outside subscribers::
+
+      - {name: camera, service: camera, process: pipeline}
+      - {name: tracker, service: tracker, process: pipeline}
+
+Every member keeps its name, liveliness token, status and counters; the launch supervises the
+group as one child (its events name the group, ``states()`` and ``pid()`` each member; log
+``<group>.log``), with one restart
+policy (the members' must agree), and stops it at the rank of its earliest-stopping member. Refused
+at load (one line): a group holding a recorder or ``ros2-robot`` (they run their own sessions), a
+group whose kinds form a cycle through the simulator (data flows one way), a group named like a
+service outside it, two group names that differ only in case, members with different restart
+policies.
+
 Stopping (:meth:`Launch.stop`) goes in reverse data order, one stage at a time: the simulator
 (the robot's driver: zero velocity, Watchdog "stopped: shutdown") first, then the controllers,
 features, tracker, camera, and the recorder last (so it receives everything and finishes its
@@ -64,6 +81,14 @@ __all__ = ["Launch", "LaunchFile", "ServiceEntry", "Shutdown", "default_launch",
 _STOP_RANK = {"simulator": 0, "controller-arm": 1, "controller-pioneer": 1, "features": 2, "tracker": 3,
               "camera": 4, "recorder": 5}
 
+#: Which kinds feed which (a kind's outputs reach the next kinds' inputs; the simulator's view may
+#: reach a controller that estimates depth): a process group must not form a cycle in it.
+_DATA_FLOW = {"camera": {"tracker"}, "tracker": {"features"}, "features": {"controller-arm", "controller-pioneer"},
+              "controller-arm": {"simulator"}, "controller-pioneer": {"simulator"},
+              "simulator": {"camera", "controller-arm", "controller-pioneer"}}
+#: Kinds that cannot share a process (they open their own sessions).
+_ALONE = ("recorder", "ros2-robot")
+
 SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder",
                  "ros2-robot")
 _SCENARIO_PARAMS = {"scenario", "seed"}
@@ -91,13 +116,20 @@ class ServiceEntry(_Strict):
     service: Literal[SERVICE_KINDS]  # type: ignore[valid-type]
     params: dict = Field(default_factory=dict)
     restart: RestartPolicy | None = None
+    process: str | None = Field(None, min_length=1, description="Process group: entries with the same group run "
+                                "in one process, messages handed between them (catavs.runtime.compose).")
 
     @model_validator(mode="after")
     def _name(self) -> ServiceEntry:
         try:
             _check_key(self.name, "service name")
+            if self.process is not None and "/" in _check_key(self.process, "process group"):
+                raise CatavsError(f"process group {self.process!r} is not a plain name: no /")
         except CatavsError as err:
             raise ValueError(str(err)) from None
+        if self.process is not None and self.service in _ALONE:
+            raise ValueError(f"a {self.service} cannot join a process group ({self.process}): it runs its own "
+                             "Zenoh sessions; remove its process field")
         return self
 
 
@@ -120,7 +152,16 @@ class LaunchFile(_Strict):
                 _check_key(self.namespace, "namespace")
             except CatavsError as err:
                 raise ValueError(str(err)) from None
+        _check_groups(self)
         return self
+
+    def groups(self) -> dict[str, list[ServiceEntry]]:
+        """The process groups (module doc): group name -> its entries, in launch order."""
+        out: dict[str, list[ServiceEntry]] = {}
+        for s in self.services:
+            if s.process is not None:
+                out.setdefault(s.process, []).append(s)
+        return out
 
     def params_of(self, entry: ServiceEntry) -> dict:
         """The parameters ``entry`` runs with: the launch's common ones it takes, then its own;
@@ -130,6 +171,43 @@ class LaunchFile(_Strict):
         if entry.service == "simulator" and "wait_for" not in params:
             params["wait_for"] = [s.name for s in self.services if s.name != entry.name]
         return params
+
+
+def _check_groups(launch: LaunchFile) -> None:
+    """ValueError (one line) for a process group the launch cannot run (module doc)."""
+    groups = launch.groups()
+    folded: dict[str, str] = {}
+    for g, members in groups.items():
+        other = folded.setdefault(g.casefold(), g)
+        if other != g:
+            raise ValueError(f"process groups {other!r} and {g!r} differ only in case: spell the group one way")
+        outside = [s.name for s in launch.services if s.name == g and s.process != g]
+        if outside:
+            raise ValueError(f"process group {g!r} has the name of a service outside it: rename the group")
+        restarts = {m.restart for m in members}
+        if len(restarts) > 1:
+            raise ValueError(f"process group {g!r}: its services give different restart policies; the group is "
+                             "one process: give it one (or none)")
+        kinds = [m.service for m in members]
+        cycle = _kind_cycle(kinds)
+        if cycle:
+            raise ValueError(f"process group {g!r}: data would flow in a cycle ({' -> '.join(cycle)}); "
+                             "run the simulator in another process")
+
+
+def _kind_cycle(kinds: list[str]) -> list[str] | None:
+    """A cycle of :data:`_DATA_FLOW` within ``kinds`` (as a path of kinds), or None."""
+    present = set(kinds)
+    for start in sorted(present):
+        stack = [(start, [start])]
+        while stack:
+            kind, path = stack.pop()
+            for nxt in sorted(_DATA_FLOW.get(kind, set()) & present):
+                if nxt == start:
+                    return [*path, start]
+                if nxt not in path:
+                    stack.append((nxt, [*path, nxt]))
+    return None
 
 
 def load_yaml_model(path: str | Path, model: type[BaseModel], what: str) -> BaseModel:
@@ -168,12 +246,15 @@ def check_launch(launch: LaunchFile, p: str | Path, services: ServiceRegistry) -
 
 def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
                    jpeg_quality: int | None = None, max_steps: int | None = None,
-                   simulator_params: dict | None = None, driver: str = "simulator") -> LaunchFile:
+                   simulator_params: dict | None = None, driver: str = "simulator",
+                   compose: bool = False) -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
     simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
     recorder); ``simulator_params`` override the simulator's (e.g. ``mode: realtime``).
     ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
-    wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot)."""
+    wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot).
+    ``compose``: camera, tracker, features and the controller in one process group, ``pipeline``
+    (module doc: messages handed between them, the simulator and the recorder apart)."""
     from catavs.runner.robots import robot_of
     from catavs.scenario import load_scenario
 
@@ -188,6 +269,9 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
          "params": {"mode": "lockstep", **({"max_steps": max_steps} if max_steps else {}),
                     **(simulator_params or {})}},
     ]
+    if compose:
+        for s in services[:4]:
+            s["process"] = "pipeline"
     if driver == "ros2":
         services[-1]["params"].update(mode="realtime", driver="ros2")
         services.append({"name": "ros2-robot", "service": "ros2-robot"})
@@ -208,6 +292,24 @@ class _Proc:
     restart_at: float | None = None
     state: str = "starting"
     exit_codes: list[int] = field(default_factory=list)
+    group: str | None = None  # a process group's name; then ``entry`` is its first member
+    members: list[tuple[ServiceEntry, dict]] = field(default_factory=list)  # a group's (entry, params)
+
+    @property
+    def name(self) -> str:
+        """The child's name: its service's, or its process group's."""
+        return self.group or self.entry.name
+
+    @property
+    def names(self) -> list[str]:
+        """The services the child runs."""
+        return [m.name for m, _ in self.members] if self.group else [self.entry.name]
+
+    @property
+    def rank(self) -> int:
+        """Stop rank (:data:`_STOP_RANK`): a group's earliest-stopping member's."""
+        entries = [m for m, _ in self.members] if self.group else [self.entry]
+        return min(_STOP_RANK.get(m.service, 4) for m in entries)
 
 
 class Launch:
@@ -227,7 +329,22 @@ class Launch:
         self.log_dir = Path(log_dir) if log_dir else None
         self.router: RouterProcess | None = None
         self.router_restarts = 0
-        self.procs = [_Proc(e, launch.params_of(e), e.restart or launch.restart) for e in launch.services]
+        self.procs: list[_Proc] = []
+        groups: dict[str, _Proc] = {}
+        for e in launch.services:
+            if e.process is None:
+                self.procs.append(_Proc(e, launch.params_of(e), e.restart or launch.restart))
+            elif e.process in groups:
+                groups[e.process].members.append((e, launch.params_of(e)))
+            else:  # a process group: one child, at its first member's place
+                groups[e.process] = _Proc(e, {}, e.restart or launch.restart, group=e.process,
+                                          members=[(e, launch.params_of(e))])
+                self.procs.append(groups[e.process])
+        for g, proc in groups.items():
+            configs = {str(self.client_configs.get(n)) for n in proc.names}
+            if len(configs) > 1:
+                raise CatavsError(f"process group {g}: its services have different client configs (users); "
+                                  "one process has one session: run them apart")
         from .recorder import recorder_zid
 
         for proc in self.procs:  # never_block recorders: a fixed Zenoh id, the router drops rather than block
@@ -247,6 +364,8 @@ class Launch:
         self.stop()
 
     def command(self, proc: _Proc) -> list[str]:
+        if proc.group is not None:
+            return self._group_command(proc)
         cmd = [sys.executable, "-m", "catavs.cli", "service", proc.entry.service, "--port", str(self.port),
                "--name", proc.entry.name]
         if self.launch.namespace:
@@ -255,6 +374,16 @@ class Launch:
             cmd += ["--zenoh-config", str(self.client_configs[proc.entry.name])]
         for key, value in proc.params.items():
             cmd += ["--set", f"{key}={json.dumps(value)}"]
+        return cmd
+
+    def _group_command(self, proc: _Proc) -> list[str]:
+        cmd = [sys.executable, "-m", "catavs.cli", "service-group", "--port", str(self.port), "--group", proc.group]
+        if self.launch.namespace:
+            cmd += ["--namespace", self.launch.namespace]
+        if proc.entry.name in self.client_configs:
+            cmd += ["--zenoh-config", str(self.client_configs[proc.entry.name])]
+        for entry, params in proc.members:
+            cmd += ["--member", json.dumps({"name": entry.name, "service": entry.service, "params": params})]
         return cmd
 
     def start(self) -> None:
@@ -293,7 +422,7 @@ class Launch:
         out = subprocess.DEVNULL
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self.log_dir / f"{proc.entry.name}.log", "ab")  # noqa: SIM115 (kept by the child)
+            out = open(self.log_dir / f"{proc.name}.log", "ab")  # noqa: SIM115 (kept by the child)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         logged = out is not subprocess.DEVNULL
         proc.popen = subprocess.Popen(self.command(proc), stdout=out, stderr=subprocess.STDOUT if logged else None,
@@ -301,7 +430,7 @@ class Launch:
         if logged:
             out.close()  # the child has its own copy
         proc.state, proc.restart_at = "running", None
-        self.on_event(proc.entry.name, "running", f"pid {proc.popen.pid}")
+        self.on_event(proc.name, "running", f"pid {proc.popen.pid}")
 
     def poll(self) -> None:
         """Supervise once: notice exits (the router's too), restart per policy when the backoff has
@@ -317,30 +446,30 @@ class Launch:
                 if again and proc.restarts < p.max_restarts:
                     delay = min(p.backoff_s * 2 ** proc.restarts, p.backoff_max_s)
                     proc.state, proc.restart_at = "backoff", now + delay
-                    self.on_event(proc.entry.name, "exited", f"code {code}; restarting in {delay:.2f} s")
+                    self.on_event(proc.name, "exited", f"code {code}; restarting in {delay:.2f} s")
                 else:
                     proc.state = "exited" if code == 0 else "failed"
-                    self.on_event(proc.entry.name, proc.state, f"code {code}")
+                    self.on_event(proc.name, proc.state, f"code {code}")
             elif proc.state == "backoff" and now >= proc.restart_at:
                 proc.restarts += 1
                 self._spawn(proc)
-                self.on_event(proc.entry.name, "restarted", f"restart {proc.restarts}")
+                self.on_event(proc.name, "restarted", f"restart {proc.restarts}")
 
     def states(self) -> dict[str, str]:
-        return {p.entry.name: p.state for p in self.procs}
+        return {name: p.state for p in self.procs for name in p.names}
 
     def pid(self, name: str) -> int | None:
         for p in self.procs:
-            if p.entry.name == name and p.popen is not None and p.state == "running":
+            if name in (p.name, *p.names) and p.popen is not None and p.state == "running":
                 return p.popen.pid
         return None
 
     def stop(self, timeout_s: float = 15.0) -> None:
         """Stop the services in reverse data order, one stage at a time (the simulator first, the
         recorder last): SIGTERM, wait, SIGKILL what is left; then the router. Idempotent."""
-        ranks = sorted({_STOP_RANK.get(p.entry.service, 4) for p in self.procs})
+        ranks = sorted({p.rank for p in self.procs})
         for rank in ranks:
-            group = [p for p in self.procs if _STOP_RANK.get(p.entry.service, 4) == rank]
+            group = [p for p in self.procs if p.rank == rank]
             for p in group:
                 if p.popen is not None and p.popen.poll() is None:
                     p.popen.send_signal(signal.SIGTERM)
@@ -352,10 +481,10 @@ class Launch:
                 except subprocess.TimeoutExpired:
                     p.popen.kill()
                     p.popen.wait()
-                    self.on_event(p.entry.name, "killed", f"no exit {timeout_s:g} s after SIGTERM")
+                    self.on_event(p.name, "killed", f"no exit {timeout_s:g} s after SIGTERM")
                 if p.state in ("running", "backoff"):
                     p.state = "stopped"
-                    self.on_event(p.entry.name, "stopped", f"code {p.popen.returncode}")
+                    self.on_event(p.name, "stopped", f"code {p.popen.returncode}")
         if self.router is not None:
             self.router.__exit__(None, None, None)
             self.router = None
@@ -404,7 +533,11 @@ def builtin_launch_text(scenario: str) -> str:
     """The shipped launch file of built-in ``scenario`` (``catavs/launch/<scenario>.yaml``)."""
     head = (f"# Launch of the built-in scenario {scenario}: catavs up catavs/launch/{scenario}.yaml --until-end\n"
             "# (regenerate: python -m catavs.runtime.launch)\n")
-    return head + yaml.safe_dump(default_launch(scenario).model_dump(mode="json"), sort_keys=False)
+    data = default_launch(scenario).model_dump(mode="json")
+    for entry in data["services"]:  # no process groups in the shipped files: the field left out
+        if entry.get("process") is None:
+            entry.pop("process", None)
+    return head + yaml.safe_dump(data, sort_keys=False)
 
 
 if __name__ == "__main__":  # regenerate the shipped launch files

@@ -214,8 +214,9 @@ class _Runner:
 
     trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
 
-    def __init__(self, service: Service, session: zenoh.Session) -> None:
+    def __init__(self, service: Service, session: zenoh.Session, group=None) -> None:
         self.service, self.session = service, session
+        self.group = group  # a catavs.runtime.compose.Group: hand-offs within one process (that module's doc)
         self.counters: Counter[str] = Counter(received=0, published=0, dropped=0)
         self.lock = threading.Lock()
         self.publishers: dict[str, zenoh.Publisher] = {}
@@ -230,8 +231,9 @@ class _Runner:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
         if pub is None:
+            where = {} if self.group is None else {"allowed_destination": zenoh.Locality.REMOTE}  # group: handed
             pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 express=True)  # no batching: each hop ships at once
+                                                 express=True, **where)  # no batching: each hop ships at once
             self.publishers[key] = pub
         return pub
 
@@ -246,6 +248,14 @@ class _Runner:
     def publish(self, outputs: list[Output]) -> None:
         trace = self.trace
         for out_key, out in outputs:
+            if self.group is not None:  # composed (catavs.runtime.compose): hand-off first, then put if matched
+                self.group.hand_off(self, out_key, out)
+                if not self.publisher(out_key).matching_status.matching:
+                    self.counters["published"] += 1
+                    self.counters[f"published:{out_key}"] += 1
+                    self.counters["unmatched"] += 1
+                    self.counters[f"unmatched:{out_key}"] += 1
+                    continue
             if trace is not None:
                 t_encode = time.perf_counter_ns()
             payload, encoding = encode(out)
@@ -419,18 +429,24 @@ def _next_deadline(deadline: float, period_s: float, now: float, counters: Count
 
 def run_service(service: Service, connect_port: int, stop_event, namespace: str | None = None,
                 *, status_period_s: float = 1.0, fifo_capacity: int = 256,
-                wait_timeout_s: float = 60.0, config: zenoh.Config | None = None) -> dict[str, int]:
+                wait_timeout_s: float = 60.0, config: zenoh.Config | None = None,
+                runner: _Runner | None = None) -> dict[str, int]:
     """Run ``service`` on the router at ``tcp/127.0.0.1:<connect_port>`` until ``stop_event`` is
     set (or the service sets ``done``); returns the final counters. ``namespace`` prefixes every
     key (Zenoh session namespace). ``config`` replaces the client config (a deployment's: user
-    and password; see :mod:`catavs.deploy.zenoh_configs`)."""
+    and password; see :mod:`catavs.deploy.zenoh_configs`). ``runner``: the service's runner in a
+    process group, on the group's session (:func:`catavs.runtime.compose.run_group`; its
+    subscriptions take only samples from outside the group)."""
     if not service.name or not (service.inputs or service.tick_period_s):
         raise ValueError("a service needs a name and at least one input or a tick period")
-    if config is None:
+    if config is None and runner is None:
         config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
-    with zenoh.open(config) as session:
-        runner = _Runner(service, session)
-        subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
+    from contextlib import nullcontext
+
+    with zenoh.open(config) if runner is None else nullcontext(runner.session) as session:
+        runner = _Runner(service, session) if runner is None else runner
+        origin = {} if runner.group is None else {"allowed_origin": zenoh.Locality.REMOTE}  # handed, not twice
+        subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity), **origin)
                 for key, _ in service.inputs]
         threads = [threading.Thread(target=runner.guarded, args=(runner.receive, sub.handler, _classes(spec)),
                                     daemon=True,
