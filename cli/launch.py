@@ -151,6 +151,8 @@ def up(
     view: bool = typer.Option(False, "--view", help="Serve a Foxglove live view on ws://127.0.0.1:8765 meanwhile."),
     auth: bool = typer.Option(False, "--auth", help="Authenticated mode: a password per session and access "
                               "control on the router (docs/security.md)."),
+    compose: bool = typer.Option(False, "--compose", help="Camera, tracker, features and controller in one "
+                                 "process, messages handed over as objects (docs/runtime.md)."),
 ) -> None:
     """Start the services of a launch file, show their state, stop them all cleanly on Ctrl-C
     (or SIGTERM, SIGHUP: the robot first, the recorder last).
@@ -168,6 +170,10 @@ def up(
     from catavs.services import REGISTRY
 
     launch = _with_port(apply_launch_args(load_launch(launch_file, REGISTRY), args, str(launch_file)))
+    if compose:
+        from catavs.runtime.launch import composed
+
+        launch = composed(launch)
     where = f"tcp/127.0.0.1:{launch.router.port}"
     log_dir = log_dir if log_dir is not None else Path("runs") / f"{launch.name}-logs"
     sc = load_scenario(launch.params.get("scenario", "arm-eye-in-hand")) if view else None

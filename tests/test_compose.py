@@ -302,3 +302,12 @@ def test_composed_lockstep_run_equals_separate_and_in_process(tmp_path):
     published, recorded = run.published(), run.recorded()
     data = {t: n for t, n in published.items() if t.startswith("catavs/") and "/@" not in t}
     assert data and all(recorded.get(t) == n for t, n in data.items()), (data, recorded)
+
+
+def test_up_compose_groups_the_pipeline_of_a_launch_file():
+    from catavs.runtime.launch import LAUNCH_DIR, composed
+
+    launch = composed(load_launch(LAUNCH_DIR / "arm-eye-in-hand.yaml", REGISTRY))
+    assert {g: [e.name for e in m] for g, m in launch.groups().items()} == {
+        "pipeline": ["camera", "tracker", "features", "controller-arm"]}
+    assert [p.name for p in Launch(launch).procs] == ["pipeline", "simulator", "recorder"]

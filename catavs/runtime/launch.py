@@ -282,6 +282,23 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
     return LaunchFile.model_validate({"name": scenario, "params": {"scenario": scenario}, "services": services})
 
 
+#: The kinds ``catavs up --compose`` puts in one process group (the simulator and recorder stay apart).
+PIPELINE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer")
+
+
+def composed(launch: LaunchFile, group: str = "pipeline") -> LaunchFile:
+    """``launch`` with its pipeline services (:data:`PIPELINE_KINDS`) not already in a group put in
+    process group ``group`` (``catavs up --compose``); validated again (CatavsError, one line)."""
+    data = launch.model_dump()
+    for entry in data["services"]:
+        if entry["service"] in PIPELINE_KINDS and entry.get("process") is None:
+            entry["process"] = group
+    try:
+        return LaunchFile.model_validate(data)
+    except ValidationError as exc:
+        raise CatavsError(f"--compose: {first_error(exc, model=LaunchFile)}") from None
+
+
 @dataclass
 class _Proc:
     entry: ServiceEntry

@@ -57,6 +57,12 @@ process of a host), and writes them to ``<dir>/<service>.json`` when it stops
 (:class:`HopTrace`; :func:`catavs.bench.hops.hop_table` matches puts to receipts: ``catavs bench
 loop --hop-trace``). Off, it costs nothing per message.
 
+Process groups (:mod:`catavs.runtime.compose`): ``run_service(..., runner=...)`` runs a member of a
+group on the group's session; its runner hands each output to the members that take it first
+(``handed:<key>`` at the consumer), then puts it unless no subscriber outside the group matches
+(``unmatched:<key>``); its subscriptions and publishers are REMOTE-only, so a handed message never
+arrives twice.
+
 Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
 camera image) is skipped when a newer sample on the same key is already waiting in the
 subscription's channel (the receiving thread drains the backlog before each sample it handles):
