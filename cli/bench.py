@@ -69,6 +69,8 @@ def loop(
                                    "handle, encode, put: us p50/p99)."),
     compose: bool = typer.Option(False, "--compose", help="Camera, tracker, features and controller in one "
                                  "process, messages handed over as objects (layout: composed)."),
+    process_group: str = typer.Option(None, "--process-group", help="Those services in one process, joined "
+                                      "by +, e.g. tracker+features+controller (the camera apart)."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; per-stage p50/p99, each service's CPU% and memory over the run.
@@ -95,7 +97,8 @@ def loop(
             "ratio": out["rate_ratio_with_view"], "viewer messages": out["viewer"]["messages_received"]})
         return
     out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
-                     hop_trace=hop_trace, compose=compose)
+                     hop_trace=hop_trace,
+                     compose=tuple(process_group.split("+")) if process_group else compose)
     if as_json:
         print_json(out)
     else:

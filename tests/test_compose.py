@@ -209,8 +209,22 @@ def test_newest_wins_moves_to_the_groups_external_input():
         newest_only = [MID]
 
     producer = Producer()
-    Group("g", [producer, Newest()], type("S", (), {"declare_publisher": lambda self, k, **_: None})())
+    group = Group("g", [producer, Newest()], type("S", (), {"declare_publisher": lambda self, k, **_: None})())
     assert list(producer.newest_only) == [IN]
+    assert group.runners[0].keep_first == {IN}  # a phase's first view is never skipped (the tracker's init)
+    assert group.runners[1].keep_first == frozenset()
+
+
+def test_a_phase_first_sample_is_never_superseded():
+    from catavs.runtime.service import _first_of_phase
+
+    class Sample:
+        def __init__(self, body: bytes) -> None:
+            self.payload = type("P", (), {"to_bytes": lambda _self: body})()
+
+    assert _first_of_phase(Sample(encode(features(0))[0]))
+    assert not _first_of_phase(Sample(encode(features(4))[0]))
+    assert not _first_of_phase(Sample(b"\x00\x01 not json"))
 
 
 def _launch(services, **extra):

@@ -18,7 +18,8 @@ the same number of steps: per-stage p50/p99, per-step cost and rate, and the rat
 ``hop_trace`` adds ``distributed.hop_trace``: per hop, transit, decode, handle, encode and put
 (:mod:`catavs.bench.hops`).
 ``compose`` runs the same loop with camera, tracker, features and controller in one process group
-(:mod:`catavs.runtime.compose`): ``layout`` says which ran ("separate" or "composed"). Composed,
+(:mod:`catavs.runtime.compose`), or (a tuple of names) those only: ``layout`` says which ran
+("separate", "composed", "composed:tracker+features+controller"). Composed,
 the image, sites and estimate are put on Zenoh only after the command has left (the hand-off goes
 first), so the observer cannot time image -> command: ``frame_to_command_ms_p50/p99`` are then
 the driver's (the frame's capture stamp to the command's arrival at the simulator, the figure
@@ -77,7 +78,7 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
                lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
-               hop_trace: bool = False, compose: bool = False) -> dict:
+               hop_trace: bool = False, compose: bool | tuple[str, ...] = False) -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
     first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
@@ -169,7 +170,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         hops[f"{a}_to_{b}"] = summary(d)
     inproc = _in_process(sc, len(steps))
     out = {
-        "scenario": scenario, "mode": mode, "layout": "composed" if compose else "separate",
+        "scenario": scenario, "mode": mode, "layout": _layout(compose),
         "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
         "lines": len(sc.lines) + len(sc.line_marks),
         "distributed": {"steps": len(steps), "frame_to_command_ms_p50": _pct(lat, 50),
@@ -208,6 +209,14 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     # the wall-clock figures (CPU % over the run / steps per second)
     out["cpu_ms_per_step"] = {name: 10.0 * pct / per_s for name, pct in out["cpu_percent"].items()} if per_s else {}
     return out
+
+
+def _layout(compose: bool | tuple[str, ...]) -> str:
+    """"separate", "composed" (camera+tracker+features+controller in one process) or the group's
+    names joined by + ("composed:tracker+features+controller")."""
+    if not compose:
+        return "separate"
+    return "composed" if compose is True else "composed:" + "+".join(compose)
 
 
 def _variant(sc: ArmScenario, resolution: tuple[int, int] | None, lines: int | None, fps: float | None):

@@ -35,7 +35,8 @@ intra-process communication); this is catavs's. A launch file's ``process: <grou
 - **Newest wins at the group's external inputs.** A consumer's ``newest_only`` key that is handed
   within the group (the tracker's camera image) moves up to the producer's exact input keys (the
   camera's view): a group that cannot keep up skips the oldest views waiting, counted
-  ``superseded``, never a queue.
+  ``superseded``, never a queue; but never a phase's first view (``step`` 0), which carries the
+  tracker's initialisation (the tracker keeps that frame's FrameInfo for the same reason).
 - A member that sets ``done``, or one that fails, stops the whole group (one process, one exit).
 """
 
@@ -101,17 +102,22 @@ class Group:
         self._routes: dict[str, list[tuple[_Runner, tuple[type[Message], ...]]]] = {}
         self._route_lock = threading.Lock()
         self._chain = threading.local()  # the runners of the hand-off chain on this thread
-        self._newest_upstream()
+        upstream = self._newest_upstream()
         self.runners = [_Runner(s, session, group=self) for s in self.services]
+        for runner in self.runners:
+            runner.keep_first = frozenset(upstream.get(runner.service.name, ()))
 
-    def _newest_upstream(self) -> None:
-        """Newest wins at the group's external inputs (module doc)."""
+    def _newest_upstream(self) -> dict[str, list[str]]:
+        """Newest wins at the group's external inputs (module doc); the keys moved, per member."""
         edges = _edges(self.services)
+        moved: dict[str, list[str]] = {}
         for i, producer in enumerate(self.services):
             handed_newest = any(key in self.services[j].newest_only for j in edges[i] for key in producer.outputs)
             if handed_newest:
                 exact = [expr for expr, _ in producer.inputs if "*" not in expr and "$" not in expr]
-                producer.newest_only = [*producer.newest_only, *[k for k in exact if k not in producer.newest_only]]
+                moved[producer.name] = [k for k in exact if k not in producer.newest_only]
+                producer.newest_only = [*producer.newest_only, *moved[producer.name]]
+        return moved
 
     def routes(self, key: str) -> list[tuple[_Runner, tuple[type[Message], ...]]]:
         """The members (runner, classes taken) whose input key expressions match ``key`` (cached)."""

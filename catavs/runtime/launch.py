@@ -247,14 +247,15 @@ def check_launch(launch: LaunchFile, p: str | Path, services: ServiceRegistry) -
 def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camera_format: str = "raw",
                    jpeg_quality: int | None = None, max_steps: int | None = None,
                    simulator_params: dict | None = None, driver: str = "simulator",
-                   compose: bool = False) -> LaunchFile:
+                   compose: bool | tuple[str, ...] = False) -> LaunchFile:
     """The launch of a built-in scenario: camera, tracker, features, the robot's controller, the
     simulator (lock-step; ``max_steps`` caps the run) and a recorder writing ``record`` (None: no
     recorder); ``simulator_params`` override the simulator's (e.g. ``mode: realtime``).
     ``driver="ros2"``: the simulator drives, in real time, a ROS 2 robot over rmw_zenoh's
     wire format, played by ``ros2-robot`` (the simulator presenting itself as a ROS 2 robot).
     ``compose``: camera, tracker, features and the controller in one process group, ``pipeline``
-    (module doc: messages handed between them, the simulator and the recorder apart)."""
+    (module doc: messages handed between them, the simulator and the recorder apart); a tuple of
+    service names (``"controller"`` for the robot's controller): those only."""
     from catavs.runner.robots import robot_of
     from catavs.scenario import load_scenario
 
@@ -270,8 +271,14 @@ def default_launch(scenario: str, record: str | None = "runs/{name}.mcap", camer
                     **(simulator_params or {})}},
     ]
     if compose:
+        names = [s["name"] for s in services[:4]]
+        chosen = names if compose is True else [f"controller-{robot}" if n == "controller" else n for n in compose]
+        unknown = sorted(set(chosen) - set(names))
+        if unknown:
+            raise CatavsError(f"process group: {', '.join(unknown)} not among {', '.join(names)}")
         for s in services[:4]:
-            s["process"] = "pipeline"
+            if s["name"] in chosen:
+                s["process"] = "pipeline"
     if driver == "ros2":
         services[-1]["params"].update(mode="realtime", driver="ros2")
         services.append({"name": "ros2-robot", "service": "ros2-robot"})

@@ -215,10 +215,25 @@ def _classes(spec: Any) -> tuple[type[Message], ...]:
     return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
 
+def _first_of_phase(sample) -> bool:
+    """Whether a JSON sample is the first message of a phase (``"step": 0``); False if it does not parse."""
+    import json
+
+    try:
+        return json.loads(sample.payload.to_bytes()).get("step") == 0
+    except (ValueError, AttributeError):
+        return False
+
+
 class _Runner:
     """The wiring of one running service (see :func:`run_service`)."""
 
     trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
+
+    #: Newest-wins keys whose phase-first message (``step`` 0) is never superseded (set by a process
+    #: group that moved the tracker's newest-wins up to the camera's view: the tracker initialises
+    #: from a phase's first frame, :mod:`catavs.runtime.compose`).
+    keep_first: frozenset[str] = frozenset()
 
     def __init__(self, service: Service, session: zenoh.Session, group=None) -> None:
         self.service, self.session = service, session
@@ -333,7 +348,8 @@ class _Runner:
                         backlog.append(more)
                 except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
                     pass
-                if any(str(s.key_expr) == key for s in backlog):
+                if any(str(s.key_expr) == key for s in backlog) and not (
+                        key in self.keep_first and _first_of_phase(sample)):
                     with self.lock:
                         self.counters["received"] += 1
                         self.counters["superseded"] += 1
