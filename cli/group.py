@@ -49,13 +49,13 @@ def service_group(
     import signal
     import threading
 
-    from catavs.runtime.launch import _ALONE
+    from catavs.runtime.launch import ALONE_KINDS
     from catavs.runtime.router import wait_for_router
     from catavs.services import make_service, parse_params
 
     specs = _members(members)
     for m in specs:
-        if m["service"] in _ALONE:
+        if m["service"] in ALONE_KINDS:
             raise CatavsError(f"service-group {group}: a {m['service']} cannot join a process group")
         parse_params(m["service"], m["params"])  # bad parameters: one line, before connecting
     config = text = None

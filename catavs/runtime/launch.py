@@ -87,7 +87,7 @@ _DATA_FLOW = {"camera": {"tracker"}, "tracker": {"features"}, "features": {"cont
               "controller-arm": {"simulator"}, "controller-pioneer": {"simulator"},
               "simulator": {"camera", "controller-arm", "controller-pioneer"}}
 #: Kinds that cannot share a process (they open their own sessions).
-_ALONE = ("recorder", "ros2-robot")
+ALONE_KINDS = ("recorder", "ros2-robot")
 
 SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder",
                  "ros2-robot")
@@ -127,7 +127,7 @@ class ServiceEntry(_Strict):
                 raise CatavsError(f"process group {self.process!r} is not a plain name: no /")
         except CatavsError as err:
             raise ValueError(str(err)) from None
-        if self.process is not None and self.service in _ALONE:
+        if self.process is not None and self.service in ALONE_KINDS:
             raise ValueError(f"a {self.service} cannot join a process group ({self.process}): it runs its own "
                              "Zenoh sessions; remove its process field")
         return self
