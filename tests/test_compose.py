@@ -145,7 +145,8 @@ def test_a_message_is_handed_once_in_order_then_put_and_counted(router):
 def test_bad_messages_into_a_group_member_are_dropped_and_counted(router):
     producer, consumer = Producer(), Consumer()
     with group_running(router, "t_bad", [producer, consumer]) as (session, result, error):
-        status = Inbox(session.declare_subscriber("catavs/@control/status/*", zenoh.handlers.FifoChannel(256)), TIMEOUT_S)
+        status = Inbox(session.declare_subscriber("catavs/@control/status/*", zenoh.handlers.FifoChannel(256)),
+                       TIMEOUT_S)
         pub = session.declare_publisher(IN, congestion_control=zenoh.CongestionControl.BLOCK)
         pub.put(b"[", encoding=str(encode(features(0))[1]))       # not JSON: the producer drops it
         _publish(pub, features(99))                                # the producer hands a PoseInFrame
@@ -325,3 +326,40 @@ def test_up_compose_groups_the_pipeline_of_a_launch_file():
     assert {g: [e.name for e in m] for g, m in launch.groups().items()} == {
         "pipeline": ["camera", "tracker", "features", "controller-arm"]}
     assert [p.name for p in Launch(launch).procs] == ["pipeline", "simulator", "recorder"]
+
+
+def test_a_killed_group_is_restarted_as_one_child_and_every_member_comes_back():
+    import subprocess
+    import time
+
+    from catavs.runtime.config import free_port, loopback
+    from catavs.runtime.launch import LaunchFile
+    from catavs.runtime.service import wait_alive
+
+    launch = LaunchFile.model_validate({
+        "name": "t", "router": {"port": free_port()}, "params": {"scenario": "arm-eye-in-hand"},
+        "restart": {"policy": "on-failure", "max_restarts": 2, "backoff_s": 0.1},
+        "services": [{"name": "features", "service": "features", "process": "g"},
+                     {"name": "controller-arm", "service": "controller-arm", "process": "g"}]})
+    events: list = []
+    deadline_s = 300.0  # deadlines only (a loaded machine), never timings
+
+    def alive(port):
+        with zenoh.open(zenoh_config("client", connect=[loopback(port)])) as s:
+            wait_alive(s, ["features", "controller-arm"], threading.Event(), deadline_s)
+
+    with Launch(launch, lambda *e: events.append(e)) as lx:
+        alive(lx.port)
+        pid = lx.pid("features")
+        assert pid == lx.pid("controller-arm") == lx.pid("g")  # one process
+        subprocess.run(["kill", "-9", str(pid)], check=True)
+        deadline = time.monotonic() + deadline_s
+        while not any(e[0] == "g" and e[1] == "restarted" for e in events):
+            assert time.monotonic() < deadline, events
+            lx.poll()
+            time.sleep(0.05)  # supervision period
+        assert lx.pid("controller-arm") not in (None, pid)
+        assert lx.states() == {"features": "running", "controller-arm": "running"}
+        alive(lx.port)
+    assert ("g", "exited", "code -9; restarting in 0.10 s") in events
+    assert ("g", "stopped", "code 0") in events  # SIGTERM: a clean stop of the whole group
