@@ -71,6 +71,8 @@ def loop(
                                  "process, messages handed over as objects (layout: composed)."),
     process_group: str = typer.Option(None, "--process-group", help="Those services in one process, joined "
                                       "by +, e.g. tracker+features+controller (the camera apart)."),
+    observe: str = typer.Option("all", "--observe", help="all, or commands: the bench's observer takes only the "
+                                "view and the commands (composed: outputs nobody else takes are not put)."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; per-stage p50/p99, each service's CPU% and memory over the run.
@@ -98,7 +100,7 @@ def loop(
         return
     out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
                      hop_trace=hop_trace,
-                     compose=tuple(process_group.split("+")) if process_group else compose)
+                     compose=tuple(process_group.split("+")) if process_group else compose, observe=observe)
     if as_json:
         print_json(out)
     else:

@@ -363,3 +363,14 @@ def test_a_killed_group_is_restarted_as_one_child_and_every_member_comes_back():
         alive(lx.port)
     assert ("g", "exited", "code -9; restarting in 0.10 s") in events
     assert ("g", "stopped", "code 0") in events  # SIGTERM: a clean stop of the whole group
+
+
+def test_bench_loop_layout_options_are_checked_before_anything_starts():
+    from catavs.bench.loop import _layout, bench_loop
+
+    with pytest.raises(CatavsError, match="--observe 'everything': use all or commands"):
+        bench_loop(observe="everything")
+    with pytest.raises(CatavsError, match="trackr not among"):
+        default_launch("arm-eye-in-hand", compose=("trackr",))
+    assert [_layout(c) for c in (False, True, ("tracker", "features"))] == [
+        "separate", "composed", "composed:tracker+features"]

@@ -78,12 +78,18 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
                lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
-               hop_trace: bool = False, compose: bool | tuple[str, ...] = False) -> dict:
+               hop_trace: bool = False, compose: bool | tuple[str, ...] = False,
+               observe: str = "all") -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
     first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
     their hops (``CATAVS_HOP_TRACE``) and ``distributed.hop_trace`` gives where each hop's time goes
-    (:func:`catavs.bench.hops.hop_table`). Module doc for the figures."""
+    (:func:`catavs.bench.hops.hop_table`). ``observe="commands"``: the observer subscribes to the
+    view and the commands only (composed: the image, sites and estimate then have no subscriber
+    outside the group and are not put, counted ``unmatched``; the stage figures are then empty and
+    real time's ``fps_sustained`` is the commands' rate). Module doc for the figures."""
+    if observe not in ("all", "commands"):
+        raise CatavsError(f"--observe {observe!r}: use all or commands")
     if mode not in ("lockstep", "realtime"):
         raise CatavsError(f"--mode {mode!r}: use lockstep or realtime")
     sc = load_scenario(scenario)
@@ -119,7 +125,8 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         if "session" not in holder:
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
-            holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
+            exprs = [f"catavs/{robot}/**"] if observe == "all" else [keys.view, keys.controller_command, keys.command]
+            holder["subs"] = [s.declare_subscriber(e, watch) for e in exprs]
         if during_extra is not None:  # e.g. a live viewer (catavs.bench.view)
             during_extra(lx, step)
         now = time.monotonic()
@@ -153,7 +160,8 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
             path.unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     if "session" in holder:
-        holder["sub"].undeclare()
+        for sub in holder["subs"]:
+            sub.undeclare()
         holder["session"].close()
     t = _arrivals_by_step(arrivals, sc.control.dt_s)
     t_img, t_cmd = t["image"], t["command"]
@@ -170,7 +178,9 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         hops[f"{a}_to_{b}"] = summary(d)
     inproc = _in_process(sc, len(steps))
     out = {
-        "scenario": scenario, "mode": mode, "layout": _layout(compose),
+        "scenario": scenario, "mode": mode, "layout": _layout(compose), "observe": observe,
+        "unmatched": {name: st.counters.get("unmatched", 0) for name, st in run.statuses.items()
+                      if st.counters.get("unmatched")},
         "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
         "lines": len(sc.lines) + len(sc.line_marks),
         "distributed": {"steps": len(steps), "frame_to_command_ms_p50": _pct(lat, 50),
@@ -200,7 +210,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         dropped = sum(st.counters.get("superseded", 0) for st in run.statuses.values())
         out["realtime"] = {
             "fps_asked": 1.0 / sc.control.dt_s,
-            "fps_sustained": (len(img_times) - 1) / (img_times[-1] - img_times[0]) if len(img_times) > 1 else None,
+            "fps_sustained": (len(img_times) - 1) / (img_times[-1] - img_times[0]) if len(img_times) > 1 else rate,
             "dropped_frames": dropped, "frame_to_command_ms_p50": _pct(driver, 50) if driver else _pct(lat, 50),
             "frame_to_command_ms_p99": _pct(driver, 99) if driver else _pct(lat, 99),
             "stale_commands": getattr(run.end, "stale_commands", None)}
