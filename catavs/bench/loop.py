@@ -17,6 +17,15 @@ the same number of steps: per-stage p50/p99, per-step cost and rate, and the rat
 ``resolution`` (intrinsics scaled) and ``lines`` (the first N) make variants of the scenario.
 ``hop_trace`` adds ``distributed.hop_trace``: per hop, transit, decode, handle, encode and put
 (:mod:`catavs.bench.hops`).
+``compose`` runs the same loop with camera, tracker, features and controller in one process group
+(:mod:`catavs.runtime.compose`), or (a tuple of names) those only: ``layout`` says which ran
+("separate", "composed", "composed:tracker+features+controller"). Composed,
+the image, sites and estimate are put on Zenoh only after the command has left (the hand-off goes
+first), so the observer cannot time image -> command: ``frame_to_command_ms_p50/p99`` are then
+the driver's (the frame's capture stamp to the command's arrival at the simulator, the figure
+``driver_frame_to_command_ms_*`` gives in both layouts: compare that one), and
+``stages_plus_hops`` only shows the view -> image and command -> executed hops meaningfully;
+``memory_mb`` and ``cpu_percent`` name the group ``pipeline``.
 
 record: a recorder process (``catavs service recorder``) fed VGA mono images (binary wire form)
 at rising rates, plus a 100 Hz small-message topic: published vs recorded, throughput, the
@@ -69,12 +78,18 @@ def _rss_mb(pid: int, field: str = "VmRSS") -> float | None:
 def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, *, mode: str = "lockstep",
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
                lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
-               hop_trace: bool = False) -> dict:
+               hop_trace: bool = False, compose: bool | tuple[str, ...] = False,
+               observe: str = "all") -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
     first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
     their hops (``CATAVS_HOP_TRACE``) and ``distributed.hop_trace`` gives where each hop's time goes
-    (:func:`catavs.bench.hops.hop_table`). Module doc for the figures."""
+    (:func:`catavs.bench.hops.hop_table`). ``observe="commands"``: the observer subscribes to the
+    view and the commands only (composed: the image, sites and estimate then have no subscriber
+    outside the group and are not put, counted ``unmatched``; the stage figures are then empty and
+    real time's ``fps_sustained`` is the commands' rate). Module doc for the figures."""
+    if observe not in ("all", "commands"):
+        raise CatavsError(f"--observe {observe!r}: use all or commands")
     if mode not in ("lockstep", "realtime"):
         raise CatavsError(f"--mode {mode!r}: use lockstep or realtime")
     sc = load_scenario(scenario)
@@ -91,7 +106,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     keys = pipeline_keys(robot)
     sim_params = {"mode": mode, "command_timeout_s": max(0.2, 5 * sc.control.dt_s)} if mode == "realtime" else None
     launch = default_launch(str(path) if path else scenario, record=None, max_steps=max_steps,
-                            simulator_params=sim_params)
+                            simulator_params=sim_params, compose=compose)
     watched = {keys.view: "view", keys.image: "image", keys.sites: "sites", keys.estimate: "estimate",
                keys.controller_command: "command", keys.command: "executed"}
     arrivals: list[tuple[float, str, bytes]] = []
@@ -110,14 +125,15 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         if "session" not in holder:
             s = zenoh.open(zenoh_config("client", connect=[loopback(lx.port)]))
             holder["session"] = s
-            holder["sub"] = s.declare_subscriber(f"catavs/{robot}/**", watch)
+            exprs = [f"catavs/{robot}/**"] if observe == "all" else [keys.view, keys.controller_command, keys.command]
+            holder["subs"] = [s.declare_subscriber(e, watch) for e in exprs]
         if during_extra is not None:  # e.g. a live viewer (catavs.bench.view)
             during_extra(lx, step)
         now = time.monotonic()
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
             holder["sampled"] = now
             for p in lx.procs:
-                name, pid = p.entry.name, p.popen.pid
+                name, pid = p.name, p.popen.pid
                 rss = _rss_mb(pid)
                 if rss is not None:
                     memory.setdefault(name, []).append(rss)
@@ -144,11 +160,15 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
             path.unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     if "session" in holder:
-        holder["sub"].undeclare()
+        for sub in holder["subs"]:
+            sub.undeclare()
         holder["session"].close()
     t = _arrivals_by_step(arrivals, sc.control.dt_s)
     t_img, t_cmd = t["image"], t["command"]
     lat = [1e3 * (t_cmd[k] - t_img[k]) for k in t_cmd if k in t_img]
+    driver = [m for m in t["driver_ms"] if m is not None]
+    if compose:  # the image is put after the command (module doc): the driver's figure
+        lat = driver
     steps = sorted(t_cmd)
     rate = (len(steps) - 1) / (t_cmd[steps[-1]] - t_cmd[steps[0]]) if len(steps) > 1 else None
     hops = {}
@@ -156,10 +176,12 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
                  ("command", "executed")):
         d = [1e3 * (t[b][k] - t[a][k]) for k in t[b] if k in t[a]]
         hops[f"{a}_to_{b}"] = summary(d)
-    driver = [m for m in t["driver_ms"] if m is not None]
     inproc = _in_process(sc, len(steps))
     out = {
-        "scenario": scenario, "mode": mode, "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
+        "scenario": scenario, "mode": mode, "layout": _layout(compose), "observe": observe,
+        "unmatched": {name: st.counters.get("unmatched", 0) for name, st in run.statuses.items()
+                      if st.counters.get("unmatched")},
+        "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",
         "lines": len(sc.lines) + len(sc.line_marks),
         "distributed": {"steps": len(steps), "frame_to_command_ms_p50": _pct(lat, 50),
                         "frame_to_command_ms_p99": _pct(lat, 99), "loop_rate_hz": rate, "wall_s_incl_startup": wall,
@@ -188,7 +210,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         dropped = sum(st.counters.get("superseded", 0) for st in run.statuses.values())
         out["realtime"] = {
             "fps_asked": 1.0 / sc.control.dt_s,
-            "fps_sustained": (len(img_times) - 1) / (img_times[-1] - img_times[0]) if len(img_times) > 1 else None,
+            "fps_sustained": (len(img_times) - 1) / (img_times[-1] - img_times[0]) if len(img_times) > 1 else rate,
             "dropped_frames": dropped, "frame_to_command_ms_p50": _pct(driver, 50) if driver else _pct(lat, 50),
             "frame_to_command_ms_p99": _pct(driver, 99) if driver else _pct(lat, 99),
             "stale_commands": getattr(run.end, "stale_commands", None)}
@@ -197,6 +219,14 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     # the wall-clock figures (CPU % over the run / steps per second)
     out["cpu_ms_per_step"] = {name: 10.0 * pct / per_s for name, pct in out["cpu_percent"].items()} if per_s else {}
     return out
+
+
+def _layout(compose: bool | tuple[str, ...]) -> str:
+    """"separate", "composed" (camera+tracker+features+controller in one process) or the group's
+    names joined by + ("composed:tracker+features+controller")."""
+    if not compose:
+        return "separate"
+    return "composed" if compose is True else "composed:" + "+".join(compose)
 
 
 def _variant(sc: ArmScenario, resolution: tuple[int, int] | None, lines: int | None, fps: float | None):

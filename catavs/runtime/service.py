@@ -57,6 +57,12 @@ process of a host), and writes them to ``<dir>/<service>.json`` when it stops
 (:class:`HopTrace`; :func:`catavs.bench.hops.hop_table` matches puts to receipts: ``catavs bench
 loop --hop-trace``). Off, it costs nothing per message.
 
+Process groups (:mod:`catavs.runtime.compose`): ``run_service(..., runner=...)`` runs a member of a
+group on the group's session; its runner hands each output to the members that take it first
+(``handed:<key>`` at the consumer), then puts it unless no subscriber outside the group matches
+(``unmatched:<key>``); its subscriptions and publishers are REMOTE-only, so a handed message never
+arrives twice.
+
 Newest wins: a sample on a key listed in ``Service.newest_only`` (exact keys, e.g. the tracker's
 camera image) is skipped when a newer sample on the same key is already waiting in the
 subscription's channel (the receiving thread drains the backlog before each sample it handles):
@@ -209,13 +215,29 @@ def _classes(spec: Any) -> tuple[type[Message], ...]:
     return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
 
+def _first_of_phase(sample) -> bool:
+    """Whether a JSON sample is the first message of a phase (``"step": 0``); False if it does not parse."""
+    import json
+
+    try:
+        return json.loads(sample.payload.to_bytes()).get("step") == 0
+    except (ValueError, AttributeError):
+        return False
+
+
 class _Runner:
     """The wiring of one running service (see :func:`run_service`)."""
 
     trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
 
-    def __init__(self, service: Service, session: zenoh.Session) -> None:
+    #: Newest-wins keys whose phase-first message (``step`` 0) is never superseded (set by a process
+    #: group that moved the tracker's newest-wins up to the camera's view: the tracker initialises
+    #: from a phase's first frame, :mod:`catavs.runtime.compose`).
+    keep_first: frozenset[str] = frozenset()
+
+    def __init__(self, service: Service, session: zenoh.Session, group=None) -> None:
         self.service, self.session = service, session
+        self.group = group  # a catavs.runtime.compose.Group: hand-offs within one process (that module's doc)
         self.counters: Counter[str] = Counter(received=0, published=0, dropped=0)
         self.lock = threading.Lock()
         self.publishers: dict[str, zenoh.Publisher] = {}
@@ -230,8 +252,9 @@ class _Runner:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
         if pub is None:
+            where = {} if self.group is None else {"allowed_destination": zenoh.Locality.REMOTE}  # group: handed
             pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 express=True)  # no batching: each hop ships at once
+                                                 express=True, **where)  # no batching: each hop ships at once
             self.publishers[key] = pub
         return pub
 
@@ -246,6 +269,14 @@ class _Runner:
     def publish(self, outputs: list[Output]) -> None:
         trace = self.trace
         for out_key, out in outputs:
+            if self.group is not None:  # composed (catavs.runtime.compose): hand-off first, then put if matched
+                self.group.hand_off(self, out_key, out)
+                if not self.publisher(out_key).matching_status.matching:
+                    self.counters["published"] += 1
+                    self.counters[f"published:{out_key}"] += 1
+                    self.counters["unmatched"] += 1
+                    self.counters[f"unmatched:{out_key}"] += 1
+                    continue
             if trace is not None:
                 t_encode = time.perf_counter_ns()
             payload, encoding = encode(out)
@@ -317,7 +348,8 @@ class _Runner:
                         backlog.append(more)
                 except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
                     pass
-                if any(str(s.key_expr) == key for s in backlog):
+                if any(str(s.key_expr) == key for s in backlog) and not (
+                        key in self.keep_first and _first_of_phase(sample)):
                     with self.lock:
                         self.counters["received"] += 1
                         self.counters["superseded"] += 1
@@ -419,18 +451,24 @@ def _next_deadline(deadline: float, period_s: float, now: float, counters: Count
 
 def run_service(service: Service, connect_port: int, stop_event, namespace: str | None = None,
                 *, status_period_s: float = 1.0, fifo_capacity: int = 256,
-                wait_timeout_s: float = 60.0, config: zenoh.Config | None = None) -> dict[str, int]:
+                wait_timeout_s: float = 60.0, config: zenoh.Config | None = None,
+                runner: _Runner | None = None) -> dict[str, int]:
     """Run ``service`` on the router at ``tcp/127.0.0.1:<connect_port>`` until ``stop_event`` is
     set (or the service sets ``done``); returns the final counters. ``namespace`` prefixes every
     key (Zenoh session namespace). ``config`` replaces the client config (a deployment's: user
-    and password; see :mod:`catavs.deploy.zenoh_configs`)."""
+    and password; see :mod:`catavs.deploy.zenoh_configs`). ``runner``: the service's runner in a
+    process group, on the group's session (:func:`catavs.runtime.compose.run_group`; its
+    subscriptions take only samples from outside the group)."""
     if not service.name or not (service.inputs or service.tick_period_s):
         raise ValueError("a service needs a name and at least one input or a tick period")
-    if config is None:
+    if config is None and runner is None:
         config = zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
-    with zenoh.open(config) as session:
-        runner = _Runner(service, session)
-        subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity))
+    from contextlib import nullcontext
+
+    with zenoh.open(config) if runner is None else nullcontext(runner.session) as session:
+        runner = _Runner(service, session) if runner is None else runner
+        origin = {} if runner.group is None else {"allowed_origin": zenoh.Locality.REMOTE}  # handed, not twice
+        subs = [session.declare_subscriber(key, zenoh.handlers.FifoChannel(fifo_capacity), **origin)
                 for key, _ in service.inputs]
         threads = [threading.Thread(target=runner.guarded, args=(runner.receive, sub.handler, _classes(spec)),
                                     daemon=True,
