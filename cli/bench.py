@@ -150,19 +150,25 @@ def faults(
     long_trials: int = typer.Option(2, "--long-trials", min=0, help="Link cuts longer than the lease."),
     latency_runs: int = typer.Option(2, "--latency-runs", min=1, help="Fault-free runs per link kind (TLS, TCP)."),
     fps: float = typer.Option(60.0, "--fps", min=1.0, help="Frame rate of the fault-free latency runs."),
+    latency_only: bool = typer.Option(False, "--latency-only", help="The fault-free latency runs only."),
+    hop_trace: bool = typer.Option(False, "--hop-trace", help="Each latency run, stage by stage (CATAVS_HOP_TRACE)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Faults in a two-host deployment (network namespaces; root): stop latency, recovery, messages lost, TLS cost.
 
-    Example: sudo catavs bench faults --json
+    Example: sudo catavs bench faults --json; sudo catavs bench faults --latency-only --hop-trace --latency-runs 1
     """
     from catavs.bench.faults import bench_faults
     from catavs.cli.output import print_json
 
     result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs, latency_fps=fps,
-                          progress=None if as_json else (lambda msg: typer.echo(msg, err=True)))
+                          progress=None if as_json else (lambda msg: typer.echo(msg, err=True)),
+                          latency_only=latency_only, hop_trace=hop_trace)
     if as_json:
         print_json(result)
+        return
+    _print_link_latency(result["frame_to_command"])
+    if latency_only:
         return
     typer.echo(f"{'fault':24s} {'trials':>6s} {'stopped':>7s} {'stop p50/p99 ms':>16s} {'recovery p50/p99 ms':>20s}")
     for row in result["faults"]:
@@ -172,7 +178,18 @@ def faults(
         typer.echo(f"{row['fault']:24s} {row['trials']:6d} {row['stopped']:7d} {fmt(s):>16s} {fmt(r):>20s}")
     lost = {t: v["lost"] for t, v in result["messages_lost_across_link"].items() if v["lost"]}
     typer.echo(f"messages lost across the link: {lost or 'none'}")
-    f2c = result["frame_to_command"]
+
+
+def _print_link_latency(f2c: dict) -> None:
+    """The latency runs of ``catavs bench faults``: per run, and stage by stage with --hop-trace."""
+    for kind, runs in f2c["runs"].items():
+        for i, r in enumerate(runs):
+            c = r["capture_to_command"]
+            typer.echo(f"{kind} run {i + 1}: {r['fps_sustained'] or 0:.1f} frames/s; view -> command p50 / p99 "
+                       f"{r['frame_to_command_p50_ms']:.1f} / {r['frame_to_command_p99_ms']:.1f} ms; capture -> "
+                       f"command {c['p50_ms'] or 0:.1f} / {c['p99_ms'] or 0:.1f} ms")
+            for stage, v in r.get("stages", {}).get("stages", {}).items():
+                typer.echo(f"    {stage:20s} p50 {v['p50_us'] / 1e3:8.2f} ms   p99 {v['p99_us'] / 1e3:8.2f} ms")
     typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: TLS {f2c['p50_ms']['tls']:.1f} / "
                f"{f2c['p99_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} / {f2c['p99_ms']['tcp']:.1f} ms, "
                f"TLS / TCP p50 {f2c['tls_over_tcp_p50']:.2f}")

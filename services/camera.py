@@ -47,6 +47,8 @@ class CameraParams(ServiceParams):
     scale: float = Field(1.0, gt=0, le=1, description="Downsample the images sent by this factor (a slow link).")
     init_every_frame: bool = Field(False, description="sim: offer the tracker its initialisation on every "
                                    "frame, not only the first of a phase (a restarted tracker picks up).")
+    newest_view: bool = Field(False, description="sim, real time: render the newest View waiting, never a queue "
+                              "of older ones (those are superseded, counted), as a camera shows the scene now.")
 
 
 def camera_info(camera) -> CameraInfo:
@@ -66,11 +68,14 @@ class CameraService(Service):
         self.outputs = [self.keys.camera_info, self.keys.frame, self.keys.image]
         self._capture = None
         self._step = 0
+        self._phase: str | None = None  # the phase of the last view rendered
         if params.source == "sim":
             self.setup = robot_for(sc).image_setup(sc)
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
                                      render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]
+            if params.newest_view:  # a render slower than the driver's period must not queue views
+                self.newest_only = [self.keys.view]
             from catavs.image.render_jit import warm_up  # the renderer's kernels: before the liveliness token
 
             log.info("camera: renderer kernels ready in %.2f s", warm_up())
@@ -113,8 +118,9 @@ class CameraService(Service):
         out = []
         init_s: tuple = ()
         init_marks: tuple = ()
-        if view.step == 0:  # the first frame of a phase: the tracker (re)initialises
+        if view.step == 0 or view.phase != self._phase:  # a phase's first frame (or first rendered: newest_view)
             out.append((self.keys.camera_info, camera_info(self.camera_est)))
+        self._phase = view.phase
         if view.step == 0 or self.params.init_every_frame:
             try:
                 s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,

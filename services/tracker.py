@@ -65,6 +65,7 @@ class TrackerService(Service):
         self._info: FrameInfo | None = None
         self._start: FrameInfo | None = None
         self._next_step = 0
+        self._phase: str | None = None  # the phase of the last frame tracked
 
     def _full_size(self, image: np.ndarray) -> np.ndarray:
         w, h = self.camera.width_px, self.camera.height_px
@@ -92,7 +93,9 @@ class TrackerService(Service):
         start, self._start = self._start, None
         offer = start if start is not None and start is not info and start.phase == info.phase else info
         image = self._full_size(decode_image(message, (self.camera.width_px, self.camera.height_px)))
-        init = info.step == 0 or not self.stage.initialised or offer is not info  # (its image was skipped)
+        # a phase's first frame, or the first one seen of a phase (its first views were superseded at the camera)
+        init = info.step == 0 or info.phase != self._phase or not self.stage.initialised or offer is not info
+        self._phase = info.phase
         init_s = np.array(offer.init_s).reshape(-1, 2) if offer.init_s and init else None
         init_marks = np.array(offer.init_marks_px).reshape(-1, 2) if offer.init_marks_px and init else None
         tracks = self.stage.process(image, init_s, init_marks)

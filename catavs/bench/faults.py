@@ -68,9 +68,12 @@ def _ticks(dep: Deployment, seconds: float, dt: float = 0.04) -> None:
 
 def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6, long_cut_s: float = 2.5,
                  loss_s: float = 0.6, latency_s: float = 8.0, latency_runs: int = 2, latency_fps: float = 60.0,
-                 progress: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[[str], None] | None = None, latency_only: bool = False,
+                 hop_trace: bool = False) -> dict:
     """Run the fault campaign (module docstring); the figures as a dict. The latency runs last
-    ``latency_s`` seconds of driver time each, at ``latency_fps`` frames/s."""
+    ``latency_s`` seconds of driver time each, at ``latency_fps`` frames/s. ``latency_only``: the
+    latency runs only (no fault). ``hop_trace``: the services of each latency run record their hops
+    (``CATAVS_HOP_TRACE``) and each run gives its ``stages`` (:func:`catavs.bench.chain.frame_chain`)."""
     if not latency_fps > 0 or not latency_s > 0:
         raise CatavsError(f"bench faults: --fps {latency_fps:g} and the latency run's {latency_s:g} s must be > 0")
     reason = skip_reason()
@@ -78,15 +81,19 @@ def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6
         raise CatavsError(f"bench faults needs network namespaces (root, iproute2): {reason}")
     say = progress or (lambda _: None)
     work = Path(tempfile.mkdtemp(prefix="catavs-faults-"))
-    pair = NetnsPair("cvbench")
+    pair = NetnsPair(f"cvb{os.getpid() % 100000}")  # per run: two benches at once must not share namespaces
     try:
+        if latency_only:
+            return {"frame_to_command": _latency_runs(pair, work, say, (latency_s, latency_fps), latency_runs,
+                                                      hop_trace), "work_dir": str(work)}
         return _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s,
-                         (latency_s, latency_fps), latency_runs)
+                         (latency_s, latency_fps), latency_runs, hop_trace)
     finally:
         pair.close()
 
 
-def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency, latency_runs):
+def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency, latency_runs,
+              hop_trace=False):
     faults: list[dict] = []
     dep = Deployment(pair, write_manifest(work / "faults"), work / "faults").start()
     try:
@@ -141,15 +148,6 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
         elif "/sim/" in topic or "/camera/" in topic:  # published on the robot
             lost[topic] = {"robot": a, "base": b, "lost": a - b}
     ends = [m.data for m in _messages(robot_mcap) if m.topic.endswith("/sim/end")]
-    latency_s, fps = latency
-    runs: dict[str, list] = {"tls": [], "tcp": []}
-    for i in range(latency_runs):
-        for kind in ("tls", "tcp"):
-            say(f"latency run {i + 1}/{latency_runs} over {kind} at {fps:g} frames/s")
-            runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps))
-    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in runs.items()}
-    p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in runs.items()}
-    ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
     return {
         "deployment_exit_codes": codes, "run_converged": bool(ends and ends[-1]["converged"]),
         "run_steps": ends[-1]["steps"] if ends else None,
@@ -159,9 +157,26 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
                     "recovery": summary(v["recovery"], maximum=True),
                     "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
         "messages_lost_across_link": lost,
-        "frame_to_command": {"fps": fps, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio},
+        "frame_to_command": _latency_runs(pair, work, say, latency, latency_runs, hop_trace),
         "work_dir": str(work),
     }
+
+
+def _latency_runs(pair: NetnsPair, work: Path, say, latency: tuple[float, float], latency_runs: int,
+                  hop_trace: bool) -> dict:
+    """``latency_runs`` fault-free runs per link kind, TLS and TCP alternated (A/B under the same load)."""
+    latency_s, fps = latency
+    runs: dict[str, list] = {"tls": [], "tcp": []}
+    for i in range(latency_runs):
+        for kind in ("tls", "tcp"):
+            say(f"latency run {i + 1}/{latency_runs} over {kind} at {fps:g} frames/s")
+            runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps, hop_trace))
+    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in runs.items()}
+    p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in runs.items()}
+    ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
+    c50 = {k: median(r["capture_to_command"]["p50_ms"] for r in v) for k, v in runs.items()}
+    return {"fps": fps, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio,
+            "capture_to_command_p50_ms": c50}
 
 
 def latency_manifest(d: Path, tls: bool, seconds: float, fps: float) -> dict:
@@ -181,15 +196,41 @@ def latency_manifest(d: Path, tls: bool, seconds: float, fps: float) -> dict:
     return m
 
 
-def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float) -> dict:
-    """One fault-free run of ``seconds`` of driver time at ``fps`` frames/s; the driver's figures."""
+def capture_to_command(messages) -> dict:
+    """The frame's capture to its command reaching the robot, from the robot's black box: each
+    recorded command's ``capture_ns`` (the camera's wall clock, after the render) against its
+    ``log_time`` (the recorder's receive time, wall-aligned): ms, p50 / p99 / max. Unlike the
+    driver's figure (which starts when the View leaves the driver), this one leaves out the
+    simulated camera's trigger and render, what a real camera does not add."""
+    ms = [(m.log_time_ns - m.data["capture_ns"]) / 1e6 for m in messages
+          if m.topic.endswith("/controller/command") and m.data.get("capture_ns") is not None]
+    return summary(ms, maximum=True)
+
+
+def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float, hop_trace: bool = False) -> dict:
+    """One fault-free run of ``seconds`` of driver time at ``fps`` frames/s; the driver's figures
+    (with ``hop_trace``, also its ``stages``: :func:`catavs.bench.chain.frame_chain`)."""
+    from catavs.runtime.service import HOP_TRACE_ENV
+
     m = latency_manifest(d, tls, seconds, fps)
-    dep = Deployment(pair, write_manifest(d, m), d, [] if tls else ["--allow-plain"]).start()
+    trace_dir = d / "hop-trace"
+    env_before = os.environ.get(HOP_TRACE_ENV)
+    if hop_trace:
+        trace_dir.mkdir(parents=True, exist_ok=True)
+        os.environ[HOP_TRACE_ENV] = str(trace_dir)  # both hosts' services inherit it
+    try:
+        dep = Deployment(pair, write_manifest(d, m), d, [] if tls else ["--allow-plain"]).start()
+    finally:
+        if env_before is None:
+            os.environ.pop(HOP_TRACE_ENV, None)
+        else:
+            os.environ[HOP_TRACE_ENV] = env_before
     try:
         dep.wait(timeout_s=300)
     finally:
         dep.stop()
-    ends = [x.data for x in _messages(d / "robot" / "robot.mcap") if x.topic.endswith("/sim/end")]
+    robot = _messages(d / "robot" / "robot.mcap")
+    ends = [x.data for x in robot if x.topic.endswith("/sim/end")]
     if len(ends) != 1:
         tail = " | ".join(dep.output("robot").strip().splitlines()[-3:])
         raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} did not end ({tail})")
@@ -199,4 +240,9 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float
     out = {k: end[k] for k in ("frame_to_command_p50_ms", "frame_to_command_p99_ms", "commanded_frames")}
     out["steps"], out["run_time_s"] = end.get("steps"), end.get("run_time_s")
     out["fps_sustained"] = (end["steps"] / end["run_time_s"]) if end.get("run_time_s") else None
+    out["capture_to_command"] = capture_to_command(robot)
+    if hop_trace:
+        from catavs.bench.chain import frame_chain
+
+        out["stages"] = frame_chain(trace_dir)
     return out

@@ -188,7 +188,8 @@ def service_params(m: DeployManifest, host: str, entry: ServiceEntry) -> dict:
     extra: dict = {}
     if entry.service == "camera":
         img = m.link.images
-        extra = {"format": img.format, "jpeg_quality": img.jpeg_quality, "scale": img.scale, "init_every_frame": True}
+        extra = {"format": img.format, "jpeg_quality": img.jpeg_quality, "scale": img.scale, "init_every_frame": True,
+                 "newest_view": True}  # real time: a camera behind the driver renders the newest pose
     elif entry.service == "simulator":
         others = [s.name for _, s in m.entries() if s.name != entry.name]
         controllers = [s.name for _, s in m.entries() if s.service.startswith("controller-")]
