@@ -84,6 +84,10 @@ class LinkSpec(_Strict):
     topics: list[str] = Field(min_length=1, description="Key expressions allowed across the link.")
     images: ImageLink = ImageLink()
     lease_ms: int = Field(1000, ge=100, description="A silent link is declared down after this long.")
+    when_full: Literal["drop", "block"] = Field(
+        "drop", description="What crosses the link when its queue is full (the link cut or too slow): dropped, "
+        "so no sender on either host ever waits for the link (the robot's watchdog stops it when commands stop), "
+        "or block: the senders wait (Zenoh's BLOCK congestion control, a driver's tick included).")
     tls: bool = Field(True, description="Mutual TLS on the link. false (plain TCP, the routers told apart by "
                       "their Zenoh ids only) exists to measure what TLS costs: catavs bench faults.")
 

@@ -32,7 +32,7 @@ from catavs.runtime.config import ROOT, endpoint_of, validate_endpoint
 from .manifest import DeployManifest, Placement
 from .users import LINK_USER, host_users
 
-__all__ = ["acl", "client_config", "read_client_config", "router_config"]
+__all__ = ["acl", "client_config", "link_qos_rule", "read_client_config", "router_config"]
 
 _LIVE = f"{ROOT}/@live/**"
 _STATUS = f"{ROOT}/@control/**"
@@ -82,7 +82,19 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
         cfg["connect"].update({"timeout_ms": -1, "exit_on_failure": False,
                                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
     cfg["access_control"] = acl(m, host, pl)
+    if m.link.when_full == "drop":
+        cfg["qos"] = {"network": [link_qos_rule(router_id(m, "base" if host == "robot" else "robot"))]}
     return cfg
+
+
+def link_qos_rule(peer_router_id: str) -> dict:
+    """A router ``qos.network`` rule: what this router puts across the link (egress to the peer
+    router ``peer_router_id``) is dropped when the link's queue is full, never blocking: with
+    BLOCK (the services' publishers), a cut link fills the queue and then the router's ingress
+    from every local session whose messages also cross, up to the driver's tick (a stop late by
+    that much). A full queue only happens when the link is cut or slower than the streams."""
+    return {"id": "catavs_link_never_blocks", "zids": [peer_router_id], "messages": ["put", "delete"],
+            "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}
 
 
 def _ros2_base_router(m: DeployManifest, pl: Placement, cert_dir: Path, users: dict[str, str]) -> dict:

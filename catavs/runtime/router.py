@@ -28,7 +28,7 @@ from catavs.errors import CatavsError
 
 from .config import free_port, loopback, zenoh_config
 
-__all__ = ["RouterProcess", "die_with_parent", "run_router", "wait_for_router"]
+__all__ = ["RouterProcess", "add_qos_network_rule", "die_with_parent", "run_router", "wait_for_router"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -76,11 +76,18 @@ def run_router(port: int, stop_event, ready_event=None, config_json5: str | None
     if recorder_zids:
         from .recorder import recorder_qos_rule
 
-        config.insert_json5("qos/network", json.dumps([recorder_qos_rule(recorder_zids)]))
+        add_qos_network_rule(config, recorder_qos_rule(recorder_zids))
     with zenoh.open(config):
         if ready_event is not None:
             ready_event.set()
         stop_event.wait()
+
+
+def add_qos_network_rule(config: zenoh.Config, rule: dict) -> None:
+    """Append ``rule`` to ``config``'s ``qos/network`` rules, keeping those it has (a deployment's
+    router config brings its own: :func:`catavs.deploy.zenoh_configs.link_qos_rule`)."""
+    rules = json.loads(config.get_json("qos/network") or "[]") or []
+    config.insert_json5("qos/network", json.dumps([*rules, rule]))
 
 
 def wait_for_router(port: int, timeout_s: float = 10.0, config_json5: str | None = None) -> None:
