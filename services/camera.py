@@ -111,24 +111,32 @@ class CameraService(Service):
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         return encode_image(image, stamp, fmt, self.params.jpeg_quality)
 
+    def _offer(self, frame, T: np.ndarray) -> tuple[tuple, tuple]:
+        """(init_s, init_marks_px) the tracker may initialise from at pose ``T`` (both empty when a
+        line or a mark is not visible: the tracker waits for a frame that shows all). Lines: from
+        the pose alone (``frame`` unused); dots: the marks visible in ``frame``."""
+        try:
+            s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,
+                                     self.setup.lines_scene.transformed(T))
+        except ScenarioError:
+            return (), ()
+        return (() if s is None else tuple(s.reshape(-1).tolist()),
+                () if marks is None else tuple(marks.reshape(-1).tolist()))
+
     def handle(self, key: str, view: View) -> list:
         T = matrix_from_pose(view.T_camera_scene)
+        wanted, lines = view.step == 0 or self.params.init_every_frame, self.setup.pairs is None
+        # the lines' offer needs only the pose: made before the render, it is not between the
+        # frame's capture and its image leaving (1.2 ms at 1024x768 with four lines)
+        init_s, init_marks = self._offer(None, T) if wanted and lines else ((), ())
         frame = self.stage.render(T)
         captured = time.time_ns()  # the frame exists: its capture stamp (frame-to-command latency)
+        if wanted and not lines:
+            init_s, init_marks = self._offer(frame, T)
         out = []
-        init_s: tuple = ()
-        init_marks: tuple = ()
         if view.step == 0 or view.phase != self._phase:  # a phase's first frame (or first rendered: newest_view)
             out.append((self.keys.camera_info, camera_info(self.camera_est)))
         self._phase = view.phase
-        if view.step == 0 or self.params.init_every_frame:
-            try:
-                s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,
-                                         self.setup.lines_scene.transformed(T))
-            except ScenarioError:  # a line or a mark not visible: the tracker waits for a frame that shows all
-                s = marks = None
-            init_s = () if s is None else tuple(s.reshape(-1).tolist())
-            init_marks = () if marks is None else tuple(marks.reshape(-1).tolist())
         out.append((self.keys.frame, FrameInfo(timestamp=view.timestamp, step=view.step, phase=view.phase,
                                                init_s=init_s, init_marks_px=init_marks, capture_ns=captured)))
         out.append((self.keys.image, self.image_message(frame.image, view.timestamp)))
