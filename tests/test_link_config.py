@@ -12,7 +12,7 @@ import zenoh
 from catavs.deploy.example import example_manifest, write_manifest
 from catavs.deploy.host import plan_host
 from catavs.deploy.manifest import load_manifest
-from catavs.deploy.zenoh_configs import link_qos_rule, router_id
+from catavs.deploy.zenoh_configs import router_id
 from catavs.runtime.recorder import recorder_qos_rule
 from catavs.runtime.router import add_qos_network_rule
 from catavs.services import REGISTRY
@@ -31,10 +31,19 @@ def test_each_router_drops_rather_than_blocks_what_crosses_to_the_other(tmp_path
     for host, other in (("robot", "base"), ("base", "robot")):
         cfg = routers[host]
         (rule,) = cfg["qos"]["network"]
-        assert rule == link_qos_rule(router_id(mf, other))
-        assert rule["zids"] == [routers[other]["id"]]  # the peer router, nothing else
+        assert rule["id"] == "catavs_link_never_blocks"
+        assert rule["zids"] == [routers[other]["id"]] == [router_id(mf, other)]  # the peer router, nothing else
         assert rule["flows"] == ["egress"] and rule["overwrite"] == {"congestion_control": "drop"}
         assert set(rule["messages"]) == {"put", "delete"}
+        keys = set(rule["key_exprs"])
+        assert "catavs/@control/**" in keys  # the status every session sends across
+        if host == "robot":  # everything the robot's services send across, but the run's end
+            assert {"catavs/arm/camera/image", "catavs/arm/camera/frame", "catavs/arm/sim/view",
+                    "catavs/arm/sim/state", "catavs/arm/sim/watchdog"} <= keys
+            assert "catavs/arm/sim/end" not in keys and "catavs/arm/sim/scenario" not in keys
+        else:
+            assert {"catavs/arm/controller/command", "catavs/arm/controller/status"} <= keys
+            assert not any("/sim/" in k or "/camera/" in k or "/tracker/" in k for k in keys)  # not crossing from here
         # still safe: scouting off, explicit endpoints only
         assert cfg["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
         kind = "tls" if tls else "tcp"

@@ -231,6 +231,9 @@ def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float
         dep.stop()
     robot = _messages(d / "robot" / "robot.mcap")
     ends = [x.data for x in robot if x.topic.endswith("/sim/end")]
+    if not ends:  # the black box (never blocking: it drops when behind) missed it; the base's recorder has it
+        ends = [x.data for p in sorted((d / "base").glob("base*.mcap")) for x in _messages(p)
+                if x.topic.endswith("/sim/end")]
     if len(ends) != 1:
         tail = " | ".join(dep.output("robot").strip().splitlines()[-3:])
         raise CatavsError(f"bench faults: the {'TLS' if tls else 'TCP'} latency run in {d} did not end ({tail})")

@@ -32,7 +32,8 @@ from catavs.runtime.config import ROOT, endpoint_of, validate_endpoint
 from .manifest import DeployManifest, Placement
 from .users import LINK_USER, host_users
 
-__all__ = ["acl", "client_config", "link_qos_rule", "read_client_config", "router_config"]
+__all__ = ["NEVER_DROPPED", "acl", "client_config", "crossing_keys", "link_qos_rule", "read_client_config",
+           "router_config"]
 
 _LIVE = f"{ROOT}/@live/**"
 _STATUS = f"{ROOT}/@control/**"
@@ -83,18 +84,36 @@ def router_config(m: DeployManifest, host: str, pl: Placement, base_dir: Path, u
                                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}})
     cfg["access_control"] = acl(m, host, pl)
     if m.link.when_full == "drop":
-        cfg["qos"] = {"network": [link_qos_rule(router_id(m, "base" if host == "robot" else "robot"))]}
+        peer = router_id(m, "base" if host == "robot" else "robot")
+        cfg["qos"] = {"network": [link_qos_rule(peer, crossing_keys(m, host, pl) + [_STATUS])]}
     return cfg
 
 
-def link_qos_rule(peer_router_id: str) -> dict:
-    """A router ``qos.network`` rule: what this router puts across the link (egress to the peer
-    router ``peer_router_id``) is dropped when the link's queue is full, never blocking: with
-    BLOCK (the services' publishers), a cut link fills the queue and then the router's ingress
-    from every local session whose messages also cross, up to the driver's tick (a stop late by
-    that much). A full queue only happens when the link is cut or slower than the streams."""
+#: Key suffixes a router never drops across the link: the run's end (the other host exits on it)
+#: and its scenario (what a recording replays); each published once, before or after the run,
+#: so blocking on them holds no tick up.
+NEVER_DROPPED = ("/sim/end", "/sim/scenario")
+
+
+def crossing_keys(m: DeployManifest, host: str, pl: Placement) -> list[str]:
+    """The keys ``host``'s services publish that ``link.topics`` lets across, but the
+    :data:`NEVER_DROPPED` ones (sorted)."""
+    import zenoh
+
+    topics = [zenoh.KeyExpr(t) for t in m.link.topics]
+    return sorted({k for svc, keys in pl.publishes.items() if pl.host.get(svc) == host for k in keys
+                   if any(t.intersects(zenoh.KeyExpr(k)) for t in topics) and not k.endswith(NEVER_DROPPED)})
+
+
+def link_qos_rule(peer_router_id: str, key_exprs: list[str]) -> dict:
+    """A router ``qos.network`` rule: what this router puts on ``key_exprs`` across the link
+    (egress to the peer router ``peer_router_id``) is dropped when the link's queue is full, never
+    blocking: with BLOCK (the services' publishers), a cut link fills the queue and then the
+    router's ingress from every local session whose messages also cross, up to the driver's tick
+    (a stop late by that much). A full queue only happens when the link is cut or slower than the
+    streams."""
     return {"id": "catavs_link_never_blocks", "zids": [peer_router_id], "messages": ["put", "delete"],
-            "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}
+            "flows": ["egress"], "key_exprs": list(key_exprs), "overwrite": {"congestion_control": "drop"}}
 
 
 def _ros2_base_router(m: DeployManifest, pl: Placement, cert_dir: Path, users: dict[str, str]) -> dict:
