@@ -13,6 +13,7 @@ The calibration published (CameraInfo) is the ESTIMATED camera, what the other s
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from typing import Literal
@@ -102,6 +103,14 @@ class CameraService(Service):
             raise CatavsError(f"source {source!r}: use sim, video:PATH, device:N or mcap:PATH")
         if not self._capture.isOpened():
             raise CatavsError(f"source {source!r}: cannot open it")
+
+    def supersedable(self, key: str, sample) -> bool:
+        """``newest_view``: a run's View gives way to a newer one; a teach View never (s* is taught
+        from the frames of the desired pose: every one is rendered, as without ``newest_view``)."""
+        try:
+            return json.loads(sample.payload.to_bytes()).get("phase") != "teach"
+        except (ValueError, AttributeError):  # not a View: the runtime's decoding drops it, counted
+            return True
 
     def image_message(self, image: np.ndarray, stamp: Timestamp):
         fmt = self.params.format

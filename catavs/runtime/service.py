@@ -176,6 +176,11 @@ class Service:
         """Measured figures to report in the service's status (none by default)."""
         return {}
 
+    def supersedable(self, key: str, sample) -> bool:
+        """Whether ``sample`` (a Zenoh sample on a ``newest_only`` key) may give way to a newer one
+        waiting (default: always; the camera keeps every teach View)."""
+        return True
+
 
 class StepService(Service):
     """A service made of a pure ``step(key, message, state, config) -> (outputs, state)``."""
@@ -317,7 +322,7 @@ class _Runner:
                         backlog.append(more)
                 except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
                     pass
-                if any(str(s.key_expr) == key for s in backlog):
+                if any(str(s.key_expr) == key for s in backlog) and self.service.supersedable(key, sample):
                     with self.lock:
                         self.counters["received"] += 1
                         self.counters["superseded"] += 1
