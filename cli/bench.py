@@ -184,15 +184,21 @@ def _print_link_latency(f2c: dict) -> None:
     """The latency runs of ``catavs bench faults``: per run, and stage by stage with --hop-trace."""
     for kind, runs in f2c["runs"].items():
         for i, r in enumerate(runs):
+            if "error" in r:
+                typer.echo(f"{kind} run {i + 1}: failed: {r['error']}")
+                continue
             c = r["capture_to_command"]
             typer.echo(f"{kind} run {i + 1}: {r['fps_sustained'] or 0:.1f} frames/s; view -> command p50 / p99 "
                        f"{r['frame_to_command_p50_ms']:.1f} / {r['frame_to_command_p99_ms']:.1f} ms; capture -> "
                        f"command {c['p50_ms'] or 0:.1f} / {c['p99_ms'] or 0:.1f} ms")
             for stage, v in r.get("stages", {}).get("stages", {}).items():
                 typer.echo(f"    {stage:20s} p50 {v['p50_us'] / 1e3:8.2f} ms   p99 {v['p99_us'] / 1e3:8.2f} ms")
-    typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: TLS {f2c['p50_ms']['tls']:.1f} / "
-               f"{f2c['p99_ms']['tls']:.1f} ms, TCP {f2c['p50_ms']['tcp']:.1f} / {f2c['p99_ms']['tcp']:.1f} ms, "
-               f"TLS / TCP p50 {f2c['tls_over_tcp_p50']:.2f}")
+    def ms(v) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
+    typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: TLS {ms(f2c['p50_ms']['tls'])} / "
+               f"{ms(f2c['p99_ms']['tls'])} ms, TCP {ms(f2c['p50_ms']['tcp'])} / {ms(f2c['p99_ms']['tcp'])} ms, "
+               f"TLS / TCP p50 {'-' if f2c['tls_over_tcp_p50'] is None else format(f2c['tls_over_tcp_p50'], '.2f')}")
 
 
 @app.command("shm")

@@ -199,3 +199,26 @@ def test_teach_views_are_never_superseded_run_views_are():
             final = status_when_received(status, 11)
     assert svc.seen == [("teach", s) for s in range(6)] + [("run", 10)]
     assert final.counters.get("superseded", 0) == 4
+
+
+def test_a_failed_latency_run_is_reported_and_the_others_kept(monkeypatch, tmp_path):
+    from catavs.bench import faults
+    from catavs.errors import CatavsError
+
+    calls = []
+
+    def fake(pair, d, tls, seconds, fps, hop_trace=False):
+        calls.append(tls)
+        if not tls and len(calls) == 2:
+            raise CatavsError("bench faults: the TCP latency run in x commanded no frame")
+        ms = 10.0 if tls else 12.0
+        return {"frame_to_command_p50_ms": ms, "frame_to_command_p99_ms": 2 * ms, "capture_to_command": {"p50_ms": 5.0}}
+
+    monkeypatch.setattr(faults, "_latency_run", fake)
+    said = []
+    out = faults._latency_runs(None, tmp_path, said.append, (8.0, 60.0), 2, False)
+    assert calls == [True, False, True, False]
+    assert out["runs"]["tcp"][0] == {"error": "bench faults: the TCP latency run in x commanded no frame"}
+    assert out["p50_ms"] == {"tls": 10.0, "tcp": 12.0} and out["p99_ms"]["tcp"] == 24.0
+    assert out["tls_over_tcp_p50"] == pytest.approx(10.0 / 12.0)
+    assert any("commanded no frame" in s for s in said)

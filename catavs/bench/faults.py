@@ -170,11 +170,17 @@ def _latency_runs(pair: NetnsPair, work: Path, say, latency: tuple[float, float]
     for i in range(latency_runs):
         for kind in ("tls", "tcp"):
             say(f"latency run {i + 1}/{latency_runs} over {kind} at {fps:g} frames/s")
-            runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps, hop_trace))
-    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in runs.items()}
-    p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in runs.items()}
+            try:
+                runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps,
+                                               hop_trace))
+            except CatavsError as err:  # one failed run is reported, not the whole campaign lost
+                say(str(err))
+                runs[kind].append({"error": str(err)})
+    ok = {k: [r for r in v if "error" not in r] for k, v in runs.items()}
+    p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in ok.items()}
+    p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in ok.items()}
     ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
-    c50 = {k: median(r["capture_to_command"]["p50_ms"] for r in v) for k, v in runs.items()}
+    c50 = {k: median(r["capture_to_command"]["p50_ms"] for r in v) for k, v in ok.items()}
     return {"fps": fps, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio,
             "capture_to_command_p50_ms": c50}
 
