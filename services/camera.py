@@ -13,6 +13,7 @@ The calibration published (CameraInfo) is the ESTIMATED camera, what the other s
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from typing import Literal
@@ -47,6 +48,8 @@ class CameraParams(ServiceParams):
     scale: float = Field(1.0, gt=0, le=1, description="Downsample the images sent by this factor (a slow link).")
     init_every_frame: bool = Field(False, description="sim: offer the tracker its initialisation on every "
                                    "frame, not only the first of a phase (a restarted tracker picks up).")
+    newest_view: bool = Field(False, description="sim, real time: render the newest View waiting, never a queue "
+                              "of older ones (those are superseded, counted), as a camera shows the scene now.")
 
 
 def camera_info(camera) -> CameraInfo:
@@ -66,11 +69,14 @@ class CameraService(Service):
         self.outputs = [self.keys.camera_info, self.keys.frame, self.keys.image]
         self._capture = None
         self._step = 0
+        self._phase: str | None = None  # the phase of the last view rendered
         if params.source == "sim":
             self.setup = robot_for(sc).image_setup(sc)
             self.stage = CameraStage(self.setup.scene, self.camera_true, self.camera_est, self.setup.spec,
                                      render_rng(seed), self.setup.lines_scene)
             self.inputs = [(self.keys.view, View)]
+            if params.newest_view:  # a render slower than the driver's period must not queue views
+                self.newest_only = [self.keys.view]
             from catavs.image.render_jit import warm_up  # the renderer's kernels: before the liveliness token
 
             log.info("camera: renderer kernels ready in %.2f s", warm_up())
@@ -98,6 +104,14 @@ class CameraService(Service):
         if not self._capture.isOpened():
             raise CatavsError(f"source {source!r}: cannot open it")
 
+    def supersedable(self, key: str, sample) -> bool:
+        """``newest_view``: a run's View gives way to a newer one; a teach View never (s* is taught
+        from the frames of the desired pose: every one is rendered, as without ``newest_view``)."""
+        try:
+            return json.loads(sample.payload.to_bytes()).get("phase") != "teach"
+        except (ValueError, AttributeError):  # not a View: the runtime's decoding drops it, counted
+            return True
+
     def image_message(self, image: np.ndarray, stamp: Timestamp):
         fmt = self.params.format
         if self.params.scale != 1.0:
@@ -106,23 +120,32 @@ class CameraService(Service):
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         return encode_image(image, stamp, fmt, self.params.jpeg_quality)
 
+    def _offer(self, frame, T: np.ndarray) -> tuple[tuple, tuple]:
+        """(init_s, init_marks_px) the tracker may initialise from at pose ``T`` (both empty when a
+        line or a mark is not visible: the tracker waits for a frame that shows all). Lines: from
+        the pose alone (``frame`` unused); dots: the marks visible in ``frame``."""
+        try:
+            s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,
+                                     self.setup.lines_scene.transformed(T))
+        except ScenarioError:
+            return (), ()
+        return (() if s is None else tuple(s.reshape(-1).tolist()),
+                () if marks is None else tuple(marks.reshape(-1).tolist()))
+
     def handle(self, key: str, view: View) -> list:
         T = matrix_from_pose(view.T_camera_scene)
+        wanted, lines = view.step == 0 or self.params.init_every_frame, self.setup.pairs is None
+        # the lines' offer needs only the pose: made before the render, it is not between the
+        # frame's capture and its image leaving (1.2 ms at 1024x768 with four lines)
+        init_s, init_marks = self._offer(None, T) if wanted and lines else ((), ())
         frame = self.stage.render(T)
         captured = time.time_ns()  # the frame exists: its capture stamp (frame-to-command latency)
+        if wanted and not lines:
+            init_s, init_marks = self._offer(frame, T)
         out = []
-        init_s: tuple = ()
-        init_marks: tuple = ()
-        if view.step == 0:  # the first frame of a phase: the tracker (re)initialises
+        if view.step == 0 or view.phase != self._phase:  # a phase's first frame (or first rendered: newest_view)
             out.append((self.keys.camera_info, camera_info(self.camera_est)))
-        if view.step == 0 or self.params.init_every_frame:
-            try:
-                s, marks = initial_click(self.stage, "lines" if self.setup.pairs is None else "dots", frame,
-                                         self.setup.lines_scene.transformed(T))
-            except ScenarioError:  # a line or a mark not visible: the tracker waits for a frame that shows all
-                s = marks = None
-            init_s = () if s is None else tuple(s.reshape(-1).tolist())
-            init_marks = () if marks is None else tuple(marks.reshape(-1).tolist())
+        self._phase = view.phase
         out.append((self.keys.frame, FrameInfo(timestamp=view.timestamp, step=view.step, phase=view.phase,
                                                init_s=init_s, init_marks_px=init_marks, capture_ns=captured)))
         out.append((self.keys.image, self.image_message(frame.image, view.timestamp)))

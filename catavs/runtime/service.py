@@ -182,6 +182,11 @@ class Service:
         """Measured figures to report in the service's status (none by default)."""
         return {}
 
+    def supersedable(self, key: str, sample) -> bool:
+        """Whether ``sample`` (a Zenoh sample on a ``newest_only`` key) may give way to a newer one
+        waiting (default: always; the camera keeps every teach View)."""
+        return True
+
 
 class StepService(Service):
     """A service made of a pure ``step(key, message, state, config) -> (outputs, state)``."""
@@ -348,8 +353,10 @@ class _Runner:
                         backlog.append(more)
                 except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
                     pass
+                # superseded unless a group keeps this key's phase-first message (keep_first) or the
+                # service keeps this one (Service.supersedable: the camera's teach Views)
                 if any(str(s.key_expr) == key for s in backlog) and not (
-                        key in self.keep_first and _first_of_phase(sample)):
+                        key in self.keep_first and _first_of_phase(sample)) and self.service.supersedable(key, sample):
                     with self.lock:
                         self.counters["received"] += 1
                         self.counters["superseded"] += 1
