@@ -13,7 +13,8 @@ before tracking.
 
 Real time: the tracker takes the NEWEST image (``newest_only``: an image superseded by a newer
 one waiting is skipped and counted, ``superseded:<image key>``, never queued; when the first
-frame of a phase is skipped, the next image initialises from its offer). The compiled
+frame of a phase is skipped, the next image initialises from its offer; a teach frame's image is
+never skipped: :meth:`TrackerService.supersedable`). The compiled
 moving-edge kernels are compiled (or loaded from numba's cache) before the service declares its
 liveliness; the time it took is logged and reported (status figure ``kernel_compile_s``). Each
 output carries the frame's ``capture_ns`` (stamped here at receipt when the camera sent none).
@@ -77,6 +78,13 @@ class TrackerService(Service):
 
     def figures(self) -> dict[str, float]:
         return self._figures
+
+    def supersedable(self, key: str, sample) -> bool:
+        """A teach frame's image never gives way to a newer one: s* is taught from them, and a run's
+        first images overtaking the last teach one left s* untaught ("no teach frame arrived before
+        the first run frame", real time with a loaded machine or a composed pipeline). The FrameInfo
+        handled last is that image's (one subscription: each FrameInfo arrives before its image)."""
+        return self._info is None or self._info.phase != "teach"
 
     def handle(self, key: str, message) -> list:
         if isinstance(message, CameraInfo):
