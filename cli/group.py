@@ -53,21 +53,14 @@ def service_group(
     from catavs.runtime.router import wait_for_router
     from catavs.services import make_service, parse_params
 
+    from .runtime import client_config
+
     specs = _members(members)
     for m in specs:
         if m["service"] in ALONE_KINDS:
             raise CatavsError(f"service-group {group}: a {m['service']} cannot join a process group")
         parse_params(m["service"], m["params"])  # bad parameters: one line, before connecting
-    config = text = None
-    if zenoh_config is not None and namespace:
-        raise CatavsError("--namespace and --zenoh-config: give the namespace in the config file")
-    if zenoh_config is not None:
-        import zenoh
-
-        from catavs.deploy.zenoh_configs import read_client_config
-
-        text = read_client_config(zenoh_config)
-        config = zenoh.Config.from_json5(text)
+    config, text = client_config(zenoh_config, namespace)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     log = logging.getLogger(f"catavs.service-group.{group}")
     stop = threading.Event()

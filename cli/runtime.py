@@ -101,16 +101,7 @@ def service(
 
     params = parse_sets(sets)
     parse_params(name, params)  # bad parameters: one line, before connecting
-    config = text = None
-    if zenoh_config is not None and namespace:
-        raise CatavsError("--namespace and --zenoh-config: give the namespace in the config file")
-    if zenoh_config is not None:
-        import zenoh
-
-        from catavs.deploy.zenoh_configs import read_client_config
-
-        text = read_client_config(zenoh_config)
-        config = zenoh.Config.from_json5(text)
+    config, text = client_config(zenoh_config, namespace)
     log = _service_log(instance or name)
     where = "its --zenoh-config endpoints" if text else f"tcp/127.0.0.1:{port}"
     log.info("starting %s (%.1f s of CPU for start-up); connecting to %s", name, time.process_time(), where)
@@ -124,6 +115,22 @@ def service(
         counters = run_named_service(name, params, port, namespace, instance, config=config)
     shown = {k: v for k, v in (counters or {}).items() if ":" not in k} if isinstance(counters, dict) else counters
     log.info("stopped; counters: %s", shown)
+
+
+def client_config(zenoh_config: Path | None, namespace: str | None):
+    """``(zenoh.Config, its text)`` of a service's ``--zenoh-config`` file, ``(None, None)`` without
+    one (the loopback client config of ``--port``); CatavsError with ``--namespace`` too (the
+    namespace belongs in the file)."""
+    if zenoh_config is None:
+        return None, None
+    if namespace:
+        raise CatavsError("--namespace and --zenoh-config: give the namespace in the config file")
+    import zenoh
+
+    from catavs.deploy.zenoh_configs import read_client_config
+
+    text = read_client_config(zenoh_config)
+    return zenoh.Config.from_json5(text), text
 
 
 def _service_log(name: str):

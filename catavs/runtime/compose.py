@@ -43,7 +43,6 @@ intra-process communication); this is catavs's. A launch file's ``process: <grou
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Sequence
 
 import zenoh
@@ -165,18 +164,7 @@ def _take(consumer: _Runner, key: str, message: Message, classes: tuple[type[Mes
             return
         consumer.counters["handed"] += 1
         consumer.counters[f"handed:{key}"] += 1
-        trace = consumer.trace
-        try:
-            t_handed = time.perf_counter_ns() if trace is not None else 0
-            outputs = service.handle(key, message)
-            if trace is not None:
-                t_handled = time.perf_counter_ns()
-            consumer.publish(outputs)
-            if trace is not None:
-                trace.received(key, message, t_handed, t_handed, t_handled, time.perf_counter_ns())
-        except Exception as exc:  # a bug in handle must not stop the group
-            reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
-            consumer.drop(key, reason, f"{type(exc).__name__}: {exc}")
+        consumer.dispatch(key, message)  # a bug in handle must not stop the group: counted there
 
 
 def run_group(name: str, services: Sequence[Service], connect_port: int, stop_event, namespace: str | None = None,

@@ -376,19 +376,24 @@ class _Runner:
                 except Exception as exc:  # noqa: BLE001  (a decoder must never kill the receive thread)
                     self.drop(key, "decoder_error", f"{type(exc).__name__}: {exc}")
                     continue
-                try:
-                    if trace is not None:
-                        t_decoded = time.perf_counter_ns()
-                    outputs = self.service.handle(key, message)
-                    if trace is not None:
-                        t_handled = time.perf_counter_ns()
-                    self.publish(outputs)
-                    if trace is not None:
-                        trace.received(key, message, t_recv, t_decoded, t_handled, time.perf_counter_ns())
-                except Exception as exc:  # a bug in handle must not stop the service
-                    reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
-                    self.drop(key, reason, f"{type(exc).__name__}: {exc}")
-                    continue
+                self.dispatch(key, message, t_recv if trace is not None else 0)
+
+    def dispatch(self, key: str, message: Message, t_in: int = 0) -> None:
+        """``handle`` a decoded (or handed) ``message`` and publish its outputs, under ``lock`` (held
+        by the caller); an exception counts ``handler_error`` (``too_large`` for an image too large)
+        and the service keeps running. ``t_in``: when the message came in (hop trace)."""
+        trace = self.trace
+        try:
+            t_decoded = time.perf_counter_ns() if trace is not None else 0
+            outputs = self.service.handle(key, message)
+            if trace is not None:
+                t_handled = time.perf_counter_ns()
+            self.publish(outputs)
+            if trace is not None:
+                trace.received(key, message, t_in or t_decoded, t_decoded, t_handled, time.perf_counter_ns())
+        except Exception as exc:  # a bug in handle must not stop the service
+            reason = "too_large" if type(exc).__name__ == "ImageTooLarge" else "handler_error"
+            self.drop(key, reason, f"{type(exc).__name__}: {exc}")
 
     def guarded(self, target: Callable[..., None], *args) -> None:
         """Run a receive or liveliness thread's ``target``; if it dies (anything it raises), record
