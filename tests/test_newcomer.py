@@ -149,9 +149,16 @@ def test_truncated_recording_is_one_line(tmp_path):
 
 
 def test_no_router_is_one_line_without_a_rust_path(tmp_path):
+    """Each verb waits its full connect deadline (3 s) for a router that is not there: the three
+    run side by side (threads, each its own process), each checked as before."""
+    from concurrent.futures import ThreadPoolExecutor
+
     port = str(free_port())
-    for verb in (("topics", "--duration", "0.1"), ("status",), ("echo", "catavs/**", "-n", "1")):
-        one_line_error(run(*verb, "--port", port), f"tcp/127.0.0.1:{port}")
+    verbs = (("topics", "--duration", "0.1"), ("status",), ("echo", "catavs/**", "-n", "1"))
+    with ThreadPoolExecutor(len(verbs)) as pool:
+        procs = list(pool.map(lambda verb: run(*verb, "--port", port), verbs))
+    for proc in procs:
+        one_line_error(proc, f"tcp/127.0.0.1:{port}")
 
 
 def test_clean_message_strips_source_paths():

@@ -5,6 +5,8 @@ bytes, through shared memory when both ends have it on, over TCP when the subscr
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import zenoh
@@ -40,11 +42,13 @@ def test_an_image_in_shared_memory_arrives_intact(router, sub_shm):
         sub = b.declare_subscriber("catavs/t/shm/image", zenoh.handlers.FifoChannel(8))
         pub = a.declare_publisher("catavs/t/shm/image", congestion_control=zenoh.CongestionControl.BLOCK)
         got = None
-        for _ in range(200):  # until the subscription has reached the publisher's side
+        deadline = time.monotonic() + 60.0
+        # put again until the subscription has reached the publisher's side: a put made before it
+        # is dropped, so a blocking recv() after it waited forever (the hang seen after test_replay)
+        while got is None and time.monotonic() < deadline:
             pub.put(pool.payload(payload), encoding=enc)
-            got = sub.handler.recv() if got is None else got
-            if got is not None:
-                break
+            time.sleep(0.02)  # retry interval of a deadline-bounded wait
+            got = sub.handler.try_recv()
         assert got is not None
         assert (got.payload.as_shm() is not None) == sub_shm
         assert decode(got.payload.to_bytes(), str(got.encoding), RawImage) == msg
