@@ -20,11 +20,16 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/catavs demo --report reports/demo
 
+# The suite on TEST_WORKERS processes (pytest-xdist; `make test TEST_WORKERS=0`: in one process).
+# --dist loadgroup: the tests of one xdist_group (tests/conftest.py) stay on one worker.
+TEST_WORKERS ?= 2
+PYTEST_PARALLEL = -n $(TEST_WORKERS) --dist loadgroup
+
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_PARALLEL)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
