@@ -20,7 +20,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/catavs demo --report reports/demo
 
-# The suite on TEST_WORKERS processes (pytest-xdist; `make test TEST_WORKERS=0`: in one process).
+# The fast suite on TEST_WORKERS processes (pytest-xdist; `make test TEST_WORKERS=0`: in one process).
 # --dist loadgroup: the tests of one xdist_group (tests/conftest.py) stay on one worker.
 TEST_WORKERS ?= 2
 PYTEST_PARALLEL = -n $(TEST_WORKERS) --dist loadgroup
@@ -28,8 +28,10 @@ PYTEST_PARALLEL = -n $(TEST_WORKERS) --dist loadgroup
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)
 
+# Everything (what CI runs), in one process: the slow system tests (multi-process runs, network
+# namespaces) have not been checked side by side on two workers.
 test-all: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_PARALLEL)
+	$(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
