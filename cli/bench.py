@@ -98,6 +98,8 @@ def loop(
             "without (Hz)": out["without_view"]["loop_rate_hz"], "with (Hz)": out["with_view"]["loop_rate_hz"],
             "ratio": out["rate_ratio_with_view"], "viewer messages": out["viewer"]["messages_received"]})
         return
+    if compose and process_group:
+        raise CatavsError("--compose and --process-group: give one (--compose is camera+tracker+features+controller)")
     out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
                      hop_trace=hop_trace,
                      compose=tuple(process_group.split("+")) if process_group else compose, observe=observe)
@@ -187,6 +189,11 @@ def faults(
     typer.echo(f"messages lost across the link: {lost or 'none'}")
 
 
+def _ms(v) -> str:
+    """A latency in ms for a table, "-" when none was measured."""
+    return "-" if v is None else f"{v:.1f}"
+
+
 def _print_link_latency(f2c: dict) -> None:
     """The latency runs of ``catavs bench faults``: per run, and stage by stage with --hop-trace."""
     for kind, runs in f2c["runs"].items():
@@ -196,8 +203,8 @@ def _print_link_latency(f2c: dict) -> None:
                 continue
             c = r["capture_to_command"]
             typer.echo(f"{kind} run {i + 1}: {r['fps_sustained'] or 0:.1f} frames/s; view -> command p50 / p99 "
-                       f"{r['frame_to_command_p50_ms']:.1f} / {r['frame_to_command_p99_ms']:.1f} ms; capture -> "
-                       f"command {c['p50_ms'] or 0:.1f} / {c['p99_ms'] or 0:.1f} ms")
+                       f"{_ms(r['frame_to_command_p50_ms'])} / {_ms(r['frame_to_command_p99_ms'])} ms; capture -> "
+                       f"command {_ms(c['p50_ms'])} / {_ms(c['p99_ms'])} ms")
             for stage, v in r.get("stages", {}).get("stages", {}).items():
                 typer.echo(f"    {stage:20s} p50 {v['p50_us'] / 1e3:8.2f} ms   p99 {v['p99_us'] / 1e3:8.2f} ms")
     def ms(v) -> str:

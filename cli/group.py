@@ -13,6 +13,7 @@ from pathlib import Path
 import typer
 
 from catavs.errors import CatavsError
+from catavs.runtime.config import _check_key
 
 
 def _members(specs: list[str]) -> list[dict]:
@@ -23,10 +24,16 @@ def _members(specs: list[str]) -> list[dict]:
             m = json.loads(text)
         except ValueError:
             raise CatavsError(f"--member {i + 1}: not JSON ({text[:60]!r})") from None
-        if not isinstance(m, dict) or set(m) - {"name", "service", "params"} or "service" not in m \
-                or not isinstance(m.get("params", {}), dict):
-            raise CatavsError(f"--member {i + 1}: give {{\"name\": ..., \"service\": ..., \"params\": {{...}}}}")
-        out.append({"name": m.get("name") or m["service"], "service": m["service"], "params": m.get("params", {})})
+        if not isinstance(m, dict) or set(m) - {"name", "service", "params"} \
+                or not isinstance(m.get("service"), str) or not isinstance(m.get("params", {}), dict) \
+                or not isinstance(m.get("name", ""), str):
+            raise CatavsError(f"--member {i + 1}: give {{\"name\": \"...\", \"service\": \"...\", "
+                              f"\"params\": {{...}}}}")
+        name = m.get("name") or m["service"]
+        _check_key(name, f"--member {i + 1}: service name")
+        if "/" in name:
+            raise CatavsError(f"--member {i + 1}: service name {name!r} is not a plain name: no /")
+        out.append({"name": name, "service": m["service"], "params": m.get("params", {})})
     return out
 
 

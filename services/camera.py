@@ -105,10 +105,13 @@ class CameraService(Service):
             raise CatavsError(f"source {source!r}: cannot open it")
 
     def supersedable(self, key: str, sample) -> bool:
-        """``newest_view``: a run's View gives way to a newer one; a teach View never (s* is taught
-        from the frames of the desired pose: every one is rendered, as without ``newest_view``)."""
+        """Newest wins on the View (``newest_view``, or a process group that moved the tracker's
+        newest-wins up here): a run's View gives way to a newer one, but never a teach View (s* is
+        taught from the frames of the desired pose: every one is rendered) nor a phase's first View
+        (``step`` 0: it carries the tracker's initialisation)."""
         try:
-            return json.loads(sample.payload.to_bytes()).get("phase") != "teach"
+            view = json.loads(sample.payload.to_bytes())
+            return view.get("phase") != "teach" and view.get("step") != 0
         except (ValueError, AttributeError):  # not a View: the runtime's decoding drops it, counted
             return True
 

@@ -291,8 +291,24 @@ class ArmControllerService(_Controller):
         if (self.needs_view or self.needs_joints) and m.phase == "run" and self.stopped is None \
                 and not self._ready(m.step):
             self.waiting[m.step] = m  # its view / state is on its way (another path through the router)
+            self._expire(m.step)
             return []
         return super().handle(key, m)
+
+    def _expire(self, newest: int) -> None:
+        """Waiting features more than ``VIEWS_KEPT`` steps behind ``newest`` are dropped and counted
+        (what they waited for never came: a driver that publishes no sim/state, a lost view), so
+        the queue stays bounded and the loss is visible in ``catavs status``."""
+        for old in [s for s in self.waiting if s < newest - VIEWS_KEPT]:
+            del self.waiting[old]
+            if self.needs_joints and old > 0 and old - 1 not in self.joint_steps:
+                self.features_without_state += 1
+                what, n = "sim/state", self.features_without_state
+            else:
+                self.features_without_view += 1
+                what, n = "sim/view", self.features_without_view
+            log.warning("controller-arm: dropped the features of step %d: what it waited for (%s) never came "
+                        "(%d so far)", old, what, n)
 
     def _release(self) -> list:
         """The waiting features that are now ready, in step order."""

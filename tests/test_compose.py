@@ -153,6 +153,8 @@ def test_bad_messages_into_a_group_member_are_dropped_and_counted(router):
         _publish(pub, features(66))                                # the consumer's handle raises
         outside = session.declare_publisher(MID, congestion_control=zenoh.CongestionControl.BLOCK)
         _publish(outside, features(5))                             # from outside the group: through Zenoh
+        status.wait_for(lambda s: status_of(s).name == "consumer" and status_of(s).counters.get("handed") == 1
+                        and len(consumer.handled) == 1)  # (two paths: wait for this one before the next)
         _publish(pub, features(1))                                 # still running
         done = status.wait_for(lambda s: status_of(s).name == "consumer" and status_of(s).counters.get(
             "handed") == 2 and len(consumer.handled) == 2)
@@ -201,8 +203,40 @@ def test_an_undeclared_output_handed_back_is_dropped_not_recursed():
     producer, sneaky = Producer(), Sneaky()
     group = Group("g", [producer, sneaky], FakeSession())
     p, s = group.runners
-    p.publish(producer.handle(IN, features(3)))  # producer -> sneaky -> (IN) producer: refused there
-    assert p.counters["dropped.handoff_cycle"] == 1 and s.counters["handed"] == 1
+
+    def as_the_receive_loop():  # which publishes under the producer's own lock
+        with p.lock:
+            p.publish(producer.handle(IN, features(3)))  # producer -> sneaky -> (IN, undeclared): only put
+
+    worker = threading.Thread(target=as_the_receive_loop, daemon=True)
+    worker.start()
+    worker.join(20.0)
+    assert not worker.is_alive(), "the hand-off deadlocked on the producer's own lock"
+    assert s.counters["handed"] == 1 and s.counters["undeclared:" + IN] == 1
+    assert p.counters["received"] == 0 and p.counters["dropped"] == 0
+
+
+def test_a_member_on_the_chain_is_refused_without_waiting_for_its_lock():
+    """The last guard: a hand-off that re-enters a member on the chain (its lock held by this
+    thread) is dropped and counted, never waited for."""
+    from catavs.runtime.compose import _take
+
+    class FakeSession:
+        def declare_publisher(self, key, **_):
+            return None
+
+    group = Group("g", [Producer(), Consumer()], FakeSession())
+    p, _ = group.runners
+    done = threading.Event()
+
+    def reenter():
+        with p.lock:
+            _take(p, IN, features(1), (FeaturesMessage,), [p])
+        done.set()
+
+    threading.Thread(target=reenter, daemon=True).start()
+    assert done.wait(20.0), "re-entering a member on the chain deadlocked"
+    assert p.counters["dropped.handoff_cycle"] == 1 and p.counters["received"] == 1
 
 
 def test_newest_wins_moves_to_the_groups_external_input():
@@ -210,22 +244,30 @@ def test_newest_wins_moves_to_the_groups_external_input():
         newest_only = [MID]
 
     producer = Producer()
-    group = Group("g", [producer, Newest()], type("S", (), {"declare_publisher": lambda self, k, **_: None})())
+    Group("g", [producer, Newest()], type("S", (), {"declare_publisher": lambda self, k, **_: None})())
     assert list(producer.newest_only) == [IN]
-    assert group.runners[0].keep_first == {IN}  # a phase's first view is never skipped (the tracker's init)
-    assert group.runners[1].keep_first == frozenset()
 
 
-def test_a_phase_first_sample_is_never_superseded():
-    from catavs.runtime.service import _first_of_phase
+def test_the_cameras_teach_and_phase_first_views_are_never_superseded():
+    """Where newest-wins moved up to the camera's View (a group), the camera keeps every teach
+    View and a phase's first View (the tracker's initialisation); a run's later Views give way."""
+    from catavs.schemas import View
+    from catavs.schemas.sim import pose_from_matrix
+    from catavs.services.camera import CameraService
 
     class Sample:
         def __init__(self, body: bytes) -> None:
             self.payload = type("P", (), {"to_bytes": lambda _self: body})()
 
-    assert _first_of_phase(Sample(encode(features(0))[0]))
-    assert not _first_of_phase(Sample(encode(features(4))[0]))
-    assert not _first_of_phase(Sample(b"\x00\x01 not json"))
+    def view(step, phase):
+        return Sample(encode(View(timestamp=Timestamp.from_ns(step), step=step, phase=phase,
+                                  T_camera_scene=pose_from_matrix(np.eye(4))))[0])
+
+    keep = CameraService.supersedable
+    assert not keep(None, "v", view(0, "teach")) and not keep(None, "v", view(3, "teach"))
+    assert not keep(None, "v", view(0, "run"))
+    assert keep(None, "v", view(4, "run"))
+    assert keep(None, "v", Sample(b"\x00\x01 not json"))  # not a View: decoding drops it, counted
 
 
 def _launch(services, **extra):
@@ -279,7 +321,9 @@ def test_service_group_cli_refuses_bad_members_in_one_line():
     import sys
 
     for member, message in (("{", "not JSON"), ('{"service": "recorder"}', "cannot join a process group"),
-                            ('{"service": "camera", "params": {"fps": -1}}', "parameter fps")):
+                            ('{"service": "camera", "params": {"fps": -1}}', "parameter fps"),
+                            ('{"service": 5}', '"service": "..."'), ('{"service": "tracker", "name": 7}', "give"),
+                            ('{"service": "tracker", "name": "a/b"}', "not a plain name")):
         proc = subprocess.run([sys.executable, "-m", "catavs.cli", "service-group", "--group", "g",
                                "--member", member], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr

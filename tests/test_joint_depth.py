@@ -231,3 +231,23 @@ def test_controller_service_waits_for_the_joint_state_and_counts_those_that_neve
     with pytest.raises(ValueError, match="expected 6 finite joint positions"):
         c.handle(c.keys.state, ArmStateMessage(timestamp=Timestamp.from_ns(4), step=4, joint_positions=[0.0] * 5,
                                      joint_velocities=[0.0] * 5, translation_error_m=0.0, rotation_error_deg=0.0))
+
+
+def test_features_waiting_for_a_state_that_never_comes_stay_bounded_and_counted(tmp_path):
+    """A driver that publishes no sim/state: the features wait, but never more than VIEWS_KEPT
+    steps of them; the older ones are dropped and counted, not kept for ever."""
+    from catavs.services.controller import VIEWS_KEPT
+
+    sc = _scenario(tmp_path, "arm-eye-to-hand", interaction="estimated", pose_source="lines")
+    task = arm_task(sc)
+    c = _service(tmp_path, sc)
+    c.handle("", _fe(0, _s_star(task), "teach"))
+    plant = ArmPlant(task)
+    s = _features(task, plant.T_camera_target())
+    assert len(_commands(c.handle("", _fe(0, s)))) == 1
+    n = VIEWS_KEPT + 30
+    for i in range(1, n + 1):
+        assert c.handle("", _fe(i, s)) == []
+    assert len(c.waiting) == VIEWS_KEPT + 1 and min(c.waiting) == n - VIEWS_KEPT
+    assert c.features_without_state == n - VIEWS_KEPT - 1
+    assert c.figures()["features_without_state"] == float(n - VIEWS_KEPT - 1)

@@ -186,21 +186,30 @@ def _add_noise_opencv(img: np.ndarray, seed: int, sigma: float) -> np.ndarray:
 
 
 _NOISE_POOL: list = []  # the one worker thread that draws the default noise (see _noise_worker)
+_NOISE_POOL_LOCK = threading.Lock()
 
 
 def _noise_worker():
     """The process's noise thread (made on first use, again in a forked child): :func:`render`
     hands it the default noise draw, which depends only on the seed, so OpenCV's generator runs
     while this thread projects, fills and blurs the strips (cv2 and numba's kernels release the
-    GIL): the same pixels, ~0.7 ms less wall time per VGA frame on two cores, the same CPU time."""
-    if not _NOISE_POOL:
-        from concurrent.futures import ThreadPoolExecutor
+    GIL): the same pixels, 1.78 -> 1.40 ms wall per VGA blur+noise frame on two cores at low load
+    (docs/performance.md section 9; under load the second core is busy and the gain goes)."""
+    with _NOISE_POOL_LOCK:
+        if not _NOISE_POOL:
+            from concurrent.futures import ThreadPoolExecutor
 
-        _NOISE_POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="catavs-noise"))
-    return _NOISE_POOL[0]
+            _NOISE_POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="catavs-noise"))
+        return _NOISE_POOL[0]
 
 
-os.register_at_fork(after_in_child=_NOISE_POOL.clear)  # a forked child has no copy of the thread
+def _noise_after_fork() -> None:  # a forked child has no copy of the thread (nor of a lock's holder)
+    global _NOISE_POOL_LOCK
+    _NOISE_POOL.clear()
+    _NOISE_POOL_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_noise_after_fork)
 
 
 def _strip_polygons(strips: tuple[Strip, ...], camera: CentralCamera, T_cs: np.ndarray,

@@ -30,13 +30,16 @@ intra-process communication); this is catavs's. A launch file's ``process: <grou
   A subscriber that appears later gets the next message, as Zenoh would give it.
 - **No cycles.** Data flows one way: a group whose members' declared outputs and inputs form a
   cycle (e.g. the simulator with the camera and the controller) is refused (:class:`CatavsError`,
-  one line). A hand-off that would re-enter a member already on the current chain (an output not
-  declared in ``outputs``) is dropped and counted at the consumer (``dropped.handoff_cycle``).
+  one line). Only declared outputs are handed: an output a member does not declare in ``outputs``
+  is only put (counted ``undeclared:<key>``), since it could lead back to a member on the chain,
+  whose lock this thread holds. A hand-off that would still re-enter a member on the current chain
+  is dropped and counted at the consumer (``dropped.handoff_cycle``), never waited for.
 - **Newest wins at the group's external inputs.** A consumer's ``newest_only`` key that is handed
   within the group (the tracker's camera image) moves up to the producer's exact input keys (the
   camera's view): a group that cannot keep up skips the oldest views waiting, counted
-  ``superseded``, never a queue; but never a phase's first view (``step`` 0), which carries the
-  tracker's initialisation (the tracker keeps that frame's FrameInfo for the same reason).
+  ``superseded``, never a queue; the producer's ``Service.supersedable`` keeps what must not be
+  skipped (the camera: teach Views and a phase's first View, which carries the tracker's
+  initialisation).
 - A member that sets ``done``, or one that fails, stops the whole group (one process, one exit).
 """
 
@@ -101,10 +104,8 @@ class Group:
         self._routes: dict[str, list[tuple[_Runner, tuple[type[Message], ...]]]] = {}
         self._route_lock = threading.Lock()
         self._chain = threading.local()  # the runners of the hand-off chain on this thread
-        upstream = self._newest_upstream()
+        self._newest_upstream()
         self.runners = [_Runner(s, session, group=self) for s in self.services]
-        for runner in self.runners:
-            runner.keep_first = frozenset(upstream.get(runner.service.name, ()))
 
     def _newest_upstream(self) -> dict[str, list[str]]:
         """Newest wins at the group's external inputs (module doc); the keys moved, per member."""
@@ -149,14 +150,15 @@ def _take(consumer: _Runner, key: str, message: Message, classes: tuple[type[Mes
           chain: list[_Runner]) -> None:
     """``consumer`` handles ``message`` handed on ``key``: counted as Zenoh samples are (module doc)."""
     service = consumer.service
+    if consumer in chain:  # this thread holds its lock already (never taken twice: a Lock would deadlock)
+        consumer.counters["received"] += 1
+        consumer.drop(key, "handoff_cycle", f"handed back along {' -> '.join(r.service.name for r in chain)}")
+        return
     with consumer.lock:
         consumer.counters["received"] += 1
         if key in service.ignored:
             consumer.counters["ignored"] += 1
             consumer.counters[f"ignored:{key}"] += 1
-            return
-        if consumer in chain:
-            consumer.drop(key, "handoff_cycle", f"handed back along {' -> '.join(r.service.name for r in chain)}")
             return
         if not isinstance(message, classes):
             consumer.drop(key, "wrong_schema", f"handed a {type(message).__name__}; this input takes "

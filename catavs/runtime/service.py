@@ -220,25 +220,10 @@ def _classes(spec: Any) -> tuple[type[Message], ...]:
     return tuple(spec) if isinstance(spec, (tuple, list)) else (spec,)
 
 
-def _first_of_phase(sample) -> bool:
-    """Whether a JSON sample is the first message of a phase (``"step": 0``); False if it does not parse."""
-    import json
-
-    try:
-        return json.loads(sample.payload.to_bytes()).get("step") == 0
-    except (ValueError, AttributeError):
-        return False
-
-
 class _Runner:
     """The wiring of one running service (see :func:`run_service`)."""
 
     trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
-
-    #: Newest-wins keys whose phase-first message (``step`` 0) is never superseded (set by a process
-    #: group that moved the tracker's newest-wins up to the camera's view: the tracker initialises
-    #: from a phase's first frame, :mod:`catavs.runtime.compose`).
-    keep_first: frozenset[str] = frozenset()
 
     def __init__(self, service: Service, session: zenoh.Session, group=None) -> None:
         self.service, self.session = service, session
@@ -275,7 +260,11 @@ class _Runner:
         trace = self.trace
         for out_key, out in outputs:
             if self.group is not None:  # composed (catavs.runtime.compose): hand-off first, then put if matched
-                self.group.hand_off(self, out_key, out)
+                if out_key in self.service.outputs:  # declared: the group's cycle check covers it
+                    self.group.hand_off(self, out_key, out)
+                else:  # undeclared: never handed (it could lead back to a member on this chain), only put
+                    self.counters["undeclared"] += 1
+                    self.counters[f"undeclared:{out_key}"] += 1
                 if not self.publisher(out_key).matching_status.matching:
                     self.counters["published"] += 1
                     self.counters[f"published:{out_key}"] += 1
@@ -353,10 +342,9 @@ class _Runner:
                         backlog.append(more)
                 except zenoh.ZError:  # undeclared meanwhile: handle what was drained, then stop
                     pass
-                # superseded unless a group keeps this key's phase-first message (keep_first) or the
-                # service keeps this one (Service.supersedable: the camera's teach Views)
-                if any(str(s.key_expr) == key for s in backlog) and not (
-                        key in self.keep_first and _first_of_phase(sample)) and self.service.supersedable(key, sample):
+                # superseded unless the service keeps this one (Service.supersedable: the camera's
+                # teach Views and phase-first Views, the tracker's teach images)
+                if any(str(s.key_expr) == key for s in backlog) and self._supersedable(key, sample):
                     with self.lock:
                         self.counters["received"] += 1
                         self.counters["superseded"] += 1
@@ -377,6 +365,16 @@ class _Runner:
                     self.drop(key, "decoder_error", f"{type(exc).__name__}: {exc}")
                     continue
                 self.dispatch(key, message, t_recv if trace is not None else 0)
+
+    def _supersedable(self, key: str, sample) -> bool:
+        """``Service.supersedable``; one that raises keeps the sample (counted ``handler_error``):
+        a hook's bug must not kill the receive thread."""
+        try:
+            return bool(self.service.supersedable(key, sample))
+        except Exception as exc:  # noqa: BLE001
+            with self.lock:
+                self.drop("supersedable", "handler_error", f"{type(exc).__name__}: {exc}")
+            return False
 
     def dispatch(self, key: str, message: Message, t_in: int = 0) -> None:
         """``handle`` a decoded (or handed) ``message`` and publish its outputs, under ``lock`` (held
