@@ -224,6 +224,7 @@ class _Runner:
     """The wiring of one running service (see :func:`run_service`)."""
 
     trace: HopTrace | None = None  # the hop trace, when asked for (module doc)
+    group = None  # a catavs.runtime.compose.Group when composed (set by __init__)
 
     def __init__(self, service: Service, session: zenoh.Session, group=None) -> None:
         self.service, self.session = service, session
