@@ -149,18 +149,16 @@ def test_a_phase_whose_first_views_were_superseded_still_starts_the_tracker_afre
 
 def test_teach_views_are_never_superseded_run_views_are():
     """The runtime asks ``Service.supersedable`` before skipping a newest-only sample; the camera's
-    answer (a teach View never gives way, a run View does) on a service busy with its first
-    message while ten more wait: every teach one handled in order, of the run ones the newest."""
-    import threading
+    answer (a teach View never gives way, a run View does) on a service whose channel already
+    holds eleven messages (the real receive loop, ``_Runner.receive``, fed without Zenoh): every
+    teach one handled in order, of the run ones the newest."""
+    from fake_channel import Channel, Sample, Session
 
-    import zenoh
-    from zenoh_inbox import Inbox, running_service, status_when_received
-
-    from catavs.runtime import RouterProcess, Service, encode, topic, zenoh_config
+    from catavs.runtime import Service, topic
+    from catavs.runtime.service import _Runner
     from catavs.schemas import FrameInfo, Timestamp
 
     key = topic("test", "sup", "view")
-    timeout = 20.0
 
     class Busy(Service):
         name = "busy"
@@ -169,36 +167,19 @@ def test_teach_views_are_never_superseded_run_views_are():
         supersedable = CameraService.supersedable
 
         def __init__(self) -> None:
-            self.gate, self.first, self.seen = threading.Event(), threading.Event(), []
+            self.seen = []
 
         def handle(self, k, message):
             self.seen.append((message.phase, message.step))
-            if not self.first.is_set():
-                self.first.set()
-                assert self.gate.wait(timeout)
             return []
 
-    svc, ns = Busy(), "t_supersede"
-    with RouterProcess() as router, \
-            zenoh.open(zenoh_config("client", connect=[router.endpoint], namespace=ns)) as session:
-        mine = Inbox(session.declare_subscriber(key, zenoh.handlers.FifoChannel(256)), timeout)
-        with running_service(session, svc, router.port, ns, timeout) as (status, _):
-            pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-
-            def put(step: int, phase: str) -> None:
-                payload, enc = encode(FrameInfo(timestamp=Timestamp.from_ns(step), step=step, phase=phase))
-                pub.put(payload, encoding=enc)
-
-            put(0, "teach")
-            assert svc.first.wait(timeout)  # busy with the first
-            for step in range(1, 11):
-                put(step, "teach" if step <= 5 else "run")
-            for _ in range(11):  # all of them reached this process's subscriber too
-                mine.get()
-            svc.gate.set()
-            final = status_when_received(status, 11)
+    svc = Busy()
+    runner = _Runner(svc, Session())
+    runner.receive(Channel([Sample(key, FrameInfo(timestamp=Timestamp.from_ns(step), step=step,
+                                                  phase="teach" if step <= 5 else "run")) for step in range(11)]),
+                   (FrameInfo,))
     assert svc.seen == [("teach", s) for s in range(6)] + [("run", 10)]
-    assert final.counters.get("superseded", 0) == 4
+    assert runner.counters["superseded"] == 4 and runner.counters["received"] == 11
 
 
 def test_a_failed_latency_run_is_reported_and_the_others_kept(monkeypatch, tmp_path):

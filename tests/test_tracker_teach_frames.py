@@ -9,58 +9,16 @@ depend on when samples arrive."""
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
-import zenoh
+from fake_channel import Channel, Sample, Session
 
 from catavs.pipeline.arm import arm_task
-from catavs.runtime import decode, encode
+from catavs.runtime import decode
 from catavs.runtime.service import _Runner
 from catavs.schemas import CameraInfo, CompressedImage, EdgeSites, FrameInfo, RawImage, Timestamp, View
 from catavs.schemas.sim import pose_from_matrix
 from catavs.services.camera import CameraParams, CameraService
 from catavs.services.tracker import TrackerParams, TrackerService
-
-
-class _Sample:
-    """What ``_Runner.receive`` reads of a Zenoh sample: its key, payload and encoding."""
-
-    def __init__(self, key: str, message) -> None:
-        body, self.encoding = encode(message)
-        self.key_expr, self.payload = key, type("P", (), {"to_bytes": lambda _self: body})()
-
-
-class _Channel:
-    """A FIFO channel already holding ``samples``; empty, ``recv`` ends the loop as an undeclared
-    subscriber does."""
-
-    def __init__(self, samples) -> None:
-        self.samples = deque(samples)
-
-    def recv(self):
-        if not self.samples:
-            raise zenoh.ZError("undeclared")
-        return self.samples.popleft()
-
-    def try_recv(self):
-        return self.samples.popleft() if self.samples else None
-
-
-class _Session:
-    """Publishers that keep what is put (the tracker's sites)."""
-
-    def __init__(self) -> None:
-        self.put = []
-
-    def declare_publisher(self, key, **_):
-        session = self
-
-        class Pub:
-            def put(self, payload, encoding=None):
-                session.put.append((key, payload, str(encoding)))
-
-        return Pub()
 
 
 def _frames(camera: CameraService, task) -> list:
@@ -72,7 +30,7 @@ def _frames(camera: CameraService, task) -> list:
             t += 1
             view = View(timestamp=Timestamp.from_ns(t * 5_000_000), step=step, phase=phase,
                         T_camera_scene=pose_from_matrix(T))
-            out += [_Sample(k, m) for k, m in camera.handle(camera.keys.view, view) if k != camera.keys.camera_info]
+            out += [Sample(k, m) for k, m in camera.handle(camera.keys.view, view) if k != camera.keys.camera_info]
     return out
 
 
@@ -81,9 +39,9 @@ def _tracked(supersede_teach: bool) -> tuple[list[tuple[str, int]], dict]:
     tracker = TrackerService(TrackerParams(scenario="arm-eye-in-hand"))
     if supersede_teach:  # the runtime's default answer: every image may give way (the old tracker)
         tracker.supersedable = lambda key, sample: True
-    session = _Session()
+    session = Session()
     runner = _Runner(tracker, session)
-    runner.receive(_Channel(_frames(camera, arm_task(camera.scenario))),
+    runner.receive(Channel(_frames(camera, arm_task(camera.scenario))),
                    (FrameInfo, RawImage, CompressedImage, CameraInfo))
     sites = [decode(p, e, EdgeSites) for k, p, e in session.put if k == tracker.keys.sites]
     return [(m.phase, m.step) for m in sites], dict(runner.counters)
