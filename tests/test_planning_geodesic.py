@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_planning import _cases, _unit  # the same random poses and lines
 
 from catavs.geometry import pose, so3_exp
 from catavs.planning import (
@@ -15,22 +16,6 @@ from catavs.planning import (
     reference_normals,
     start_rotation,
 )
-
-
-def _unit(v):
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _cases(R=400, k=4, seed=0):
-    """Random initial poses (rotations up to pi) and random lines (goal frame, h in [0.2, 2.2] m)."""
-    rng = np.random.default_rng(seed)
-    axis = _unit(rng.normal(size=(R, 3)))
-    angle = rng.uniform(0.0, np.pi, R)
-    T0 = pose(so3_exp(angle[:, None] * axis), rng.uniform(-2, 2, (R, 3)))
-    u = _unit(rng.normal(size=(R, k, 3)))
-    d = _unit(np.cross(u, rng.normal(size=(R, k, 3))))
-    P = rng.uniform(0.2, 2.2, (R, k))[..., None] * d
-    return T0, u, np.cross(P, u), rng
 
 
 def _measured(n_model, u_model, rng, kinds):
