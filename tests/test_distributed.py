@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from distributed_runs import assert_same_run, run_services
 from sockets import sockets as _sockets
 
 from catavs.errors import CatavsError
 from catavs.recording.runs import result_from_recording
-from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, default_launch, load_launch
-from catavs.runtime.run import run_launch
+from catavs.runtime.launch import LAUNCH_DIR, builtin_launch_text, load_launch
 from catavs.scenario import builtin_names, load_scenario
 from catavs.services import REGISTRY
 
@@ -23,9 +23,6 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
-    rec = tmp_path / "run.mcap"
-    launch = default_launch(scenario, record=str(rec))
-    launch = launch.model_copy(update={"namespace": f"test-{tmp_path.name}"})
     from catavs.scenario import ArmScenario
 
     robot = "arm" if isinstance(load_scenario(scenario), ArmScenario) else "pioneer"
@@ -36,7 +33,7 @@ def _distributed(tmp_path: Path, scenario: str, audit: dict | None = None):
                 audit[p.entry.name] = _sockets(p.popen.pid)
             audit["router"] = _sockets(lx.router.process.pid)
 
-    run = run_launch(launch, robot, during=during, log_dir=tmp_path / "logs", timeout_s=600)
+    run, rec = run_services(tmp_path, scenario, robot, during=during, timeout_s=600)
     return run, result_from_recording(rec)
 
 
@@ -49,11 +46,9 @@ def test_distributed_arm_equals_in_process(tmp_path, scenario):
     assert run.end is not None and run.end.converged, run.end
     # the same stages in one process (catavs sim --features image): the same run, step for step
     ref = simulate(load_scenario(scenario), "image")
-    assert dist.s.shape == ref.s.shape
-    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
+    assert_same_run(dist, ref)
     d, r = dist.summary(), ref.summary()
-    for key in ("iterations", "converged", "tracking_losses", "interaction_rank"):
+    for key in ("converged", "tracking_losses", "interaction_rank"):
         assert d[key] == r[key], key
     assert abs(d["final_translation_error_m"] - r["final_translation_error_m"]) < 1e-7
     # the recorder lost nothing: every data topic published was recorded, message for message

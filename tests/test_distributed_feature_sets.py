@@ -5,33 +5,18 @@ distributed lock-step run equals the in-process ``catavs sim --features image`` 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 
 from catavs.depth import depth_topic
 from catavs.recording.runs import result_from_recording
 from catavs.recording.typed import recorded_messages
 from catavs.runner import simulate
-from catavs.runtime.launch import default_launch
-from catavs.runtime.run import run_launch
 from catavs.scenario import load_scenario, scenario_to_json
 from catavs.schemas import DepthEstimateMessage, FeatureEstimate, FeaturesMessage, Timestamp, View
 from catavs.schemas.sim import pose_from_matrix
 from catavs.services.controller import ArmControllerService, ControllerParams
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _scenario_file(tmp_path: Path, base: str, **control) -> Path:
-    data = yaml.safe_load((ROOT / f"catavs/scenarios/{base}.yaml").read_text())
-    data["name"] = f"{base}-{'-'.join(str(v) for v in control.values())}"
-    data["control"] = {**(data.get("control") or {}), **control}
-    path = tmp_path / f"{data['name']}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+from tests.distributed_runs import assert_same_run, run_services, scenario_file
 
 
 def _estimate(step: int, n_k: np.ndarray, phase: str = "run", n_valid=None) -> FeatureEstimate:
@@ -53,7 +38,7 @@ def _view(step: int, T: np.ndarray) -> View:
 def test_controller_service_steps_like_the_in_process_controller(tmp_path, base, control):
     """The controller-arm service fed the in-process run's features and views gives
     its commands and depth estimates (sampled mode); features that arrive before their view wait for it."""
-    path = _scenario_file(tmp_path, base, **control)
+    path = scenario_file(tmp_path, base, **control)
     sc = load_scenario(str(path))
     res = simulate(sc, "sampled")  # the service filters as the image and sampled modes do (sigma_n 1e-3)
     assert res.converged, res.status
@@ -97,7 +82,7 @@ def test_controller_service_steps_like_the_in_process_controller(tmp_path, base,
 def test_controller_service_sphere_without_normals_drops_the_message(tmp_path):
     """A features message without the normals (an older features service) cannot feed the sphere
     set: the message is refused with a reason (the runtime drops and counts it)."""
-    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="sphere")
+    path = scenario_file(tmp_path, "arm-eye-to-hand", features="sphere")
     c = ArmControllerService(ControllerParams(scenario=str(path)))
     old = FeatureEstimate(timestamp=Timestamp.from_ns(0), step=0, phase="teach", s=[0.1, 0.2] * 4, valid=[True] * 4)
     with pytest.raises(ValueError, match="normals"):
@@ -107,7 +92,7 @@ def test_controller_service_sphere_without_normals_drops_the_message(tmp_path):
 def test_features_whose_view_never_comes_are_dropped_and_counted(tmp_path):
     """Real time: a run frame's features wait for its view; when the views have moved past it
     (its view was lost), the waiting features are dropped, counted and shown by catavs status."""
-    path = _scenario_file(tmp_path, "arm-eye-in-hand", interaction="mean")
+    path = scenario_file(tmp_path, "arm-eye-in-hand", interaction="mean")
     c = ArmControllerService(ControllerParams(scenario=str(path)))
     k = len(c.task.lines_o)
     s_star = np.tile([0.1, 0.2], k)
@@ -131,29 +116,17 @@ def test_feature_estimate_normals_are_optional_and_sized():
                         n=[0.0, 0.0], n_valid=[True])
 
 
-def _distributed(tmp_path: Path, scenario: Path):
-    rec = tmp_path / "run.mcap"
-    launch = default_launch(str(scenario), record=str(rec))
-    launch = launch.model_copy(update={"namespace": f"test-{tmp_path.name}"})
-    run = run_launch(launch, "arm", log_dir=tmp_path / "logs", timeout_s=900)
-    return run, rec
-
-
 @pytest.mark.slow
 def test_distributed_sphere_estimated_equals_in_process(tmp_path):
     """arm-eye-to-hand with ``features: sphere`` and ``interaction: estimated`` through the
     services (camera, tracker, features, controller-arm, simulator, recorder): the same run as
     ``catavs sim --features image``, step for step, the depth estimates recorded."""
-    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="sphere", interaction="estimated")
-    run, rec = _distributed(tmp_path, path)
+    path = scenario_file(tmp_path, "arm-eye-to-hand", features="sphere", interaction="estimated")
+    run, rec = run_services(tmp_path, path)
     assert run.end is not None and run.end.converged, run.end
     dist = result_from_recording(rec)
     ref = simulate(load_scenario(str(path)), "image")
-    assert dist.s.shape == ref.s.shape
-    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.s_star, ref.s_star, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
-    assert dist.summary()["iterations"] == ref.summary()["iterations"]
+    assert_same_run(dist, ref, s_star=True)
     depth = {m.step: m for topic, _, m in recorded_messages(rec) if topic == depth_topic("arm")}
     assert sorted(depth) == list(range(ref.t_s.size))
     np.testing.assert_allclose([depth[i].h_hat_m for i in sorted(depth)], ref.h_hat, rtol=0, atol=1e-9)

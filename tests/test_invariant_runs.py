@@ -220,15 +220,11 @@ def test_distributed_invariant_equals_in_process(tmp_path):
     features, controller-arm, simulator, recorder), lock-step: the same run as
     ``catavs sim --features image``, step for step."""
     from catavs.recording.runs import result_from_recording
-    from tests.test_distributed_feature_sets import _distributed, _scenario_file
+    from tests.distributed_runs import assert_same_run, run_services, scenario_file
 
-    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="invariant", interaction="mean")
-    run_, rec = _distributed(tmp_path, path)
+    path = scenario_file(tmp_path, "arm-eye-to-hand", features="invariant", interaction="mean")
+    run_, rec = run_services(tmp_path, path)
     assert run_.end is not None and run_.end.converged, run_.end
-    dist = result_from_recording(rec)
     ref = simulate_arm(load_scenario(str(path)), "image")
     assert ref.converged, ref.status
-    assert dist.s.shape == ref.s.shape
-    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
-    assert dist.summary()["iterations"] == ref.summary()["iterations"]
+    assert_same_run(result_from_recording(rec), ref)

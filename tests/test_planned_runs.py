@@ -5,11 +5,8 @@ deploy check asks for the pose from the lines, the scenario refuses it with the 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 
 from catavs import planning
 from catavs.deploy.manifest import pose_source_problems
@@ -18,20 +15,11 @@ from catavs.runner import simulate
 from catavs.scenario import load_scenario, scenario_to_json
 from catavs.schemas import FeatureEstimate, Timestamp, View
 from catavs.services.controller import ArmControllerService, ControllerParams
+from tests.distributed_runs import assert_same_run, run_services, scenario_file
 from tests.test_cli import _assert_one_line_error, run
 
-ROOT = Path(__file__).resolve().parent.parent
 ARMS = ["arm-eye-in-hand", "arm-eye-to-hand", "arm-eye-to-hand-miscalibrated"]
 
-
-def _scenario_file(tmp_path: Path, base: str, **control) -> Path:
-    data = yaml.safe_load((ROOT / f"catavs/scenarios/{base}.yaml").read_text())
-    data["name"] = f"{base}-{'-'.join(str(v) for v in control.values())}"
-    data["control"] = {**(data.get("control") or {}), **control}
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    path = tmp_path / f"{data['name']}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 def _planned(base: str, features: str, **control):
@@ -98,7 +86,7 @@ def test_planned_converges_from_images(base, features):
 
 
 def test_planned_is_refused_with_the_invariant_set_on_one_line(tmp_path):
-    path = _scenario_file(tmp_path, "arm-eye-in-hand", features="invariant", interaction="planned")
+    path = scenario_file(tmp_path, "arm-eye-in-hand", features="invariant", interaction="planned")
     with pytest.raises(ScenarioError, match="planned"):
         load_scenario(str(path))
     _assert_one_line_error(run("sim", str(path)), "planned")
@@ -107,10 +95,10 @@ def test_planned_is_refused_with_the_invariant_set_on_one_line(tmp_path):
 def test_deploy_check_treats_planned_like_the_models_that_need_a_pose(tmp_path):
     """A real robot gives no sim/view: planned (its plan starts from the pose of the lines at the
     first step) needs ``pose_source: lines`` like the current/mean/hybrid/estimated models."""
-    sc = load_scenario(str(_scenario_file(tmp_path / "a", "arm-eye-in-hand", interaction="planned")))
+    sc = load_scenario(str(scenario_file(tmp_path / "a", "arm-eye-in-hand", interaction="planned")))
     (p,) = pose_source_problems(sc)
     assert "control interaction planned needs the current pose" in p and p.endswith("set control.pose_source: lines")
-    sc = load_scenario(str(_scenario_file(tmp_path / "b", "arm-eye-in-hand", interaction="planned",
+    sc = load_scenario(str(scenario_file(tmp_path / "b", "arm-eye-in-hand", interaction="planned",
                                           features="sphere", pose_source="lines")))
     assert pose_source_problems(sc) == []
 
@@ -124,7 +112,7 @@ def test_controller_service_steps_like_in_process(tmp_path, base, features, pose
     first run step, the feedforward per step."""
     from catavs.schemas.sim import pose_from_matrix
 
-    path = _scenario_file(tmp_path, base, features=features, interaction="planned", pose_source=pose_source)
+    path = scenario_file(tmp_path, base, features=features, interaction="planned", pose_source=pose_source)
     sc = load_scenario(str(path))
     res = simulate(sc, "sampled")
     assert res.converged, res.status
@@ -163,18 +151,10 @@ def test_distributed_planned_run_equals_in_process(tmp_path):
     (camera, tracker, features, controller-arm, simulator, recorder, lock-step): the run is
     ``catavs sim --features image``'s, step for step (1e-9)."""
     from catavs.recording.runs import result_from_recording
-    from catavs.runtime.launch import default_launch
-    from catavs.runtime.run import run_launch
 
-    path = _scenario_file(tmp_path, "arm-eye-in-hand", features="sphere", interaction="planned")
-    rec = tmp_path / "run.mcap"
-    launch = default_launch(str(path), record=str(rec)).model_copy(update={"namespace": f"test-{tmp_path.name}"})
-    run_ = run_launch(launch, "arm", log_dir=tmp_path / "logs", timeout_s=900)
+    path = scenario_file(tmp_path, "arm-eye-in-hand", features="sphere", interaction="planned")
+    run_, rec = run_services(tmp_path, path)
     assert run_.end is not None and run_.end.converged, run_.end
-    dist = result_from_recording(rec)
     ref = simulate(load_scenario(str(path)), "image")
     assert ref.converged, ref.status
-    assert dist.s.shape == ref.s.shape
-    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
-    assert dist.summary()["iterations"] == ref.summary()["iterations"]
+    assert_same_run(result_from_recording(rec), ref)

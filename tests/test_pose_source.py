@@ -22,28 +22,17 @@ from catavs.runner import simulate
 from catavs.scenario import load_scenario, scenario_to_json
 from catavs.schemas import ArmStateMessage, FeatureEstimate, Timestamp, View
 from catavs.services.controller import ArmControllerService, ControllerParams
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _scenario_file(tmp_path: Path, base: str, **control) -> Path:
-    data = yaml.safe_load((ROOT / f"catavs/scenarios/{base}.yaml").read_text())
-    data["name"] = f"{base}-{'-'.join(str(v) for v in control.values())}"
-    data["control"] = {**(data.get("control") or {}), **control}
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    path = tmp_path / f"{data['name']}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+from tests.distributed_runs import assert_same_run, run_services, scenario_file
 
 
 def test_pose_source_defaults_to_view_and_refuses_other_values(tmp_path):
     assert load_scenario("arm-eye-in-hand").control.pose_source == "view"
     with pytest.raises(ScenarioError, match="pose_source"):
-        load_scenario(str(_scenario_file(tmp_path, "arm-eye-in-hand", pose_source="odometry")))
+        load_scenario(str(scenario_file(tmp_path, "arm-eye-in-hand", pose_source="odometry")))
 
 
 def _controller(tmp_path, base, **control):
-    sc = load_scenario(str(_scenario_file(tmp_path, base, **control)))
+    sc = load_scenario(str(scenario_file(tmp_path, base, **control)))
     task = arm_task(sc)
     lines_star = task.lines_o.transformed(task.T_c_o_star)
     sphere = sc.control.features == "sphere"
@@ -110,8 +99,8 @@ def test_runs_with_the_pose_from_lines_converge_like_with_the_view(tmp_path, bas
     ``lines``, from the simulator's poses with ``view``); sampled, its final errors within 2x of
     the view run's (plus the mode's noise floor 1 mm / 0.1 deg)."""
     control = {"features": features, "interaction": interaction}
-    ref = simulate(load_scenario(str(_scenario_file(tmp_path / "v", base, **control))), mode).summary()
-    got = simulate(load_scenario(str(_scenario_file(tmp_path / "l", base, **control, pose_source="lines"))),
+    ref = simulate(load_scenario(str(scenario_file(tmp_path / "v", base, **control))), mode).summary()
+    got = simulate(load_scenario(str(scenario_file(tmp_path / "l", base, **control, pose_source="lines"))),
                    mode).summary()
     assert ref["converged"] and got["converged"], (ref["status"], got["status"])
     te, re = got["final_translation_error_m"], got["final_rotation_error_deg"]
@@ -124,7 +113,7 @@ def test_runs_with_the_pose_from_lines_converge_like_with_the_view(tmp_path, bas
 
 def test_catavs_sim_runs_sphere_mean_with_the_pose_from_lines(tmp_path):
     """The command line: ``catavs sim`` with ``pose_source: lines`` (exact) converges."""
-    path = _scenario_file(tmp_path, "arm-eye-in-hand", features="sphere", interaction="mean", pose_source="lines")
+    path = scenario_file(tmp_path, "arm-eye-in-hand", features="sphere", interaction="mean", pose_source="lines")
     r = subprocess.run([sys.executable, "-m", "catavs.cli", "sim", str(path), "--features", "exact", "--json"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -139,7 +128,7 @@ def test_controller_service_with_lines_needs_no_view_and_steps_like_in_process(t
     """controller-arm with ``pose_source: lines`` subscribes to no ``sim/view``; fed the in-process
     sampled run's features alone (and, with ``estimated``, the joint states of each step, as the
     simulator's ``sim/state`` carries them) it gives that run's commands (1e-9)."""
-    path = _scenario_file(tmp_path, base, **control, pose_source="lines")
+    path = scenario_file(tmp_path, base, **control, pose_source="lines")
     sc = load_scenario(str(path))
     res = simulate(sc, "sampled")
     assert res.converged, res.status
@@ -210,7 +199,7 @@ def _ros2_problems(tmp_path: Path, scenario: str) -> list[str]:
 def test_a_real_robot_deployment_needs_the_pose_from_lines(tmp_path, control, refused):
     """``catavs deploy check`` of a ROS 2 robot: a model needing the current pose with
     ``pose_source: view`` is one problem (a sentence naming the fix); with ``lines`` it checks."""
-    scenario = _scenario_file(tmp_path / "sc", "arm-eye-in-hand", **control)
+    scenario = scenario_file(tmp_path / "sc", "arm-eye-in-hand", **control)
     problems = _ros2_problems(tmp_path / "m", str(scenario))
     if refused is None:
         assert problems == []
@@ -232,7 +221,7 @@ def test_deploy_check_refuses_it_on_one_line(tmp_path):
     """The command line: exit 2, one line naming the fix, no traceback."""
     import catavs.deploy
 
-    scenario = _scenario_file(tmp_path / "sc", "arm-eye-in-hand", interaction="mean")
+    scenario = scenario_file(tmp_path / "sc", "arm-eye-in-hand", interaction="mean")
     m = yaml.safe_load((Path(catavs.deploy.__file__).parent / "examples" / "arm-ros2-robot.yaml").read_text())
     m["params"]["scenario"] = str(scenario)
     path = tmp_path / "manifest.yaml"
@@ -255,22 +244,14 @@ def test_distributed_run_with_the_pose_from_lines_equals_in_process(tmp_path):
     from catavs.depth import depth_topic
     from catavs.recording.runs import result_from_recording
     from catavs.recording.typed import recorded_messages
-    from catavs.runtime.launch import default_launch
-    from catavs.runtime.run import run_launch
 
-    path = _scenario_file(tmp_path, "arm-eye-to-hand", features="sphere", interaction="estimated",
+    path = scenario_file(tmp_path, "arm-eye-to-hand", features="sphere", interaction="estimated",
                           pose_source="lines")
-    rec = tmp_path / "run.mcap"
-    launch = default_launch(str(path), record=str(rec)).model_copy(update={"namespace": f"test-{tmp_path.name}"})
-    run = run_launch(launch, "arm", log_dir=tmp_path / "logs", timeout_s=900)
+    run, rec = run_services(tmp_path, path)
     assert run.end is not None and run.end.converged, run.end
-    dist = result_from_recording(rec)
     ref = simulate(load_scenario(str(path)), "image")
     assert ref.converged, ref.status
-    assert dist.s.shape == ref.s.shape
-    np.testing.assert_allclose(dist.s, ref.s, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dist.twist_applied, ref.twist_applied, rtol=0, atol=1e-9)
-    assert dist.summary()["iterations"] == ref.summary()["iterations"]
+    assert_same_run(result_from_recording(rec), ref)
     depth = {m.step: m for topic, _, m in recorded_messages(rec) if topic == depth_topic("arm")}
     assert sorted(depth) == list(range(ref.t_s.size))
     np.testing.assert_allclose([depth[i].h_hat_m for i in sorted(depth)], ref.h_hat, rtol=0, atol=1e-9)
