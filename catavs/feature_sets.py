@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from catavs.errors import CatavsError, ScenarioError, ShapeError
-from catavs.features import features_from_normal, interaction_matrix, interaction_matrix_normal
+from catavs.features import features_from_normal, interaction_matrix, interaction_matrix_normal, normal_from_features
 from catavs.geometry import so3_log
 
 #: The feature sets a scenario's ``control.features`` may name.
@@ -138,6 +138,20 @@ def model_lines_sphere(n: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, n_mo
     u = oriented_directions(n, u_est, n_model, u_model)
     return interaction_matrix_sphere(n, u, h_est)
 
+
+
+def model_lines(s: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+    """Per-line ``paper`` interaction matrices (..., k, 2, 6) from measured s (..., k, 2) and the
+    estimated (u, h) (..., k, 3), (..., k): eqs. (15)-(17).
+
+    u_est is projected orthogonally to the measured normal (n_z > 0, from s) and oriented like
+    ``u_ref`` (the canonical direction, ERRATA 3), so the model is consistent with n_z > 0.
+    """
+    n_hat = normal_from_features(s)
+    u = u_est - np.sum(u_est * n_hat, axis=-1, keepdims=True) * n_hat
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    u = np.where(np.sum(u * u_ref, axis=-1, keepdims=True) < 0, -u, u)
+    return interaction_matrix(s, u, h_est)
 
 # ------------------------------------------------------------------ rotation-invariant set
 def line_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -327,6 +341,6 @@ def feature_set(name: str) -> FeatureSet:
 __all__ = ["FEATURE_SETS", "NORMAL_SETS", "RANK_TOL", "STUDY_FEATURE_SETS", "hybrid_rows", "invariant_task",
            "pinv_batch", "interaction_matrix_invariant", "invariant_features",
            "line_pairs", "rotation_from_normals", "FeatureSet", "feature_set", "interaction_matrix_sphere",
-           "model_lines_sphere",
+           "model_lines", "model_lines_sphere",
            "sphere_error",
            "orient_normals", "oriented_directions"]

@@ -51,8 +51,8 @@ from __future__ import annotations
 import numpy as np
 
 from catavs.errors import ShapeError
-from catavs.feature_sets import model_lines_sphere, orient_normals, oriented_directions
-from catavs.features import interaction_matrix, interaction_matrix_normal, normal_from_features, stack_rows
+from catavs.feature_sets import model_lines, model_lines_sphere, orient_normals, oriented_directions
+from catavs.features import interaction_matrix_normal, stack_rows
 from catavs.geometry import pose, so3_exp, so3_log
 from catavs.lines import MIN_LINE_DISTANCE_M
 
@@ -335,14 +335,8 @@ def planned_reference(plan: tuple, u_m: np.ndarray, m_m: np.ndarray, t_s: float,
     s_ref = n[..., :2] / nz
     s_dot = (n_dot[..., :2] * nz - n[..., :2] * n_dot[..., 2:]) / (nz * nz)
     u_or = oriented_directions(n, u_c, n, u_c)
-    # catavs.pipeline.arm.model_lines(s_ref, u_or, hs, u_ref): u made orthogonal to the n_z > 0
-    # normal of s_ref and oriented like u_ref = +-u_or (the paper's consistent pair), eqs. (15)-(17)
-    u_ref = np.where(nz < 0, -u_or, u_or)
-    n_pos = normal_from_features(s_ref)
-    u = u_or - np.sum(u_or * n_pos, axis=-1, keepdims=True) * n_pos
-    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    u = np.where(np.sum(u * u_ref, axis=-1, keepdims=True) < 0, -u, u)
-    L = stack_rows(interaction_matrix(s_ref, u, hs))
+    # u oriented like u_ref = +-u_or (the paper's consistent pair with the n_z > 0 normal of s_ref)
+    L = stack_rows(model_lines(s_ref, u_or, hs, np.where(nz < 0, -u_or, u_or)))
     return s_ref.reshape(R, 2 * k), s_dot.reshape(R, 2 * k), L, np.min(np.abs(n[..., 2]), axis=1)
 
 

@@ -29,6 +29,7 @@ from catavs.feature_sets import (
     NORMAL_SETS,
     feature_set,
     hybrid_rows,
+    model_lines,
     model_lines_sphere,
     orient_normals,
     oriented_directions,
@@ -36,7 +37,6 @@ from catavs.feature_sets import (
 )
 from catavs.features import (
     eye_to_hand_interaction_matrix,
-    interaction_matrix,
     normal_from_features,
     stack_rows,
 )
@@ -90,19 +90,6 @@ def perturb_directions(u: np.ndarray, amplitude: float, rng: np.random.Generator
     du = rng.uniform(-amplitude, amplitude, size=u.shape)
     up = u + du
     return up / np.linalg.norm(up, axis=-1, keepdims=True)
-
-
-def model_lines(s: np.ndarray, u_est: np.ndarray, h_est: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-    """Per-line interaction matrices (k, 2, 6) from measured s (k, 2) and estimated (u, h).
-
-    u_est is projected orthogonally to the measured normal and oriented like ``u_ref`` (the
-    canonical direction, ERRATA 3), so the model is consistent with n_z > 0.
-    """
-    n_hat = normal_from_features(s)
-    u = u_est - np.sum(u_est * n_hat, axis=-1, keepdims=True) * n_hat
-    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    u = np.where(np.sum(u * u_ref, axis=-1, keepdims=True) < 0, -u, u)
-    return interaction_matrix(s, u, h_est)
 
 
 @dataclass(frozen=True, eq=False)
