@@ -40,6 +40,8 @@ __all__ = [
 
 _QUATERNION_NORM_TOL = 1e-6
 _ROTATION_TOL = 1e-6
+_LAST_ROW, _EYE3 = np.array([0.0, 0.0, 0.0, 1.0]), np.eye(3)  # what pose_from_matrix compares with
+_LAST_ROW_TOL, _EYE3_TOL = _ROTATION_TOL + 1e-5 * _LAST_ROW, _ROTATION_TOL + 1e-5 * _EYE3  # allclose's bounds
 
 StepIndex = Annotated[int, Field(ge=0, description="Control step index, from 0.")]
 
@@ -329,9 +331,11 @@ def pose_from_matrix(T_a_b: np.ndarray) -> Pose:
     if T.shape != (4, 4):
         raise ShapeError(f"T_a_b: expected shape (4, 4), got {T.shape}")
     R = T[:3, :3]
+    # np.allclose(a, b, atol=_ROTATION_TOL) written out (|a - b| <= atol + rtol |b|, rtol 1e-5 as
+    # its default; NaN and inf fail as there): the same test without its ~20 us of overhead a call
     if (
-        not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=_ROTATION_TOL)
-        or not np.allclose(R.T @ R, np.eye(3), atol=_ROTATION_TOL)
+        not (np.abs(T[3] - _LAST_ROW) <= _LAST_ROW_TOL).all()
+        or not (np.abs(R.T @ R - _EYE3) <= _EYE3_TOL).all()
         or np.linalg.det(R) <= 0.0
     ):
         raise ValueError(

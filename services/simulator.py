@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from collections.abc import Iterator
 from typing import Literal
 
 import numpy as np
@@ -154,11 +155,12 @@ class SimulatorService(Service):
     def _T_camera_scene(self, phase: str) -> np.ndarray:
         return self.plant.T_camera_scene_star if phase == "teach" else self.plant.T_camera_scene()
 
-    def _view(self, step: int, phase: str) -> list:
+    def _view(self, step: int, phase: str, pose: bool = True) -> list:
+        """The View of ``step`` (and, in the run, the true pose unless ``pose`` is False)."""
         stamp = sim_time(step if phase == "run" else 0, self.dt)
         out = [(self.keys.view, View(timestamp=stamp, step=step, phase=phase,
                                      T_camera_scene=pose_from_matrix(self._T_camera_scene(phase))))]
-        if phase == "run":
+        if phase == "run" and pose:
             out.append((self.keys.pose, self._pose(stamp)))
         if self.params.mode == "lockstep":
             self._pending = (out[:1], time.monotonic())
@@ -216,13 +218,22 @@ class SimulatorService(Service):
         if st.mode != "servo" or self.command is None or self.command.step != st.step:
             return self._end(False, st.status if st.mode in ("stopped", "hold") else f"step {st.step}: no command")
         self.last_error = st.error_norm
-        out = self._apply(self.command)
+        report = self._execute(self.command)
         self.command = None
         self.step += 1
         done = self._done(st.step, st.converged and self.plant.converges_by_controller, st.status)
-        # the next view first: it is what the loop waits for (the camera renders it); the executed
-        # command and the state of the step only go to the recorder and the viewers
-        return out + self._end(*done) if done else self._view(self.step, "run") + out
+        if done:
+            return self._report(report) + self._end(*done)
+        return self._view_first(self._view(self.step, "run", pose=False), report)
+
+    def _view_first(self, view: list, report) -> Iterator:
+        """The next ``view`` first: it is what the loop waits for (the camera renders it); then,
+        made only once it has left (the runtime puts each output as this iteration yields it, so
+        the camera renders meanwhile), the true pose and the step's ``report`` (the executed
+        command and the state: they only go to the recorder and the viewers)."""
+        yield from view
+        yield self.keys.pose, self._pose(view[0][1].timestamp)
+        yield from self._report(report)
 
     def _done(self, step: int, converged: bool = False, status: str = "") -> tuple[bool, str] | None:
         """The end-of-run rule after step ``step`` was applied: the controller's convergence
@@ -235,10 +246,19 @@ class SimulatorService(Service):
             ended = "step limit reached"
         return None if ended is None else (self.plant.converged_at_end(ended), ended)
 
+    def _execute(self, cmd):
+        """``cmd`` executed now (the robot's step, its registry entry's); returns its report, a
+        callable (:meth:`_report` makes the messages)."""
+        return self.robot_spec.execute(self.plant, self.driver, cmd, self.dt, sim_time(cmd.step, self.dt))
+
+    def _report(self, report) -> list:
+        """The messages of an executed step's ``report`` (:meth:`_execute`): the executed command, the state."""
+        executed, state = report()
+        return [(self.keys.command, executed)] + ([(self.keys.state, state)] if state is not None else [])
+
     def _apply(self, cmd) -> list:
         """``cmd`` executed (the robot's step, its registry entry's): the executed command, the state."""
-        executed, state = self.robot_spec.execute(self.plant, self.driver, cmd, self.dt, sim_time(cmd.step, self.dt))
-        return [(self.keys.command, executed)] + ([(self.keys.state, state)] if state is not None else [])
+        return self._report(self._execute(cmd))
 
     def _end(self, converged: bool, status: str, **timing) -> list:
         self.finished = True

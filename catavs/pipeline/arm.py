@@ -293,9 +293,11 @@ class ArmPlant:
         return {"velocity": self.limits["velocity"], "position": self.limits["position"],
                 "near_singular": self.limits["near_singular"], "wheel": 0}
 
-    def pose_error(self) -> tuple[float, float]:
-        """(translation m, rotation deg) of the moving frame from its desired pose."""
-        te, re = pose_error(self.T_world_moving()[None], self.task.T_w_moving_star[None])
+    def pose_error(self, T_world_moving: np.ndarray | None = None) -> tuple[float, float]:
+        """(translation m, rotation deg) of the moving frame from its desired pose: now, or at
+        ``T_world_moving`` (4, 4), a pose :meth:`T_world_moving` gave earlier."""
+        T = self.T_world_moving() if T_world_moving is None else T_world_moving
+        te, re = pose_error(T[None], self.task.T_w_moving_star[None])
         return float(te[0]), float(re[0])
 
     def snapshot(self) -> dict:

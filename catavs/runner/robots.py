@@ -69,33 +69,42 @@ def _pioneer_max_steps(sc: PioneerScenario, max_steps: int) -> PioneerScenario:
 
 
 def _arm_execute(plant: ArmPlant, driver: RobotDriver, cmd: ArmCommandMessage, dt_s: float,
-                 stamp: Timestamp) -> tuple[ArmCommandMessage, ArmStateMessage | None]:
-    """The simulator's step of the arm: ``cmd``'s twist applied through ``driver`` for ``dt_s``;
-    the command as executed (the twist applied) and the state before the step (joints, their
-    velocities over the step, the pose error; None for the free flyer, which has no joints)."""
+                 stamp: Timestamp) -> Callable[[], tuple[ArmCommandMessage, ArmStateMessage | None]]:
+    """The simulator's step of the arm: ``cmd``'s twist applied now through ``driver`` for
+    ``dt_s``; returned, its report, made when called (the lock-step simulator calls it once the
+    next view has left): the command as executed (the twist applied) and the state before the step
+    (joints, their velocities over the step, the pose error; None for the free flyer, which has no
+    joints)."""
     q0 = plant.joint_state()
-    te, re = plant.pose_error()
-    executed = cmd.with_applied(driver.apply_velocity(cmd.twist_vw(), dt_s).applied)
-    if q0 is None:
-        return executed, None
-    qd = (plant.joint_state() - q0) / dt_s
-    return executed, ArmStateMessage(timestamp=stamp, step=cmd.step, joint_positions=q0.tolist(),
-                                     joint_velocities=qd.tolist(), translation_error_m=te, rotation_error_deg=re)
+    T0 = plant.T_world_moving()  # the pose before the step (its error: in the report)
+    applied = driver.apply_velocity(cmd.twist_vw(), dt_s).applied
+    q1 = plant.joint_state()
+
+    def report() -> tuple[ArmCommandMessage, ArmStateMessage | None]:
+        executed = cmd.with_applied(applied)
+        if q0 is None:
+            return executed, None
+        te, re = plant.pose_error(T0)
+        return executed, ArmStateMessage(timestamp=stamp, step=cmd.step, joint_positions=q0.tolist(),
+                                         joint_velocities=((q1 - q0) / dt_s).tolist(), translation_error_m=te,
+                                         rotation_error_deg=re)
+
+    return report
 
 
 def _pioneer_execute(plant: PioneerPlant, driver: RobotDriver, cmd: PioneerCommandMessage, dt_s: float,
-                     stamp: Timestamp) -> tuple[PioneerCommandMessage, PioneerStateMessage]:
-    """The simulator's step of the Pioneer: ``cmd``'s (v, omega) applied through ``driver`` for
-    ``dt_s``, booked by the plant; the command as executed (applied v, omega) and the state before
-    the step (x, y, theta, the distance travelled)."""
+                     stamp: Timestamp) -> Callable[[], tuple[PioneerCommandMessage, PioneerStateMessage]]:
+    """The simulator's step of the Pioneer: ``cmd``'s (v, omega) applied now through ``driver``
+    for ``dt_s``, booked by the plant; returned, its report (as the arm's): the command as executed
+    (applied v, omega) and the state before the step (x, y, theta, the distance travelled)."""
     x, y, th = plant.state
     distance = plant.distance
     rep = driver.apply_velocity(np.array([cmd.v, cmd.omega]), dt_s)
     av, aw = float(rep.applied[0]), float(rep.applied[1])
     plant.account(av, aw, rep.wheel_limited, dt_s)
-    return (cmd.model_copy(update={"applied_v": av, "applied_omega": aw}),
-            PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y), theta=float(th),
-                                distance_travelled=distance))
+    return lambda: (cmd.model_copy(update={"applied_v": av, "applied_omega": aw}),
+                    PioneerStateMessage(timestamp=stamp, step=cmd.step, x=float(x), y=float(y), theta=float(th),
+                                        distance_travelled=distance))
 
 
 @dataclass(frozen=True)
@@ -119,7 +128,7 @@ class Robot:
     progress_steps: Callable[..., int | None]  # scenario -> steps a progress bar counts (None: ends by distance)
     simulated_driver: type  # (plant) -> the simulated robot as a RobotDriver (catavs.pipeline.driver)
     ros2_driver: type  # (plant, Ros2Params) -> the ROS 2 robot as a RobotDriver; .ros_topics(params)
-    execute: Callable  # (plant, driver, command, dt_s, stamp) -> (executed command, state message | None)
+    execute: Callable  # (plant, driver, command, dt_s, stamp): applied; -> report() -> (executed command, state | None)
     ros2_robot: type  # (plant, Ros2Params, arm_command) -> this robot's side of ros2-robot (catavs.ros2.robot)
     scene_layout: Callable[..., SceneLayout]  # scenario or None -> what a viewer draws (catavs.runner.views)
     write_steps: Callable  # (recorder, SimTopics, result) -> the run's steps recorded (catavs.runner.records)

@@ -139,7 +139,11 @@ def spatial_jacobian(arm: DHArm, q: np.ndarray, T_flange_tool: np.ndarray | None
     z_i, o_i the axis and origin of DH frame i (i = 0..5). q (..., 6) rad; T_flange_tool (..., 4, 4)
     or None (tool = flange). Returns (..., 6, 6).
     """
-    F = joint_frames(arm, q)
+    return _spatial_jacobian_of_frames(joint_frames(arm, q), T_flange_tool)
+
+
+def _spatial_jacobian_of_frames(F: np.ndarray, T_flange_tool: np.ndarray | None) -> np.ndarray:
+    """:func:`spatial_jacobian` from the DH frames ``F`` (..., 7, 4, 4) of :func:`joint_frames`."""
     p = (F[..., 6, :, :] @ _tool(T_flange_tool))[..., :3, 3]
     z, o = F[..., :6, :3, 2], F[..., :6, :3, 3]
     cols = np.concatenate([np.cross(z, p[..., None, :] - o), z], axis=-1)  # (..., 6 joints, 6)
@@ -153,9 +157,15 @@ def body_jacobian(arm: DHArm, q: np.ndarray, T_flange_tool: np.ndarray | None = 
     ``twist_transform(pose(R_tool_base, 0)) @ J``: the two differ by a pure rotation of coordinates
     (same point, same singular values). Shapes as :func:`spatial_jacobian`.
     """
-    T_base_tool = forward_kinematics(arm, q) @ _tool(T_flange_tool)
+    return _body_jacobian_of_frames(joint_frames(arm, q), T_flange_tool)
+
+
+def _body_jacobian_of_frames(F: np.ndarray, T_flange_tool: np.ndarray | None) -> np.ndarray:
+    """:func:`body_jacobian` from the DH frames ``F`` (..., 7, 4, 4) of :func:`joint_frames` (one
+    chain of frames for the tool pose and the spatial Jacobian: the same numbers)."""
+    T_base_tool = F[..., 6, :, :] @ _tool(T_flange_tool)
     Rt = np.swapaxes(T_base_tool[..., :3, :3], -1, -2)
-    J = spatial_jacobian(arm, q, T_flange_tool)
+    J = _spatial_jacobian_of_frames(F, T_flange_tool)
     return np.concatenate([Rt @ J[..., :3, :], Rt @ J[..., 3:, :]], axis=-2)
 
 
@@ -176,7 +186,11 @@ def singularity_measures(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The condition number is inf at an exact singularity. It mixes m and rad, so it depends on the
     length unit; it is the same for :func:`spatial_jacobian` and :func:`body_jacobian`.
     """
-    s = np.linalg.svd(J, compute_uv=False)
+    return _measures_of_singular_values(np.linalg.svd(J, compute_uv=False))
+
+
+def _measures_of_singular_values(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`singularity_measures` from the singular values ``s`` (..., 6), largest first."""
     with np.errstate(divide="ignore"):
         cond = np.where(s[..., -1] > 0, s[..., 0] / np.where(s[..., -1] > 0, s[..., -1], 1), np.inf)
     return np.prod(s, axis=-1), cond
@@ -269,21 +283,33 @@ class SimulatedArm:
         self.T_world_base = _tool(T_world_base).copy()
         self.damping, self.damping_threshold = damping, damping_threshold
         self.singular_condition = singular_condition
+        self._frames_of: tuple[bytes, np.ndarray, np.ndarray] | None = None  # (q's bytes, frames, T_world_tool)
 
     def joint_state(self) -> np.ndarray:
         """Copy of the joint angles q, (6,) rad."""
         return self._q.copy()
 
+    def _frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(DH frames (7, 4, 4) of :func:`joint_frames`, ``T_world_tool`` (4, 4)) at the current q,
+        computed once per configuration (a step asks the pose and the Jacobian at one q several
+        times: the error before the step, the view and the pose after it). Keyed by q's bytes, so a
+        q set or changed in place from outside is seen; callers get copies or fresh products."""
+        key = self._q.tobytes()
+        if self._frames_of is None or self._frames_of[0] != key:
+            F = joint_frames(self.arm, self._q)
+            self._frames_of = (key, F, self.T_world_base @ F[6] @ self.T_flange_tool)
+        return self._frames_of[1], self._frames_of[2]
+
     def tool_pose_world(self) -> np.ndarray:
-        """``T_world_tool`` (4, 4) = T_world_base @ FK(q) @ T_flange_tool."""
-        return self.T_world_base @ forward_kinematics(self.arm, self._q) @ self.T_flange_tool
+        """``T_world_tool`` (4, 4) = T_world_base @ FK(q) @ T_flange_tool (a fresh copy)."""
+        return self._frames()[1].copy()
 
     def jacobian(self, frame: str = "tool") -> np.ndarray:
         """Current (6, 6) Jacobian: body_jacobian for frame "tool", spatial_jacobian for "base"."""
         if frame == "tool":
-            return body_jacobian(self.arm, self._q, self.T_flange_tool)
+            return _body_jacobian_of_frames(self._frames()[0], self.T_flange_tool)
         if frame == "base":
-            return spatial_jacobian(self.arm, self._q, self.T_flange_tool)
+            return _spatial_jacobian_of_frames(self._frames()[0], self.T_flange_tool)
         raise GeometryError(f"frame must be 'tool' or 'base', got {frame!r}")
 
     def apply_tool_twist(self, twist_vw: np.ndarray, dt: float, frame: str = "tool"):
@@ -310,8 +336,9 @@ class SimulatedArm:
         q_new = np.clip(q_free, lo, hi)
         qdot_applied = (q_new - self._q) / dt
         self._q = q_new
-        manip, cond = singularity_measures(J)
-        s_min = float(np.linalg.svd(J, compute_uv=False)[-1])
+        sv = np.linalg.svd(J, compute_uv=False)  # one decomposition for both measures and s_min
+        manip, cond = _measures_of_singular_values(sv)
+        s_min = float(sv[-1])
         return ArmStepReport(
             frame=frame, qdot_commanded=qdot_cmd, qdot_applied=qdot_applied,
             twist_applied=J @ qdot_applied, velocity_limited=bool(ratio > 1.0),
