@@ -5,8 +5,9 @@ the same as in one process whatever the services' speed. The simulator waits for
 ``wait_for`` (liveliness), publishes the scenario, then ``teach_frames`` views of the desired
 pose ("teach", s* taught), then a view per step of the run ("run"); after each controller status
 it applies the step's command (limits applied and reported in the executed command) and publishes
-the next view (first: what the loop waits for), with the true pose, then the executed command and
-the robot state. The run ends when the controller reports
+the next view (first: what the loop waits for; ``handle`` yields it before the rest is made, so it
+leaves while the simulator makes them), with the true pose, then the executed command and the robot
+state. The run ends when the controller reports
 convergence or stops, the step budget runs out, or the plant ends it (the Pioneer covered its
 distance or crossed under the line, :meth:`~catavs.pipeline.pioneer.PioneerPlant.end_of_run`):
 RunEnd.
