@@ -167,8 +167,10 @@ class SimulatorService(Service):
             self._pending = (out[:1], time.monotonic())
         return out
 
-    def _pose(self, stamp) -> PoseInFrame:
-        return PoseInFrame(timestamp=stamp, frame_id="world", pose=pose_from_matrix(self.plant.T_world_moving()))
+    def _pose(self, stamp, T_world_moving: np.ndarray | None = None) -> PoseInFrame:
+        """The true pose message: the moving frame in the world now, or ``T_world_moving`` (4, 4)."""
+        T = self.plant.T_world_moving() if T_world_moving is None else T_world_moving
+        return PoseInFrame(timestamp=stamp, frame_id="world", pose=pose_from_matrix(T))
 
     def _scenario_message(self) -> list:
         sc = self.scenario
@@ -225,15 +227,16 @@ class SimulatorService(Service):
         done = self._done(st.step, st.converged and self.plant.converges_by_controller, st.status)
         if done:
             return self._report(report) + self._end(*done)
-        return self._view_first(self._view(self.step, "run", pose=False), report)
+        return self._view_first(self._view(self.step, "run", pose=False), self.plant.T_world_moving(), report)
 
-    def _view_first(self, view: list, report) -> Iterator:
+    def _view_first(self, view: list, T_world_moving: np.ndarray, report) -> Iterator:
         """The next ``view`` first: it is what the loop waits for (the camera renders it); then,
         made only once it has left (the runtime puts each output as this iteration yields it, so
-        the camera renders meanwhile), the true pose and the step's ``report`` (the executed
-        command and the state: they only go to the recorder and the viewers)."""
+        the camera renders meanwhile), the true pose (``T_world_moving``, taken with the view) and
+        the step's ``report`` (the executed command and the state, from values taken at the step:
+        they only go to the recorder and the viewers)."""
         yield from view
-        yield self.keys.pose, self._pose(view[0][1].timestamp)
+        yield self.keys.pose, self._pose(view[0][1].timestamp, T_world_moving)
         yield from self._report(report)
 
     def _done(self, step: int, converged: bool = False, status: str = "") -> tuple[bool, str] | None:
