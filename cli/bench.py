@@ -161,18 +161,22 @@ def faults(
     fps: float = typer.Option(60.0, "--fps", min=1.0, help="Frame rate of the fault-free latency runs."),
     latency_only: bool = typer.Option(False, "--latency-only", help="The fault-free latency runs only."),
     hop_trace: bool = typer.Option(False, "--hop-trace", help="Each latency run, stage by stage (CATAVS_HOP_TRACE)."),
+    variant: list[str] = typer.Option(None, "--variant", help="A latency run's deployment, key=value[,...] "
+                                      "(link=tls|tcp, format=raw|jpeg|png, quality=N, scale=F, compose=yes|no); "
+                                      "repeat to compare, alternated. Default: link=tls and link=tcp."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Faults in a two-host deployment (network namespaces; root): stop latency, recovery, messages lost, TLS cost.
 
-    Example: sudo catavs bench faults --json; sudo catavs bench faults --latency-only --hop-trace --latency-runs 1
+    Example: sudo catavs bench faults --json; sudo catavs bench faults --latency-only --hop-trace --latency-runs 1;
+    sudo catavs bench faults --latency-only --variant format=jpeg --variant format=raw,compose=yes
     """
     from catavs.bench.faults import bench_faults
     from catavs.cli.output import print_json
 
     result = bench_faults(trials=trials, long_trials=long_trials, latency_runs=latency_runs, latency_fps=fps,
                           progress=None if as_json else (lambda msg: typer.echo(msg, err=True)),
-                          latency_only=latency_only, hop_trace=hop_trace)
+                          latency_only=latency_only, hop_trace=hop_trace, variants=variant or None)
     if as_json:
         print_json(result)
         return
@@ -207,12 +211,10 @@ def _print_link_latency(f2c: dict) -> None:
                        f"command {_ms(c['p50_ms'])} / {_ms(c['p99_ms'])} ms")
             for stage, v in r.get("stages", {}).get("stages", {}).items():
                 typer.echo(f"    {stage:20s} p50 {v['p50_us'] / 1e3:8.2f} ms   p99 {v['p99_us'] / 1e3:8.2f} ms")
-    def ms(v) -> str:
-        return "-" if v is None else f"{v:.1f}"
-
-    typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: TLS {ms(f2c['p50_ms']['tls'])} / "
-               f"{ms(f2c['p99_ms']['tls'])} ms, TCP {ms(f2c['p50_ms']['tcp'])} / {ms(f2c['p99_ms']['tcp'])} ms, "
-               f"TLS / TCP p50 {'-' if f2c['tls_over_tcp_p50'] is None else format(f2c['tls_over_tcp_p50'], '.2f')}")
+    each = ", ".join(f"{k} {_ms(f2c['p50_ms'][k])} / {_ms(f2c['p99_ms'][k])} ms" for k in f2c["p50_ms"])
+    ratio = f2c["tls_over_tcp_p50"]
+    typer.echo(f"frame-to-command at {f2c['fps']:g} frames/s, p50 / p99: {each}"
+               + ("" if ratio is None else f", TLS / TCP p50 {ratio:.2f}"))
 
 
 @app.command("shm")

@@ -94,6 +94,48 @@ def test_bad_manifests_are_one_line_errors(tmp_path, change, message):
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
+def _grouped(groups: dict[str, dict]) -> dict:
+    """The example with fields added to named services (``{name: {"process": ...}}``)."""
+    m = manifest_dict()
+    for spec in m["hosts"].values():
+        for e in spec["services"]:
+            e.update(groups.get(e["name"], {}))
+    return m
+
+
+@pytest.mark.parametrize("groups, message", [
+    ({"camera": {"process": "eyes"}, "tracker": {"process": "eyes"}}, "process group 'eyes' is on both hosts"),
+    ({"tracker": {"process": "features"}}, "process group 'features' is named like a service"),
+    ({"tracker": {"process": "link-base"}}, "named like a service or a reserved user"),
+    ({"features": {"process": "p", "restart": {"max_restarts": 1}}, "tracker": {"process": "p"}},
+     "different restart policies"),
+    ({"recorder": {"process": "p"}, "tracker": {"process": "p"}}, "cannot join a process group"),
+])
+def test_bad_process_groups_are_one_line_errors(tmp_path, groups, message):
+    path = write_manifest(tmp_path, _grouped(groups), certs=False)
+    r = catavs("deploy", "check", str(path))
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_process_group_on_the_base_checks_and_runs_as_one_session(tmp_path):
+    m = _grouped({n: {"process": "pipeline"} for n in ("tracker", "features", "controller-arm")})
+    mf, base = load_manifest(write_manifest(tmp_path, m))
+    assert check_manifest(mf, base, REGISTRY) == []
+    plan = plan_host(mf, base, "base", tmp_path / "run", REGISTRY)
+    assert set(plan.clients) == {"pipeline", "recorder", "supervisor-base"}
+    assert plan.clients["pipeline"]["transport"]["auth"]["usrpwd"]["user"] == "pipeline"
+    # the launch runs the three as one child, which logs in with the group's config
+    from catavs.runtime.launch import Launch
+
+    lx = Launch(plan.launch, client_configs=plan.service_client_files())
+    (group,) = [p for p in lx.procs if p.group]
+    cmd = lx.command(group)
+    assert group.names == ["tracker", "features", "controller-arm"]
+    assert cmd[cmd.index("--zenoh-config") + 1] == str(plan.client_files()["pipeline"])
+    robot = plan_host(mf, base, "robot", tmp_path / "run-robot", REGISTRY)  # the robot's router knows no group
+    assert "pipeline" not in robot.clients
+
+
 def test_certificate_problems_are_named(tmp_path):
     hosts = dict(ADDRESSES)
     make_certs(tmp_path / "old", hosts, days=1, now=dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=3))

@@ -70,6 +70,35 @@ def test_the_chain_joins_the_services_traces_by_frame_and_adds_up(tmp_path):
     assert sum(st[s]["p50_us"] for s in after) == pytest.approx(st["total"]["p50_us"], rel=1e-9)
 
 
+def test_a_hop_handed_within_a_process_group_has_no_publish_and_still_adds_up(tmp_path):
+    """Composed (catavs.runtime.compose): the tracker hands its sites to the features, and those
+    their s to the controller, before putting them (the command is put first, the sites last);
+    the chain takes the hand-off as the hop. Times in ns, one frame."""
+    stamp = 100
+    rows = {"simulator": [["put", f"{K}/sim/view", stamp, "run", 500, 510, 520],
+                          ["recv", f"{K}/controller/command", stamp, "", 5500, 5510, 5520, 5530]],
+            "camera": [["recv", f"{K}/sim/view", stamp, "run", 1000, 1010, 2000, 2100],
+                       ["put", f"{K}/camera/image", stamp, "", 2010, 2020, 2030]],
+            "tracker": [["recv", f"{K}/camera/image", stamp, "", 3000, 3010, 4000, 6100],
+                        ["put", f"{K}/tracker/sites", stamp, "", 5990, 6000, 6010]],
+            "features": [["recv", f"{K}/tracker/sites", stamp, "", 4050, 4050, 4500, 5700],
+                         ["put", f"{K}/features/s", stamp, "", 5590, 5600, 5610]],
+            "controller-arm": [["recv", f"{K}/features/s", stamp, "", 4550, 4550, 5000, 5100],
+                               ["put", f"{K}/controller/command", stamp, "", 5010, 5020, 5030]]}
+    _write(tmp_path, rows)
+    out = frame_chain(tmp_path)
+    assert out["frames"] == 1 and out["handed"] == ["s", "sites"]
+    st = {k: v["p50_us"] * 1e3 for k, v in out["stages"].items()}
+    assert st == pytest.approx({
+        "view.transit": 490, "camera.handle": 990, "camera.publish": 20, "image.transit": 980, "tracker.decode": 10,
+        "tracker.handle": 990, "tracker.publish": 0, "sites.transit": 50, "features.decode": 0,
+        "features.handle": 450, "features.publish": 0, "s.transit": 50, "controller.decode": 0,
+        "controller.handle": 450, "controller.publish": 20, "command.transit": 480, "driver.decode": 10,
+        "total": 3510, "view_to_command": 5000})
+    after = [s for s in st if s not in ("view.transit", "camera.handle", "total", "view_to_command")]
+    assert sum(st[s] for s in after) == pytest.approx(st["total"])
+
+
 def test_frames_the_tracker_dropped_and_other_phases_are_left_out(tmp_path):
     rows = _traces([100, 200, 300])
     rows["tracker"] = [r for r in rows["tracker"] if r[2] != 200]  # frame 200 superseded at the tracker
@@ -85,7 +114,7 @@ def test_frames_the_tracker_dropped_and_other_phases_are_left_out(tmp_path):
 
 def test_no_trace_no_frames(tmp_path):
     out = frame_chain(tmp_path)
-    assert out == {"frames": 0, "stages": {}}
+    assert out == {"frames": 0, "handed": [], "stages": {}}
 
 
 def test_capture_to_command_is_the_black_boxs_receive_time_against_the_capture_stamp():
@@ -188,7 +217,8 @@ def test_a_failed_latency_run_is_reported_and_the_others_kept(monkeypatch, tmp_p
 
     calls = []
 
-    def fake(pair, d, tls, seconds, fps, hop_trace=False):
+    def fake(pair, d, variant, seconds, fps, hop_trace=False):
+        tls = variant.get("link", "tls") == "tls"
         calls.append(tls)
         if not tls and len(calls) == 2:
             raise CatavsError("bench faults: the TCP latency run in x commanded no frame")

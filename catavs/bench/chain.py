@@ -23,6 +23,10 @@ driver`` of the frame's timestamp), the stages in order:
 * ``s.transit``, ``controller.decode``, ``controller.handle``, ``controller.publish``;
 * ``command.transit``: the command's ``put`` starting to the driver's ``recv`` (back across the
   link), then ``driver.decode``;
+* a message handed between members of one process group (:mod:`catavs.runtime.compose`: the
+  consumer receives it before the producer's put, which comes after the hand-off) has no publish
+  (0) and its ``<hop>.transit`` runs from the producer's handle ending to the consumer's receipt
+  (the hand-off, the consumer's lock); such hops are listed in ``handed``;
 * ``total``: the camera's handle ending to the driver's decode ending (what the stages after
   ``camera.handle`` add up to); ``view_to_command``: the View's put to the driver's decode
   ending (what the real-time driver's frame-to-command latency measures: it starts the clock
@@ -61,7 +65,7 @@ def _service_rows(traces: dict[str, list], service: str) -> list:
 
 
 def frame_chain(trace_dir: str | Path) -> dict:
-    """``{"frames": n, "stages": {stage: summary in us}}`` over the run-phase frames (the driver's
+    """``{"frames": n, "handed": [hop, ...], "stages": {stage: summary in us}}`` over the run-phase frames (the driver's
     run Views) whose command reached the driver (module doc). A stamp seen twice keeps its last row
     (a teach frame shares its stamp with a run frame; the run's come later)."""
     traces = _rows(Path(trace_dir))
@@ -83,22 +87,29 @@ def frame_chain(trace_dir: str | Path) -> dict:
     def add(name: str, value: int) -> None:
         stages.setdefault(name, []).append(value)
 
-    frames = 0
+    frames, handed = 0, set()
     for stamp in sorted(views):
         if not all(stamp in recv[s] for s, *_ in CHAIN) or not all(stamp in put[s] for s, _, o in CHAIN if o):
             continue  # not commanded (a frame the tracker dropped for a newer one), or not traced
         frames += 1
         add("view.transit", recv["camera"][stamp][0] - views[stamp][1])
-        for i, (service, in_suffix, _) in enumerate(CHAIN):
+        for i, (service, _, out_suffix) in enumerate(CHAIN):
             name = _STAGE_NAMES.get(service, service)
-            t_recv, t_decoded, t_handled, t_published = recv[service][stamp]
+            t_recv, t_decoded, t_handled, _ = recv[service][stamp]
             if i > 0:
-                add(f"{_HOP_NAMES[in_suffix]}.transit", t_recv - put[CHAIN[i - 1][0]][stamp][1])
                 add(f"{name}.decode", t_decoded - t_recv)
-            if service != "simulator":
-                add(f"{name}.handle", t_handled - t_decoded)
-                add(f"{name}.publish", put[service][stamp][1] - t_handled)
+            if out_suffix is None:
+                continue
+            add(f"{name}.handle", t_handled - t_decoded)
+            t_put, t_next = put[service][stamp][1], recv[CHAIN[i + 1][0]][stamp][0]
+            if t_next < t_put:  # handed in one process before its put (a process group): no publish, no hop
+                add(f"{name}.publish", 0)
+                add(f"{_HOP_NAMES[out_suffix]}.transit", t_next - t_handled)
+                handed.add(_HOP_NAMES[out_suffix])
+            else:
+                add(f"{name}.publish", t_put - t_handled)
+                add(f"{_HOP_NAMES[out_suffix]}.transit", t_next - t_put)
         add("total", recv["simulator"][stamp][1] - recv["camera"][stamp][2])
         add("view_to_command", recv["simulator"][stamp][1] - views[stamp][1])
-    return {"frames": frames,
+    return {"frames": frames, "handed": sorted(handed),
             "stages": {k: summary(v, unit="us", scale=1e-3, count=False) for k, v in stages.items()}}

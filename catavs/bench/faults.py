@@ -13,7 +13,8 @@ For each fault: the stop latency (the fault to the driver's Watchdog "stopped", 
 same machine), the recovery time (the fault's end to Watchdog "running"). Then messages lost per
 topic across the link (what the robot's black box recorded against what the base's recorder
 recorded, and the reverse), and two fault-free runs per link kind to compare frame-to-command
-latency over mutual TLS and over plain TCP (RunEnd's p50/p99, measured by the driver), at
+latency over mutual TLS and over plain TCP (RunEnd's p50/p99, measured by the driver; other
+deployments with ``variants``: the link's image format and scale, the base's services composed), at
 ``latency_fps`` frames/s (default 60, the rate issue 13's two-host targets are set at: the
 scenario's control period set to 1 / fps, as ``catavs bench loop --mode realtime --fps`` does).
 """
@@ -66,16 +67,68 @@ def _ticks(dep: Deployment, seconds: float, dt: float = 0.04) -> None:
     dep.wait_step(step + max(1, round(seconds / dt)), timeout_s=120)
 
 
+#: The latency runs' deployments when no ``--variant`` is given: the example over mutual TLS and
+#: over plain TCP (what TLS costs).
+DEFAULT_VARIANTS = {"tls": {}, "tcp": {"link": "tcp"}}
+
+#: What a latency run's ``--variant`` may change of the example deployment (``key=value``, comma-separated).
+VARIANT_KEYS = {
+    "link": "tls or tcp (plain TCP: what TLS costs)",
+    "format": "the images across the link: raw (mono8, not re-encoded), jpeg or png (link.images.format)",
+    "quality": "JPEG quality 1-100 (link.images.jpeg_quality)",
+    "scale": "downsampling of the images across the link, 0 < scale <= 1 (link.images.scale)",
+    "compose": "yes: the base's tracker, features and controller in one process group (one session, "
+               "messages handed between them); no: each its own process",
+}
+
+
+def parse_variant(spec: str) -> dict:
+    """``"format=raw,scale=0.5"`` -> ``{"format": "raw", "scale": 0.5}`` (:data:`VARIANT_KEYS`),
+    each value checked as the manifest checks it; CatavsError (one line) otherwise."""
+    from pydantic import ValidationError
+
+    from catavs.deploy.manifest import ImageLink
+
+    out: dict = {}
+    for item in filter(None, (x.strip() for x in spec.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or key not in VARIANT_KEYS:
+            raise CatavsError(f"bench faults: --variant {spec!r}: {item!r} is not key=value with a key among "
+                              f"{', '.join(VARIANT_KEYS)}")
+        if key in out:
+            raise CatavsError(f"bench faults: --variant {spec!r}: {key} given twice")
+        out[key] = value
+    if out.get("link", "tls") not in ("tls", "tcp"):
+        raise CatavsError(f"bench faults: --variant {spec!r}: link is tls or tcp, not {out['link']!r}")
+    if out.get("compose", "no") not in ("yes", "no"):
+        raise CatavsError(f"bench faults: --variant {spec!r}: compose is yes or no, not {out['compose']!r}")
+    images = {k2: out[k] for k, k2 in (("format", "format"), ("quality", "jpeg_quality"), ("scale", "scale"))
+              if k in out}
+    try:
+        checked = ImageLink.model_validate(images)
+    except ValidationError as err:
+        e = err.errors()[0]
+        raise CatavsError(f"bench faults: --variant {spec!r}: {e['loc'][0]}: {e['msg']}") from None
+    for k, k2 in (("quality", "jpeg_quality"), ("scale", "scale")):
+        if k in out:
+            out[k] = getattr(checked, k2)
+    return out
+
+
 def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6, long_cut_s: float = 2.5,
                  loss_s: float = 0.6, latency_s: float = 8.0, latency_runs: int = 2, latency_fps: float = 60.0,
                  progress: Callable[[str], None] | None = None, latency_only: bool = False,
-                 hop_trace: bool = False) -> dict:
+                 hop_trace: bool = False, variants: list[str] | None = None) -> dict:
     """Run the fault campaign (module docstring); the figures as a dict. The latency runs last
     ``latency_s`` seconds of driver time each, at ``latency_fps`` frames/s. ``latency_only``: the
     latency runs only (no fault). ``hop_trace``: the services of each latency run record their hops
-    (``CATAVS_HOP_TRACE``) and each run gives its ``stages`` (:func:`catavs.bench.chain.frame_chain`)."""
+    (``CATAVS_HOP_TRACE``) and each run gives its ``stages`` (:func:`catavs.bench.chain.frame_chain`).
+    ``variants``: the latency runs' deployments (:func:`parse_variant` specs, each run ``latency_runs``
+    times, alternated: an A/B under the same load), named by their specs; default
+    :data:`DEFAULT_VARIANTS`."""
     if not latency_fps > 0 or not latency_s > 0:
         raise CatavsError(f"bench faults: --fps {latency_fps:g} and the latency run's {latency_s:g} s must be > 0")
+    chosen = DEFAULT_VARIANTS if not variants else {v: parse_variant(v) for v in variants}
     reason = skip_reason()
     if reason is not None:
         raise CatavsError(f"bench faults needs network namespaces (root, iproute2): {reason}")
@@ -85,15 +138,15 @@ def bench_faults(trials: int = 5, long_trials: int = 2, short_cut_s: float = 0.6
     try:
         if latency_only:
             return {"frame_to_command": _latency_runs(pair, work, say, (latency_s, latency_fps), latency_runs,
-                                                      hop_trace), "work_dir": str(work)}
+                                                      hop_trace, chosen), "work_dir": str(work)}
         return _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s,
-                         (latency_s, latency_fps), latency_runs, hop_trace)
+                         (latency_s, latency_fps), latency_runs, hop_trace, chosen)
     finally:
         pair.close()
 
 
 def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, loss_s, latency, latency_runs,
-              hop_trace=False):
+              hop_trace=False, variants=DEFAULT_VARIANTS):
     faults: list[dict] = []
     dep = Deployment(pair, write_manifest(work / "faults"), work / "faults").start()
     try:
@@ -157,46 +210,62 @@ def _campaign(pair, work, say, trials, long_trials, short_cut_s, long_cut_s, los
                     "recovery": summary(v["recovery"], maximum=True),
                     "stopped_by": sorted(v["reasons"])} for k, v in table.items()],
         "messages_lost_across_link": lost,
-        "frame_to_command": _latency_runs(pair, work, say, latency, latency_runs, hop_trace),
+        "frame_to_command": _latency_runs(pair, work, say, latency, latency_runs, hop_trace, variants),
         "work_dir": str(work),
     }
 
 
 def _latency_runs(pair: NetnsPair, work: Path, say, latency: tuple[float, float], latency_runs: int,
-                  hop_trace: bool) -> dict:
-    """``latency_runs`` fault-free runs per link kind, TLS and TCP alternated (A/B under the same load)."""
+                  hop_trace: bool, variants: dict[str, dict] = DEFAULT_VARIANTS) -> dict:
+    """``latency_runs`` fault-free runs per variant (default TLS and TCP), the variants alternated
+    (A/B under the same load): per variant its runs and the medians over them of p50 / p99."""
     latency_s, fps = latency
-    runs: dict[str, list] = {"tls": [], "tcp": []}
+    runs: dict[str, list] = {name: [] for name in variants}
     for i in range(latency_runs):
-        for kind in ("tls", "tcp"):
-            say(f"latency run {i + 1}/{latency_runs} over {kind} at {fps:g} frames/s")
+        for j, (name, variant) in enumerate(variants.items()):
+            say(f"latency run {i + 1}/{latency_runs} of {name} at {fps:g} frames/s")
             try:
-                runs[kind].append(_latency_run(pair, work / f"lat-{kind}-{i}", kind == "tls", latency_s, fps,
-                                               hop_trace))
+                runs[name].append(_latency_run(pair, work / f"lat-{j}-{i}", variant, latency_s, fps, hop_trace))
             except CatavsError as err:  # one failed run is reported, not the whole campaign lost
                 say(str(err))
-                runs[kind].append({"error": str(err)})
+                runs[name].append({"error": str(err)})
     ok = {k: [r for r in v if "error" not in r] for k, v in runs.items()}
     p50 = {k: median(r["frame_to_command_p50_ms"] for r in v) for k, v in ok.items()}
     p99 = {k: median(r["frame_to_command_p99_ms"] for r in v) for k, v in ok.items()}
-    ratio = p50["tls"] / p50["tcp"] if p50["tls"] is not None and p50["tcp"] else None
+    ratio = p50["tls"] / p50["tcp"] if p50.get("tls") is not None and p50.get("tcp") else None
     c50 = {k: median(r["capture_to_command"]["p50_ms"] for r in v) for k, v in ok.items()}
-    return {"fps": fps, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio,
-            "capture_to_command_p50_ms": c50}
+    c99 = {k: median(r["capture_to_command"]["p99_ms"] for r in v) for k, v in ok.items()}
+    return {"fps": fps, "variants": variants, "runs": runs, "p50_ms": p50, "p99_ms": p99, "tls_over_tcp_p50": ratio,
+            "capture_to_command_p50_ms": c50, "capture_to_command_p99_ms": c99}
 
 
-def latency_manifest(d: Path, tls: bool, seconds: float, fps: float) -> dict:
+#: The base's services a ``compose=yes`` variant puts in one process group, and the group's name.
+COMPOSED = ("tracker", "features", "controller-")
+COMPOSED_GROUP = "pipeline"
+
+
+def latency_manifest(d: Path, variant: dict, seconds: float, fps: float) -> dict:
     """The example deployment for one fault-free latency run: the scenario's control period
-    1 / ``fps`` (a variant written to ``d``/scenario.json), ``seconds`` of driver steps."""
+    1 / ``fps`` (a variant written to ``d``/scenario.json), ``seconds`` of driver steps, with the
+    ``variant``'s changes (:func:`parse_variant`)."""
     m = example_manifest()
-    m["link"]["tls"] = tls
+    m["link"]["tls"] = variant.get("link", "tls") == "tls"
+    images = m["link"]["images"]
+    for k, k2 in (("format", "format"), ("quality", "jpeg_quality"), ("scale", "scale")):
+        if k in variant:
+            images[k2] = variant[k]
+    if "compose" in variant:
+        for e in m["hosts"]["base"]["services"]:
+            e.pop("process", None)
+            if variant["compose"] == "yes" and e["service"].startswith(COMPOSED):
+                e["process"] = COMPOSED_GROUP
     sc = load_scenario(m["params"]["scenario"])
     sc = type(sc).model_validate({**sc.model_dump(), "name": f"{sc.name}-{fps:g}fps",
                                   "control": {**sc.control.model_dump(), "dt_s": 1.0 / fps}})
     d.mkdir(parents=True, exist_ok=True)
-    variant = d / "scenario.json"
-    variant.write_text(scenario_to_json(sc), encoding="utf-8")
-    m["params"]["scenario"] = str(variant)
+    path = d / "scenario.json"
+    path.write_text(scenario_to_json(sc), encoding="utf-8")
+    m["params"]["scenario"] = str(path)
     sim = next(s for s in m["hosts"]["robot"]["services"] if s["service"] == "simulator")
     sim["params"] = {"max_steps": max(2, round(seconds * fps))}
     return m
@@ -213,12 +282,15 @@ def capture_to_command(messages) -> dict:
     return summary(ms, maximum=True)
 
 
-def _latency_run(pair: NetnsPair, d: Path, tls: bool, seconds: float, fps: float, hop_trace: bool = False) -> dict:
-    """One fault-free run of ``seconds`` of driver time at ``fps`` frames/s; the driver's figures
-    (with ``hop_trace``, also its ``stages``: :func:`catavs.bench.chain.frame_chain`)."""
+def _latency_run(pair: NetnsPair, d: Path, variant: dict, seconds: float, fps: float,
+                 hop_trace: bool = False) -> dict:
+    """One fault-free run of ``seconds`` of driver time at ``fps`` frames/s of the deployment
+    ``variant`` (:func:`latency_manifest`); the driver's figures (with ``hop_trace``, also its
+    ``stages``: :func:`catavs.bench.chain.frame_chain`)."""
     from catavs.runtime.service import HOP_TRACE_ENV
 
-    m = latency_manifest(d, tls, seconds, fps)
+    m = latency_manifest(d, variant, seconds, fps)
+    tls = m["link"]["tls"]
     trace_dir = d / "hop-trace"
     env_before = os.environ.get(HOP_TRACE_ENV)
     if hop_trace:

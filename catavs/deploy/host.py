@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from catavs.runtime.launch import LaunchFile
 from catavs.runtime.registry import ServiceRegistry
 
 from .manifest import DeployManifest, check_manifest, placement, service_params
-from .users import load_users, supervisor_user
+from .users import load_users, service_sessions, supervisor_user
 from .zenoh_configs import client_config, router_config
 
 __all__ = ["HostPlan", "deploy_host", "plan_host"]
@@ -32,11 +32,19 @@ class HostPlan:
     host: str
     launch: LaunchFile
     router: dict
-    clients: dict[str, dict]  # session (service or supervisor) -> client config
+    clients: dict[str, dict]  # session (service, process group or supervisor) -> client config
     run_dir: Path
+    session_of: dict[str, str] = field(default_factory=dict)  # service -> its session (a group's name)
 
     def client_files(self) -> dict[str, Path]:
+        """Session -> its client config file."""
         return {name: self.run_dir / "zenoh" / f"{name}.json5" for name in self.clients}
+
+    def service_client_files(self) -> dict[str, Path]:
+        """Each service (and the supervisor) -> the client config of its session (a process group's
+        members share their group's)."""
+        files = self.client_files()
+        return {**files, **{svc: files[session] for svc, session in self.session_of.items()}}
 
     @property
     def router_file(self) -> Path:
@@ -86,12 +94,15 @@ def plan_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, servi
         if entry.service != "simulator":
             params.pop("wait_for", None)
         services.append({"name": entry.name, "service": entry.service, "params": params,
-                         **({"restart": entry.restart.model_dump()} if entry.restart else {})})
+                         **({"restart": entry.restart.model_dump()} if entry.restart else {}),
+                         **({"process": entry.process} if entry.process else {})})
     launch = LaunchFile.model_validate({"name": f"{m.name}-{host}", "router": {"port": m.hosts[host].local_port},
                                         "restart": m.restart.model_dump(), "services": services})
-    sessions = [s.name for s in m.hosts[host].services] + [supervisor_user(host)]
+    carried = service_sessions(m, host)
+    sessions = [*carried, supervisor_user(host)]
     clients = {name: client_config(m, host, name, users[name]) for name in sessions}
-    return HostPlan(host, launch, router_config(m, host, pl, base_dir, users), clients, run_dir)
+    of = {svc: session for session, names in carried.items() for svc in names}
+    return HostPlan(host, launch, router_config(m, host, pl, base_dir, users), clients, run_dir, of)
 
 
 def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, services: ServiceRegistry, *,
@@ -118,7 +129,8 @@ def deploy_host(m: DeployManifest, base_dir: Path, host: str, run_dir: Path, ser
     plan = plan_host(m, base_dir, host, run_dir, services)
     plan.write()
     probe = json.dumps(plan.clients[supervisor_user(host)])
-    options = {"router_json5": json.dumps(plan.router), "probe_json5": probe, "client_configs": plan.client_files()}
+    options = {"router_json5": json.dumps(plan.router), "probe_json5": probe,
+               "client_configs": plan.service_client_files()}
     log_dir = log_dir or run_dir / "logs"
     if until_end:
         return run_launch(plan.launch, m.robot_kind, on_event=on_event, log_dir=log_dir, timeout_s=timeout_s,

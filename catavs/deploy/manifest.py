@@ -58,6 +58,13 @@ HOSTS = ("robot", "base")
 _ROBOT_SIDE = {"camera", "simulator"}  # what a robot carries (the driver and its camera)
 
 
+def _first_error(err: ValueError) -> str:
+    """The first message of a pydantic ValidationError (or the error's text), one line."""
+    errors = getattr(err, "errors", None)
+    msg = errors()[0]["msg"] if callable(errors) and errors() else str(err)
+    return msg.removeprefix("Value error, ").splitlines()[0]
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -137,6 +144,21 @@ class DeployManifest(_Strict):
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"service names must be unique across hosts; repeated: {', '.join(dup)}")
+        groups = {h: {s.process for s in spec.services if s.process} for h, spec in self.hosts.items()}
+        both = sorted(groups["robot"] & groups["base"])
+        if both:
+            raise ValueError(f"process group {both[0]!r} is on both hosts: a process runs on one host")
+        bad = sorted(g for gs in groups.values() for g in gs if g in reserved or g in names)
+        if bad:  # a group logs in as one session named after it (catavs.deploy.users.session_of)
+            raise ValueError(f"process group {bad[0]!r} is named like a service or a reserved user: rename it")
+        from catavs.runtime.launch import LaunchFile
+
+        for h, spec in self.hosts.items():  # the launch's own rules of groups (one restart policy, no cycle)
+            if groups[h]:
+                try:
+                    LaunchFile.model_validate({"name": h, "services": [s.model_dump() for s in spec.services]})
+                except ValueError as err:
+                    raise ValueError(f"hosts.{h}.services: {_first_error(err)}") from None
         return self
 
     # where things are -----------------------------------------------------------------------------

@@ -149,7 +149,8 @@ class Deployment:
                           f"state: {self.robot_state()}")
 
     def pid(self, host: str, name: str) -> int | None:
-        """The pid of service ``name`` of ``host`` (the process whose command line names its client config)."""
+        """The pid of service ``name`` of ``host`` (the process whose command line names its client
+        config; a process group's: give the group's name)."""
         marker = str(self.run_dir[host].resolve() / "zenoh" / f"{name}.json5")
         for entry in Path("/proc").iterdir():
             if not entry.name.isdigit():
@@ -158,6 +159,6 @@ class Deployment:
                 argv = (entry / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            if marker.encode() in argv and b"service" in argv:
+            if marker.encode() in argv and (b"service" in argv or b"service-group" in argv):
                 return int(entry.name)
         return None

@@ -1,6 +1,7 @@
 """User names and passwords of a deployment (Zenoh ``usrpwd`` authentication).
 
-Every session logs in to its host's router: each service as its own name, each host's deploy
+Every session logs in to its host's router: each service as its own name (a process group's
+members, one session, as the group's name), each host's deploy
 supervisor as ``supervisor-<host>``, and the base's router to the robot's as ``link-base``. The
 access-control rules are written for these names. :func:`make_users` (part of ``catavs certs
 make``) writes, next to the certificates::
@@ -23,7 +24,8 @@ import yaml
 
 from catavs.errors import CatavsError
 
-__all__ = ["LINK_USER", "check_users", "host_sessions", "host_users", "load_users", "make_users", "supervisor_user"]
+__all__ = ["LINK_USER", "check_users", "host_sessions", "host_users", "load_users", "make_users", "service_sessions",
+           "session_of", "supervisor_user"]
 
 LINK_USER = "link-base"
 
@@ -32,15 +34,29 @@ def supervisor_user(host: str) -> str:
     return f"supervisor-{host}"
 
 
+def session_of(entry) -> str:
+    """The user a service entry's session logs in as: its process group's name when it has one
+    (the group's members share one session), else its own name."""
+    return entry.process or entry.name
+
+
+def service_sessions(m, host: str) -> dict[str, list[str]]:
+    """``host``'s service sessions, in manifest order: session name -> the services it carries."""
+    out: dict[str, list[str]] = {}
+    for s in m.hosts[host].services:
+        out.setdefault(session_of(s), []).append(s.name)
+    return out
+
+
 def host_sessions(m, host: str) -> list[str]:
-    """Who runs on ``host`` and needs a password: its services, its supervisor, (base) its router."""
-    names = [s.name for s in m.hosts[host].services] + [supervisor_user(host)]
+    """Who runs on ``host`` and needs a password: its service sessions, its supervisor, (base) its router."""
+    names = [*service_sessions(m, host), supervisor_user(host)]
     return names + ([LINK_USER] if host == "base" else [])
 
 
 def host_users(m, host: str) -> list[str]:
-    """Who logs in to ``host``'s router: its services, its supervisor, and (robot) the base's router."""
-    names = [s.name for s in m.hosts[host].services] + [supervisor_user(host)]
+    """Who logs in to ``host``'s router: its service sessions, its supervisor, and (robot) the base's router."""
+    names = [*service_sessions(m, host), supervisor_user(host)]
     return names + ([LINK_USER] if host == "robot" else [])
 
 

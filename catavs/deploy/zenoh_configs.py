@@ -11,7 +11,8 @@ by :func:`catavs.runtime.config.validate_endpoint`):
 * every client logs in to its own router with its service name and password.
 
 Access control, default deny, on both routers (:func:`acl`): a local session may put only on
-the topics its service publishes (and its own status and liveliness), and subscribe to anything;
+the topics its service publishes (and its own status and liveliness; a process group's session:
+its members'), and subscribe to anything;
 across the link, subscriptions are declared freely but data is put only on the key expressions in
 ``link.topics``, plus liveliness and status (checked in network namespaces; notes in the README:
 each router must announce the lease, ``enable_mtls`` is needed on both sides, identity across the
@@ -30,7 +31,7 @@ from catavs.errors import CatavsError
 from catavs.runtime.config import ROOT, endpoint_of, validate_endpoint
 
 from .manifest import DeployManifest, Placement
-from .users import LINK_USER, host_users
+from .users import LINK_USER, host_users, service_sessions
 
 __all__ = ["NEVER_DROPPED", "acl", "client_config", "crossing_keys", "link_qos_rule", "read_client_config",
            "router_config"]
@@ -193,10 +194,12 @@ def acl(m: DeployManifest, host: str, pl: Placement) -> dict:
     receive = rule("receive", _PUBSUB + _LIVELINESS, everything, ["egress"])
     subscribe = rule("subscribe", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
                      everything, ["ingress"])
+    carried = service_sessions(m, host)  # a process group's session carries its members
     local = [u for u in host_users(m, host) if u != LINK_USER]
     for user in local:
-        own = pl.publishes.get(user, [])
-        keys = [*own, f"{ROOT}/@control/status/{user}", f"{ROOT}/@live/{user}"]
+        names = carried.get(user, [user])
+        own = [k for n in names for k in pl.publishes.get(n, [])]
+        keys = [*own, *(k for n in names for k in (f"{ROOT}/@control/status/{n}", f"{ROOT}/@live/{n}"))]
         put = rule(f"put-{user}", ["put", "delete", "liveliness_token", "reply"], keys, ["ingress"])
         policy(f"local-{user}", {"usernames": [user]}, [put, subscribe, receive])
     topics = list(m.link.topics)
