@@ -97,3 +97,13 @@ def test_a_bad_variant_is_a_one_line_error(spec, message):
 def test_a_bad_variant_is_refused_before_anything_starts():
     with pytest.raises(CatavsError, match="not key=value"):
         bench_faults(latency_only=True, variants=["nonsense"])
+
+
+def test_the_cli_says_a_bad_variant_in_one_line():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "catavs.cli", "bench", "faults", "--latency-only", "--variant",
+                        "scale=2"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--variant 'scale=2': scale" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr

@@ -223,7 +223,8 @@ def test_a_failed_latency_run_is_reported_and_the_others_kept(monkeypatch, tmp_p
         if not tls and len(calls) == 2:
             raise CatavsError("bench faults: the TCP latency run in x commanded no frame")
         ms = 10.0 if tls else 12.0
-        return {"frame_to_command_p50_ms": ms, "frame_to_command_p99_ms": 2 * ms, "capture_to_command": {"p50_ms": 5.0}}
+        return {"frame_to_command_p50_ms": ms, "frame_to_command_p99_ms": 2 * ms,
+                "capture_to_command": {"p50_ms": ms / 2, "p99_ms": ms}}
 
     monkeypatch.setattr(faults, "_latency_run", fake)
     said = []
@@ -232,4 +233,26 @@ def test_a_failed_latency_run_is_reported_and_the_others_kept(monkeypatch, tmp_p
     assert out["runs"]["tcp"][0] == {"error": "bench faults: the TCP latency run in x commanded no frame"}
     assert out["p50_ms"] == {"tls": 10.0, "tcp": 12.0} and out["p99_ms"]["tcp"] == 24.0
     assert out["tls_over_tcp_p50"] == pytest.approx(10.0 / 12.0)
+    assert out["capture_to_command_p50_ms"] == {"tls": 5.0, "tcp": 6.0}
+    assert out["capture_to_command_p99_ms"] == {"tls": 10.0, "tcp": 12.0}
     assert any("commanded no frame" in s for s in said)
+
+
+def test_named_variants_are_run_alternately_and_keyed_by_their_spec(monkeypatch, tmp_path):
+    from catavs.bench import faults
+
+    calls = []
+
+    def fake(pair, d, variant, seconds, fps, hop_trace=False):
+        calls.append((d.name, variant))
+        ms = 8.0 if variant.get("compose") == "yes" else 11.0
+        return {"frame_to_command_p50_ms": ms, "frame_to_command_p99_ms": 2 * ms,
+                "capture_to_command": {"p50_ms": ms / 2, "p99_ms": ms}}
+
+    monkeypatch.setattr(faults, "_latency_run", fake)
+    variants = {s: faults.parse_variant(s) for s in ("format=jpeg", "format=jpeg,compose=yes")}
+    out = faults._latency_runs(None, tmp_path, lambda _: None, (8.0, 60.0), 2, False, variants)
+    assert [c[1].get("compose") for c in calls] == [None, "yes", None, "yes"]
+    assert len({c[0] for c in calls}) == 4  # a folder per run
+    assert out["p50_ms"] == {"format=jpeg": 11.0, "format=jpeg,compose=yes": 8.0}
+    assert out["variants"] == variants and out["tls_over_tcp_p50"] is None
