@@ -311,6 +311,31 @@ def test_split_pipeline_converges(pair, tmp_path):
     assert listeners == {"127.0.0.1", "10.77.0.1"}, listeners  # the routers' local ports and the link: no wildcard
 
 
+@pytest.mark.slow  # a two-host deployment run, ~35 s
+@needs_netns
+def test_the_base_composed_in_one_process_converges(pair, tmp_path):
+    """The base's tracker, features and controller as one process group: one child, one session
+    logged in as the group, the group's ACL letting it put every member's topics (the commands reach
+    the robot; the base's recorder has the sites, the features and the commands)."""
+    m = manifest_dict()
+    for e in m["hosts"]["base"]["services"]:
+        if e["service"] != "recorder":
+            e["process"] = "pipeline"
+    dep = Deployment(pair, write_manifest(tmp_path, m), tmp_path).start()
+    dep.wait_step(20, timeout_s=START_S, watchdog="running")
+    group = dep.pid("base", "pipeline")
+    assert group is not None and all(dep.pid("base", n) is None for n in ("tracker", "features", "controller-arm"))
+    codes = dep.wait(END_S)
+    assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
+    (end,) = _messages(tmp_path / "base" / "base.mcap", "catavs/arm/sim/end")
+    assert end.data["converged"] is True
+    assert len(_messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/controller/command")) > 100
+    # what each member put went through the router's ACL for the group (the recorder subscribes to them all)
+    put = {t: len(_messages(tmp_path / "base" / "base.mcap", f"catavs/arm/{t}"))
+           for t in ("tracker/sites", "features/s", "controller/command")}
+    assert min(put.values()) > 100, put
+
+
 def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04):
     """(Watchdog events, executed commands by step) of the robot's black box, with the checks every
     stop must pass: before each stop the last command was held for at most the timeout's worth of
