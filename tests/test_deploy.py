@@ -94,6 +94,48 @@ def test_bad_manifests_are_one_line_errors(tmp_path, change, message):
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
+def _grouped(groups: dict[str, dict]) -> dict:
+    """The example with fields added to named services (``{name: {"process": ...}}``)."""
+    m = manifest_dict()
+    for spec in m["hosts"].values():
+        for e in spec["services"]:
+            e.update(groups.get(e["name"], {}))
+    return m
+
+
+@pytest.mark.parametrize("groups, message", [
+    ({"camera": {"process": "eyes"}, "tracker": {"process": "eyes"}}, "process group 'eyes' is on both hosts"),
+    ({"tracker": {"process": "features"}}, "process group 'features' is named like a service"),
+    ({"tracker": {"process": "link-base"}}, "named like a service or a reserved user"),
+    ({"features": {"process": "p", "restart": {"max_restarts": 1}}, "tracker": {"process": "p"}},
+     "different restart policies"),
+    ({"recorder": {"process": "p"}, "tracker": {"process": "p"}}, "cannot join a process group"),
+])
+def test_bad_process_groups_are_one_line_errors(tmp_path, groups, message):
+    path = write_manifest(tmp_path, _grouped(groups), certs=False)
+    r = catavs("deploy", "check", str(path))
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_process_group_on_the_base_checks_and_runs_as_one_session(tmp_path):
+    m = _grouped({n: {"process": "pipeline"} for n in ("tracker", "features", "controller-arm")})
+    mf, base = load_manifest(write_manifest(tmp_path, m))
+    assert check_manifest(mf, base, REGISTRY) == []
+    plan = plan_host(mf, base, "base", tmp_path / "run", REGISTRY)
+    assert set(plan.clients) == {"pipeline", "recorder", "supervisor-base"}
+    assert plan.clients["pipeline"]["transport"]["auth"]["usrpwd"]["user"] == "pipeline"
+    # the launch runs the three as one child, which logs in with the group's config
+    from catavs.runtime.launch import Launch
+
+    lx = Launch(plan.launch, client_configs=plan.service_client_files())
+    (group,) = [p for p in lx.procs if p.group]
+    cmd = lx.command(group)
+    assert group.names == ["tracker", "features", "controller-arm"]
+    assert cmd[cmd.index("--zenoh-config") + 1] == str(plan.client_files()["pipeline"])
+    robot = plan_host(mf, base, "robot", tmp_path / "run-robot", REGISTRY)  # the robot's router knows no group
+    assert "pipeline" not in robot.clients
+
+
 def test_certificate_problems_are_named(tmp_path):
     hosts = dict(ADDRESSES)
     make_certs(tmp_path / "old", hosts, days=1, now=dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=3))
@@ -267,6 +309,31 @@ def test_split_pipeline_converges(pair, tmp_path):
     assert addresses <= {"127.0.0.1", "10.77.0.1", "10.77.0.2", "0.0.0.0"}, addresses
     assert "10.77.0.1" in addresses and sum(udp for _, udp in audit.values()) == 0
     assert listeners == {"127.0.0.1", "10.77.0.1"}, listeners  # the routers' local ports and the link: no wildcard
+
+
+@pytest.mark.slow  # a two-host deployment run, ~35 s
+@needs_netns
+def test_the_base_composed_in_one_process_converges(pair, tmp_path):
+    """The base's tracker, features and controller as one process group: one child, one session
+    logged in as the group, the group's ACL letting it put every member's topics (the commands reach
+    the robot; the base's recorder has the sites, the features and the commands)."""
+    m = manifest_dict()
+    for e in m["hosts"]["base"]["services"]:
+        if e["service"] != "recorder":
+            e["process"] = "pipeline"
+    dep = Deployment(pair, write_manifest(tmp_path, m), tmp_path).start()
+    dep.wait_step(20, timeout_s=START_S, watchdog="running")
+    group = dep.pid("base", "pipeline")
+    assert group is not None and all(dep.pid("base", n) is None for n in ("tracker", "features", "controller-arm"))
+    codes = dep.wait(END_S)
+    assert codes == {"robot": 0, "base": 0}, dep.output("robot") + dep.output("base")
+    (end,) = _messages(tmp_path / "base" / "base.mcap", "catavs/arm/sim/end")
+    assert end.data["converged"] is True
+    assert len(_messages(tmp_path / "robot" / "robot.mcap", "catavs/arm/controller/command")) > 100
+    # what each member put went through the router's ACL for the group (the recorder subscribes to them all)
+    put = {t: len(_messages(tmp_path / "base" / "base.mcap", f"catavs/arm/{t}"))
+           for t in ("tracker/sites", "features/s", "controller/command")}
+    assert min(put.values()) > 100, put
 
 
 def _watchdog_story(robot_mcap: Path, timeout_s: float = 0.2, dt_s: float = 0.04):
