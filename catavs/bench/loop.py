@@ -7,7 +7,7 @@ to arrival of its command: tracker, features and controller plus two hops), the 
 stage's output per step (``stages_plus_hops``: view -> image is render + 2 hops, image -> sites
 track + 1 hop, ...), the driver's own frame-to-command latency (capture stamp of the frame to the
 command's arrival at the driver, ``frame_to_command_ms`` of the executed commands), the loop's
-rate, each service's CPU% and resident memory (first/peak/last) over the run, its CPU time per
+rate, each service's (and the router's) CPU% and resident memory (first/peak/last) over the run, its CPU time per
 step (``cpu_ms_per_step``: CPU % / steps per second, frames per second in real time; less
 sensitive than the wall-clock figures to other work on the machine), the tracker's kernel
 compile time; then the same stages in one process (render, track, features, control, plant) for
@@ -139,8 +139,8 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         now = time.monotonic()
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
             holder["sampled"] = now
-            for p in lx.procs:
-                name, pid = p.name, p.popen.pid
+            router = [] if lx.router is None or lx.router.pid is None else [("router", lx.router.pid)]
+            for name, pid in [(p.name, p.popen.pid) for p in lx.procs] + router:
                 rss = _rss_mb(pid)
                 if rss is not None:
                     memory.setdefault(name, []).append(rss)
