@@ -15,16 +15,15 @@ import time
 
 import pytest
 import zenoh
+from test_runtime import IN, OUT, Echo
+from test_runtime import features as _features
 
 from catavs.errors import CatavsError
-from catavs.runtime import RouterProcess, Service, encode, run_service, topic, zenoh_config
+from catavs.runtime import RouterProcess, encode, run_service, zenoh_config
 from catavs.runtime.config import LINKS, loopback, service_config
 from catavs.runtime.launch import Launch, LaunchFile, default_launch, launch_links
-from catavs.schemas import FeaturesMessage, Timestamp
 
 TIMEOUT_S = 20.0
-IN = topic("test", "direct", "in")
-OUT = topic("test", "direct", "out")
 
 
 def _json(config: zenoh.Config, key: str):
@@ -93,20 +92,6 @@ def test_the_cli_refuses_direct_links_with_a_config_file_in_one_line(tmp_path):
                               timeout=120)
         assert proc.returncode != 0 and proc.stderr.count("\n") == 1, proc.stderr
         assert "--links" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-
-
-class Echo(Service):
-    name = "echo"
-    inputs = [(IN, FeaturesMessage)]
-    outputs = [OUT]
-
-    def handle(self, key, message):
-        return [(OUT, message)]
-
-
-def _features(step: int) -> FeaturesMessage:
-    return FeaturesMessage(timestamp=Timestamp.from_ns(step * 10_000_000), step=step, s=[0.1, 0.2],
-                           s_star=[0.0, 0.0], error=[0.1, 0.2], error_norm=0.3, valid=[True])
 
 
 def _until(predicate, what: str) -> None:
