@@ -62,6 +62,13 @@ def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: 
     run_router(port, stop, ready_event, config_json5, recorder_zids, gossip=gossip)
 
 
+def _check_gossip(gossip: bool, config_json5: str | None) -> None:
+    """CatavsError (one line) for a router asked to gossip with a config of its own (module doc)."""
+    if gossip and config_json5 is not None:
+        raise CatavsError("a router with its own config (access control, TLS) does not gossip: direct links "
+                          "would bypass it")
+
+
 def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None,
                recorder_zids: list[str] | None = None, *, gossip: bool = False) -> None:
     """Run a router listening on ``tcp/127.0.0.1:<port>`` until ``stop_event`` is set.
@@ -74,9 +81,7 @@ def run_router(port: int, stop_event, ready_event=None, config_json5: str | None
     config with gossip on (direct links between the services, :mod:`catavs.runtime.config`);
     refused with ``config_json5`` (a deployment's router keeps its own, gossip off).
     """
-    if gossip and config_json5 is not None:
-        raise CatavsError("a router with its own config (access control, TLS) does not gossip: direct links "
-                          "would bypass it")
+    _check_gossip(gossip, config_json5)
     config = zenoh_config("router", listen=[loopback(port)], gossip=gossip) if config_json5 is None else \
         zenoh.Config.from_json5(config_json5)
     if recorder_zids:
@@ -133,9 +138,7 @@ class RouterProcess:
         self._probe = probe_json5
         ctx = multiprocessing.get_context("spawn")
         self._ready = ctx.Event()
-        if gossip and config_json5 is not None:
-            raise CatavsError("a router with its own config (access control, TLS) does not gossip: direct links "
-                              "would bypass it")
+        _check_gossip(gossip, config_json5)
         self.process = ctx.Process(target=_router_child, args=(self.port, self._ready, config_json5, os.getpid(),
                                                                     recorder_zids, gossip),
                                    name=f"catavs-router-{self.port}", daemon=True)
