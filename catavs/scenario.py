@@ -195,6 +195,10 @@ class ArmControlSpec(Strict):
     #: the depth filter's normals may move off eq. (12)'s flow by about this fraction of it
     #: (:attr:`catavs.depth.StateDepthEstimator.sigma_flow`, issue #14).
     calibration_sigma: float = Field(0.0, ge=0.0, lt=1.0)
+    #: eq. (20)'s laws (desired, current, mean, estimated, hybrid): the pseudo-inverse inverts the
+    #: model's weak singular directions up to this many times harder (1: the paper's;
+    #: :func:`catavs.control.ibvs.prepare_model`, issue #14)
+    weak_mode_gain: float = Field(1.0, ge=1.0, le=1000.0)
     max_linear_mps: PositiveFloat = 0.5
     max_angular_radps: PositiveFloat = 1.0
     dt_s: PositiveFloat = 0.04
@@ -209,6 +213,9 @@ class ArmControlSpec(Strict):
         if self.interaction == "planned" and self.features == "invariant":  # catavs.pipeline.planned
             raise ValueError("interaction 'planned' is implemented for the paper and sphere sets, "
                              "got features: invariant")
+        if self.weak_mode_gain != 1.0 and (self.interaction == "planned" or self.features == "invariant"):
+            raise ValueError("weak_mode_gain applies to eq. (20)'s laws; the planned and invariant laws "
+                             f"have their own (got interaction: {self.interaction}, features: {self.features})")
         return self
 
 

@@ -149,16 +149,117 @@ def test_miscalibrated_exact_with_estimated_h_converges_and_forgets_the_guess(mi
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "issue 14's 2x target, NOT met since the filter propagates with the executed motion (s20nis): "
-    "0.46 / 0.70 um against 0.17 um with known h (2.8x / 4.1x), rotation 1.6x / 2.04x; it held "
-    "with the commanded twist, which left the calibrated runs inconsistent (NIS ~1e6, h up to 7.9 % "
-    "off). Measured why (s21joint, docs/features.md): the calibration error biases h (line 4 -20.7 %), "
-    "which sets the residual's direction at the stop (h forced to the true values: the known-h run; "
-    "a uniform -1 % on every h already doubles the rotation error). strict: this fails the suite "
-    "if the target is reached, so the docs get updated"))
+    "issue 14's 2x target with the paper's law (eq. 20), NOT met: 0.46 / 0.70 um against 0.17 um with "
+    "known h (2.8x / 4.1x), rotation 1.6x / 2.04x. Why (s22calib, docs/features.md; "
+    "test_the_residual_decays_along_the_slowest_mode_that_h_sets): the pose error at the stop is the "
+    "residual's direction times the tolerance, the residual lies along the slowest modes of L_hat(h)^+ L, "
+    "and with the known h the three slowest are within 0.4 % of one another (the direction the run "
+    "arrives with is kept: a favourable one), while the filter's h (no constant h explains normals read "
+    "through a 12 % wrong calibration) makes a separated slow pair; forced h off by U(-3 %, 3 %) already "
+    "fails the 2x in 5 of 12 draws. Met with control.weak_mode_gain (test below). strict: this fails the "
+    "suite if the target is reached with the paper's law, so the docs get updated"))
 def test_miscalibrated_exact_with_estimated_h_within_twice_known_h(miscalibrated_exact_runs):
     """Final pose errors within 2x of the known-h run from h started +-50 % (issue 14's target)."""
     known, runs = miscalibrated_exact_runs
     for est in runs:
         assert est.translation_error_m[-1] <= 2 * known.translation_error_m[-1]
         assert est.rotation_error_deg[-1] <= 2 * known.rotation_error_deg[-1]
+
+
+def _goal_models(sc):
+    """At the goal of ``sc`` (exact features): the true Jacobian J (2k, 6) of the features the
+    controller measures (the true camera's image read through the estimated calibration) with
+    respect to the camera's body twist relative to the target (T_c_o = exp(-delta) T_c_o*), by
+    central differences, and L_hat(h) (2k, 6), the controller's model at s* for distances h (k,)
+    (the same twist; eye-to-hand's eq. (21) is a similarity of L_hat^+ J, its modes the same)."""
+    from catavs.features import stack_rows
+    from catavs.measurement import FeatureMeasurer, FeatureMode
+    from catavs.pipeline.arm import arm_task, model_lines
+
+    task = arm_task(sc)
+    meas = FeatureMeasurer(task.camera_true, task.camera_est, FeatureMode.EXACT)
+    Ts = task.T_c_o_star
+
+    def s_of(delta):
+        T = se3_exp(-delta) @ Ts
+        return meas.measure(task.lines_o.transformed(T), T)[0].reshape(-1)
+
+    eps = 1e-6
+    J = np.stack([(s_of(eps * d) - s_of(-eps * d)) / (2 * eps) for d in np.eye(6)], axis=1)
+    lines = task.lines_o.transformed(Ts).canonical()
+    u = (Ts[:3, :3] @ task.lines_o.u.T).T
+    s_star = s_of(np.zeros(6)).reshape(-1, 2)
+    return J, (lambda h: stack_rows(model_lines(s_star, u, h, lines.u))), lines.h
+
+
+@pytest.mark.slow
+def test_the_residual_decays_along_the_slowest_mode_that_h_sets(miscalibrated_exact_runs):
+    """Why the miscalibrated exact runs are 3-4x (issue 14). Near the goal the loop is linear,
+    delta <- (I - lambda dt L_hat(h)^+ J) delta: each run's last 300 steps decay at lambda dt times
+    the slowest real part of eig(L_hat(h)^+ J) (to 5 %), with h the run's (known; the filter's final
+    estimate, relative to the true h). With the known h the three slowest modes lie within 1 % of
+    one another (they do not separate in a run: the residual keeps the direction it arrives
+    with); the filter's h makes a slow pair at least 15 % below the next mode, whose direction the
+    residual takes (the pose error per unit feature error 0.54-0.80 m against 0.20 m)."""
+    known, runs = miscalibrated_exact_runs
+    J, L_hat, h_goal = _goal_models(known.scenario)
+    lam_dt = 0.5 * known.scenario.control.dt_s  # constant gain 0.5
+    slowest = []
+    for run, h in [(known, h_goal)] + [(r, h_goal * r.h_hat[-1] / r.h_true[-1]) for r in runs]:
+        e = run.error_norm
+        measured = (np.log(e[-301]) - np.log(e[-1])) / 300
+        re = np.sort(np.linalg.eigvals(np.linalg.pinv(L_hat(h)) @ J).real)
+        assert measured == pytest.approx(lam_dt * re[0], rel=0.05)
+        slowest.append(re)
+    assert slowest[0][2] / slowest[0][0] - 1 < 0.01
+    for re in slowest[1:]:
+        assert re[2] / re[0] - 1 > 0.15
+
+
+@pytest.mark.slow
+def test_miscalibrated_exact_with_a_weak_mode_gain_is_within_twice_known_h(miscalibrated_exact_runs):
+    """The remedy (issue 14): control.weak_mode_gain 8 inverts the model's weakly seen directions
+    up to 8x harder, so the residual at the stop lies along the best-seen direction whatever h:
+    from h +-50 % the final pose errors are within 2x of the known-h run with the same law and of
+    the paper's law's known-h run (0.17 um)."""
+    from catavs.runner.arm import simulate_arm
+
+    paper_known, _ = miscalibrated_exact_runs
+    sc = paper_known.scenario
+
+    def run(**ctrl):
+        return simulate_arm(sc.model_copy(update={"control": sc.control.model_copy(
+            update={"weak_mode_gain": 8.0, **ctrl})}), "exact")
+
+    known = run(interaction="current")
+    assert known.converged
+    for g in (0.5, 1.5):
+        est = run(interaction="estimated", h_guess_factor=g)
+        assert est.converged, est.status
+        for ref in (known, paper_known):
+            assert est.translation_error_m[-1] <= 2 * ref.translation_error_m[-1]
+            assert est.rotation_error_deg[-1] <= 2 * ref.rotation_error_deg[-1]
+
+
+def test_the_weak_mode_gain_defaults_to_one_reaches_the_controller_and_refuses_bad_values(tmp_path):
+    from catavs.errors import ScenarioError
+    from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
+    from catavs.pipeline.streams import model_rng
+    from catavs.scenario import load_scenario
+    from tests.test_depth_calibration import _scenario
+
+    for name in ("arm-eye-in-hand", "arm-eye-to-hand", "arm-eye-to-hand-miscalibrated"):
+        assert load_scenario(name).control.weak_mode_gain == 1.0
+    for bad in ({"weak_mode_gain": 0.5}, {"weak_mode_gain": 1e4},
+                {"weak_mode_gain": 8.0, "interaction": "planned"},
+                {"weak_mode_gain": 8.0, "features": "invariant"}):
+        with pytest.raises(ScenarioError, match="weak_mode_gain"):
+            _scenario(tmp_path, **bad)
+    sc = _scenario(tmp_path, weak_mode_gain=8.0)
+    task = arm_task(sc)
+    lines = task.lines_o.transformed(task.T_c_o_star).canonical()
+    ctrl = ArmController(task, lines.n[:, :2] / lines.n[:, 2:], camera_from_base(task), model_rng(0), "exact")
+    assert ctrl.config.weak_mode_gain == 8.0
+    plain = ArmController(arm_task(_scenario(tmp_path)), lines.n[:, :2] / lines.n[:, 2:], camera_from_base(task),
+                          model_rng(0), "exact")
+    assert not np.allclose(ctrl.desired.L_pinv, plain.desired.L_pinv)

@@ -94,6 +94,71 @@ def test_prepare_model_bad_inputs():
         prepare_model(np.zeros((8, 6)))
 
 
+def _with_singular_values(rng: np.random.Generator, sv: np.ndarray, m: int = 8):
+    """(L (m, 6), U (m, 6), V (6, 6)): a random model with singular values ``sv`` (6,)."""
+    U = np.linalg.qr(rng.normal(size=(m, 6)))[0]
+    V = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    return (U * sv) @ V.T, U, V
+
+
+def test_weak_mode_gain_one_is_the_plain_pseudo_inverse_and_bad_gains_are_refused():
+    rng = np.random.default_rng(SEED + 20)
+    L = _task_matrix(_scene(rng, 4))
+    assert np.array_equal(prepare_model(L, weak_mode_gain=1.0).L_pinv, prepare_model(L).L_pinv)
+    for bad in (0.5, 0.0, -2.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="weak_mode_gain"):
+            prepare_model(L, weak_mode_gain=bad)
+
+
+def test_weak_mode_gain_known_answer():
+    """L = U diag(sigma) V^T: L_pinv L = V diag(min(sigma_1 / sigma_i, G)) V^T, rank and
+    condition number unchanged."""
+    rng = np.random.default_rng(SEED + 21)
+    sv = np.array([10.0, 5.0, 2.0, 1.0, 0.5, 0.25])
+    L, U, V = _with_singular_values(rng, sv)
+    for G, g in ((4.0, [1, 2, 4, 4, 4, 4]), (30.0, [1, 2, 5, 10, 20, 30]), (1.5, [1, 1.5, 1.5, 1.5, 1.5, 1.5])):
+        info = prepare_model(L, weak_mode_gain=G)
+        np.testing.assert_allclose(info.L_pinv @ L, (V * np.array(g, float)) @ V.T, atol=1e-12 * G)
+        np.testing.assert_allclose(info.L_pinv, (V * (np.array(g, float) / sv)) @ U.T, atol=1e-12 * G)
+        assert info.rank == 6 and info.condition_number == pytest.approx(40.0, rel=1e-12)
+
+
+def test_weak_mode_gain_leaves_the_residual_along_the_best_seen_direction():
+    """The linear loop delta <- delta - lambda dt L_pinv L delta (L_hat = L) run until |L delta|
+    is 1e-6 of its start: with G = 1 every mode decays alike, so |delta| / |L delta| keeps its
+    start value (between 1 / sigma_1 and 1 / sigma_6); with G = sigma_1 / sigma_6 the residual lies
+    along the first singular direction: |delta| / |L delta| = 1 / sigma_1 to 1 %."""
+    rng = np.random.default_rng(SEED + 22)
+    sv = np.array([10.0, 5.0, 2.0, 1.0, 0.5, 0.25])
+    L, _, _ = _with_singular_values(rng, sv)
+    for _ in range(20):
+        d0 = rng.normal(size=6)
+        for G in (1.0, 40.0):
+            P = prepare_model(L, weak_mode_gain=G).L_pinv
+            d = d0.copy()
+            while np.linalg.norm(L @ d) > 1e-6 * np.linalg.norm(L @ d0):
+                d = d - 0.02 * (P @ (L @ d))
+            ratio = np.linalg.norm(d) / np.linalg.norm(L @ d)
+            if G == 1.0:
+                assert ratio == pytest.approx(np.linalg.norm(d0) / np.linalg.norm(L @ d0), rel=1e-9)
+            else:
+                assert ratio == pytest.approx(1.0 / sv[0], rel=0.01)
+
+
+def test_ibvs_step_prepares_the_current_and_mean_models_with_the_configured_weak_mode_gain():
+    rng = np.random.default_rng(SEED + 23)
+    lines = _scene(rng, 4)
+    L, L2 = _task_matrix(lines), _task_matrix(_scene(rng, 4))
+    s, s_star = _features(lines), _features(_scene(rng, 4))
+    cases = ((InteractionModel.CURRENT, L), (InteractionModel.ESTIMATED, L), (InteractionModel.MEAN, 0.5 * (L + L2)))
+    for model, M in cases:
+        cmd = ibvs_step(s, s_star, IBVSConfig(ConstantGain(0.5), model, weak_mode_gain=6.0), L_current=L, L_desired=L2)
+        np.testing.assert_allclose(cmd.twist_vw, -0.5 * prepare_model(M, weak_mode_gain=6.0).L_pinv @ (s - s_star),
+                                   rtol=1e-12, atol=1e-15)
+        plain = ibvs_step(s, s_star, IBVSConfig(ConstantGain(0.5), model), L_current=L, L_desired=L2)
+        assert not np.allclose(cmd.twist_vw, plain.twist_vw)
+
+
 # ------------------------------------------------------------------------------------ ibvs_step
 def test_ibvs_step_desired_model_is_minus_lambda_pinv_error():
     rng = np.random.default_rng(SEED + 2)

@@ -5,6 +5,16 @@
 their mean (``0.5 (L + L*)``). For eye-to-hand, pass the eye-to-hand matrices of eq. (21)
 (:func:`catavs.features.eye_to_hand_interaction_matrix`) and tau is the object's twist.
 
+Beyond the paper, opt-in (``control.weak_mode_gain`` G > 1, issue #14): with the SVD
+``L_hat = U diag(sigma) V^T``, ``e = V diag(g_i / sigma_i) U^T (s - s*)``, ``g_i = min(sigma_1 /
+sigma_i, G)``: the closed loop converges up to G times faster along the pose directions the
+features see least. Near the goal (``s - s* ~ L delta``, ``L_hat ~ L``) the pose error's component
+along the i-th direction decays at ``lambda g_i``, so the residual left when ``|s - s*|`` falls
+below the stop rule's tolerance lies along the best-seen directions, and the pose error per unit
+feature error is near ``1 / sigma_1`` (in the twist's units) instead of set by whichever mode of
+``L_hat^+ L`` is slowest, which a few per cent of error in L_hat (an estimated h, a wrong
+calibration) changes (docs/features.md, "Why the miscalibrated exact runs are 3-4x").
+
 The step is a pure function. Its cost with ``L_hat`` at the desired pose is one 6 x 2k product:
 the pseudo-inverse is computed once, in :func:`prepare_model`.
 """
@@ -33,13 +43,17 @@ class InteractionModel(str, Enum):
 class ModelInfo:
     """A pseudo-inverted interaction model with its rank and condition number."""
 
-    L_pinv: np.ndarray  # (6, 2k)
+    L_pinv: np.ndarray  # (6, 2k): the pseudo-inverse (weighted by the weak-mode gains when G > 1)
     rank: int
     condition_number: float
 
 
-def prepare_model(L_hat: np.ndarray, rank_tol: float = 1e-8) -> ModelInfo:
+def prepare_model(L_hat: np.ndarray, rank_tol: float = 1e-8, weak_mode_gain: float = 1.0) -> ModelInfo:
     """Pseudo-inverse (SVD) of a stacked model (2k, 6), with rank and condition number.
+
+    ``weak_mode_gain`` G >= 1 (dimensionless; 1: the plain pseudo-inverse, eq. (18)): the i-th
+    singular direction's inverse ``1 / sigma_i`` is multiplied by ``min(sigma_1 / sigma_i, G)``
+    (the module docstring), so the weakest directions are inverted up to G times harder.
 
     Raises :class:`DegenerateConfigurationError` if the rank is below 6 (fewer than three
     independent interpretation planes, or a singular configuration): 6 DOF cannot be controlled.
@@ -57,18 +71,27 @@ def prepare_model(L_hat: np.ndarray, rank_tol: float = 1e-8) -> ModelInfo:
             f"the interaction matrix has rank {rank} < 6: the lines define fewer than three "
             "independent interpretation planes (or a singular configuration); 6 DOF cannot be controlled"
         )
-    L_pinv = (Vt.T / sv) @ U.T
+    if not (np.isfinite(weak_mode_gain) and weak_mode_gain >= 1.0):
+        raise ValueError(f"weak_mode_gain: expected a finite G >= 1, got {weak_mode_gain}")
+    if weak_mode_gain > 1.0:
+        L_pinv = (Vt.T * (np.minimum(sv[0] / sv, weak_mode_gain) / sv)) @ U.T
+    else:
+        L_pinv = (Vt.T / sv) @ U.T
     return ModelInfo(L_pinv, rank, cond)
 
 
 @dataclass(frozen=True)
 class IBVSConfig:
-    """Gain, interaction model and velocity saturation of the 6-DOF task."""
+    """Gain, interaction model and velocity saturation of the 6-DOF task; ``weak_mode_gain`` G
+    (>= 1, 1: eq. (18) as in the paper) the model's weak-direction gains (:func:`prepare_model`),
+    for the models prepared each step (current, mean, estimated, hybrid; the desired model is
+    prepared once by the caller, with the same G)."""
 
     gain: ConstantGain | AdaptiveGain = ConstantGain(0.5)
     model: InteractionModel = InteractionModel.DESIRED
     max_linear_mps: float = np.inf
     max_angular_radps: float = np.inf
+    weak_mode_gain: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -122,9 +145,10 @@ def ibvs_step(
             raise ValueError("model=desired needs the prepared desired model")
         info = desired
     elif config.model in (InteractionModel.CURRENT, InteractionModel.ESTIMATED, InteractionModel.HYBRID):
-        info = prepare_model(L_current)  # hybrid: L_current is the per-line choice of rows
+        info = prepare_model(L_current, weak_mode_gain=config.weak_mode_gain)  # hybrid: the per-line rows
     else:
-        info = prepare_model(0.5 * (np.asarray(L_current) + np.asarray(L_desired)))
+        info = prepare_model(0.5 * (np.asarray(L_current) + np.asarray(L_desired)),
+                             weak_mode_gain=config.weak_mode_gain)
     task = info.L_pinv @ error
     lam = config.gain(float(np.max(np.abs(task))))
     twist, saturated = saturate_twist(-lam * task, config.max_linear_mps, config.max_angular_radps)

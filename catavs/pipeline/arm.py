@@ -385,13 +385,13 @@ class ArmController:
                                               None if task.eye_in_hand else T_c_b)
                 self.desired = self.invariant.desired
             else:
-                self.desired = prepare_model(L_star)
+                self.desired = prepare_model(L_star, weak_mode_gain=sc.control.weak_mode_gain)
         except DegenerateConfigurationError as err:
             raise ScenarioError(f"lines: {err}") from None
         self.L_star = L_star
         ctrl = sc.control
         self.config = IBVSConfig(gain_from_spec(ctrl.gain), InteractionModel(ctrl.interaction),
-                                 ctrl.max_linear_mps, ctrl.max_angular_radps)
+                                 ctrl.max_linear_mps, ctrl.max_angular_radps, ctrl.weak_mode_gain)
         #: interaction planned: the reference along a planned path (catavs.pipeline.planned), else None
         self.planned: PlannedLaw | None = None
         if self.config.model is InteractionModel.PLANNED:
