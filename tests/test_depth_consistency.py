@@ -219,9 +219,9 @@ def test_the_residual_decays_along_the_slowest_mode_that_h_sets(miscalibrated_ex
 @pytest.mark.slow
 def test_miscalibrated_exact_with_a_weak_mode_gain_is_within_twice_known_h(miscalibrated_exact_runs):
     """The remedy (issue 14): control.weak_mode_gain 8 inverts the model's weakly seen directions
-    up to 8x harder, so the residual at the stop lies along the best-seen direction whatever h:
-    from h +-50 % the final pose errors are within 2x of the known-h run with the same law and of
-    the paper's law's known-h run (0.17 um)."""
+    up to 8x harder near the goal, so the residual at the stop lies along the best-seen direction
+    whatever h: from h +-50 % the final pose errors are within 2x of the known-h run with the same
+    law and of the paper's law's known-h run (0.17 um)."""
     from catavs.runner.arm import simulate_arm
 
     paper_known, _ = miscalibrated_exact_runs
@@ -241,9 +241,14 @@ def test_miscalibrated_exact_with_a_weak_mode_gain_is_within_twice_known_h(misca
             assert est.rotation_error_deg[-1] <= 2 * ref.rotation_error_deg[-1]
 
 
-def test_the_weak_mode_gain_defaults_to_one_reaches_the_controller_and_refuses_bad_values(tmp_path):
+def test_the_weak_mode_gain_defaults_to_one_and_acts_only_near_the_goal(tmp_path):
+    """Default 1 in every built-in arm scenario; bad values and the planned / invariant laws
+    refused; with G = 8 the controller's command is the paper's law's far from the goal and the
+    weak-mode law's once the previous |s - s*| is within WEAK_MODE_NEAR tolerances."""
+    from catavs.control.ibvs import prepare_model
     from catavs.errors import ScenarioError
-    from catavs.pipeline.arm import ArmController, arm_task, camera_from_base
+    from catavs.features import features_from_normal
+    from catavs.pipeline.arm import WEAK_MODE_NEAR, ArmController, arm_task, camera_from_base
     from catavs.pipeline.streams import model_rng
     from catavs.scenario import load_scenario
     from tests.test_depth_calibration import _scenario
@@ -255,11 +260,29 @@ def test_the_weak_mode_gain_defaults_to_one_reaches_the_controller_and_refuses_b
                 {"weak_mode_gain": 8.0, "features": "invariant"}):
         with pytest.raises(ScenarioError, match="weak_mode_gain"):
             _scenario(tmp_path, **bad)
-    sc = _scenario(tmp_path, weak_mode_gain=8.0)
-    task = arm_task(sc)
-    lines = task.lines_o.transformed(task.T_c_o_star).canonical()
-    ctrl = ArmController(task, lines.n[:, :2] / lines.n[:, 2:], camera_from_base(task), model_rng(0), "exact")
-    assert ctrl.config.weak_mode_gain == 8.0
-    plain = ArmController(arm_task(_scenario(tmp_path)), lines.n[:, :2] / lines.n[:, 2:], camera_from_base(task),
-                          model_rng(0), "exact")
-    assert not np.allclose(ctrl.desired.L_pinv, plain.desired.L_pinv)
+
+    def controllers():
+        out = []
+        for G in (1.0, 8.0):
+            task = arm_task(_scenario(tmp_path, weak_mode_gain=G))
+            s_star = features_from_normal(task.lines_o.transformed(task.T_c_o_star).canonical().n)[0]
+            out.append((ArmController(task, s_star, camera_from_base(task), model_rng(0), "exact"), task, s_star))
+        return out
+
+    (plain, task, s_star), (weak, _, _) = controllers()
+    assert weak.config.weak_mode_gain == 1.0 and weak.config_near.weak_mode_gain == 8.0
+    np.testing.assert_array_equal(weak.desired_near.L_pinv, prepare_model(weak.L_star, weak_mode_gain=8.0).L_pinv)
+    T0 = np.linalg.inv(task.T_w_c0) @ task.T_w_o0
+    s0 = features_from_normal(task.lines_o.transformed(T0).canonical().n)[0]
+    ok = np.ones(len(s0), bool)
+    a, b = plain.step(0, s0, ok).command, weak.step(0, s0, ok).command
+    np.testing.assert_array_equal(a.twist_vw, b.twist_vw)  # far: the paper's law
+    # near: s* + a small offset, after a step whose |s - s*| was below the threshold
+    s1 = s_star + 1e-3 * weak.tolerance * np.arange(s_star.size).reshape(s_star.shape)
+    for c in (plain, weak):
+        c._error_norm = 0.5 * WEAK_MODE_NEAR * c.tolerance
+    a, b = plain.step(1, s1, ok).command, weak.step(1, s1, ok).command
+    e = (s1 - s_star).reshape(-1)
+    np.testing.assert_allclose(a.twist_vw, -0.5 * plain.desired.L_pinv @ e, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(b.twist_vw, -0.5 * weak.desired_near.L_pinv @ e, rtol=1e-12, atol=1e-18)
+    assert not np.allclose(a.twist_vw, b.twist_vw, rtol=1e-3, atol=0)

@@ -16,7 +16,7 @@ Choices the paper leaves open (written down in the README):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,13 +49,21 @@ from catavs.scenario import ArmScenario, cameras
 from catavs.sim.arm import SimulatedArm, forward_kinematics, inverse_kinematics, ur10
 from catavs.sim.freeflyer import FreeFlyer
 
-__all__ = ["DEGENERATE_NZ_RUN", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task", "camera_from_base",
-           "build_lines", "camera_scene_from_joints", "executed_twist_from_joints", "model_lines",
+__all__ = ["DEGENERATE_NZ_RUN", "WEAK_MODE_NEAR", "ArmController", "ArmPlant", "ArmStep", "ArmTask", "arm_task",
+           "camera_from_base", "build_lines", "camera_scene_from_joints", "executed_twist_from_joints", "model_lines",
            "near_degenerate", "needs_joint_states", "perturb_directions"]
 
 #: A run stops when a measured line's |n_z| falls below this (|s| ~ 1 / |n_z|): a discrete step
 #: never lands exactly on n_z = 0, it jumps over it with |s| in the thousands.
 DEGENERATE_NZ_RUN = 1e-3
+
+#: ``control.weak_mode_gain`` acts once the previous step's |s - s*| is below this many times the
+#: stop rule's tolerance (two decades): there the loop is linear, its modes those of L_hat^+ L, and
+#: the weak directions, decaying G times faster, are gone by the stop (the residual then lies along
+#: the best-seen direction). Farther, with h still wrong, the larger gains amplify the model's
+#: error: from h +50 %, a perturbed start of arm-eye-to-hand-miscalibrated lost a line at G = 8
+#: applied throughout (issue #14, docs/features.md).
+WEAK_MODE_NEAR = 100.0
 
 
 def near_degenerate(s_k: np.ndarray) -> np.ndarray:
@@ -385,13 +393,20 @@ class ArmController:
                                               None if task.eye_in_hand else T_c_b)
                 self.desired = self.invariant.desired
             else:
-                self.desired = prepare_model(L_star, weak_mode_gain=sc.control.weak_mode_gain)
+                self.desired = prepare_model(L_star)
         except DegenerateConfigurationError as err:
             raise ScenarioError(f"lines: {err}") from None
         self.L_star = L_star
         ctrl = sc.control
         self.config = IBVSConfig(gain_from_spec(ctrl.gain), InteractionModel(ctrl.interaction),
-                                 ctrl.max_linear_mps, ctrl.max_angular_radps, ctrl.weak_mode_gain)
+                                 ctrl.max_linear_mps, ctrl.max_angular_radps)
+        #: near the goal (WEAK_MODE_NEAR), control.weak_mode_gain > 1: the law and desired model used
+        #: there (else the same as far away)
+        self.config_near, self.desired_near = self.config, self.desired
+        if ctrl.weak_mode_gain > 1.0 and self.invariant is None:
+            self.config_near = replace(self.config, weak_mode_gain=ctrl.weak_mode_gain)
+            self.desired_near = prepare_model(L_star, weak_mode_gain=ctrl.weak_mode_gain)
+        self._error_norm = float("inf")  # |s - s*| of the previous step
         #: interaction planned: the reference along a planned path (catavs.pipeline.planned), else None
         self.planned: PlannedLaw | None = None
         if self.config.model is InteractionModel.PLANNED:
@@ -510,14 +525,16 @@ class ArmController:
                     L_h, e_h = hybrid_rows(n_k[None], self.s_star.reshape(1, -1, 3), L_cur[None],
                                            0.5 * (L_cur + self.L_star)[None])
                     L_cur, e_task = L_h[0], e_h[0]
-                cmd = ibvs_step(s_k.reshape(-1), self.s_star, self.config, self.desired, L_cur, self.L_star,
-                                e_task)
+                near = self._error_norm < WEAK_MODE_NEAR * self.tolerance
+                config, desired = (self.config_near, self.desired_near) if near else (self.config, self.desired)
+                cmd = ibvs_step(s_k.reshape(-1), self.s_star, config, desired, L_cur, self.L_star, e_task)
         except DegenerateConfigurationError as err:
             return ArmStep(None, False, f"step {step}: {err}", h_hat, h_sig)
         self._twist_prev = self.camera_twist(cmd.twist_vw)
         # planned: the error is to the reference, small all along the path: counted from its end on
         on_goal = self.planned is None or self.planned.past_end(step)
-        self._below = self._below + 1 if on_goal and float(np.linalg.norm(cmd.error)) < self.tolerance else 0
+        self._error_norm = float(np.linalg.norm(cmd.error))
+        self._below = self._below + 1 if on_goal and self._error_norm < self.tolerance else 0
         if self._below >= self.window:
             return ArmStep(cmd, True, f"converged: |s - s*| < {self.tolerance:g} for {self.window} steps",
                            h_hat, h_sig)
