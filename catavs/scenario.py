@@ -195,8 +195,9 @@ class ArmControlSpec(Strict):
     #: the depth filter's normals may move off eq. (12)'s flow by about this fraction of it
     #: (:attr:`catavs.depth.StateDepthEstimator.sigma_flow`, issue #14).
     calibration_sigma: float = Field(0.0, ge=0.0, lt=1.0)
-    #: eq. (20)'s laws (desired, current, mean, estimated, hybrid): the pseudo-inverse inverts the
-    #: model's weak singular directions up to this many times harder (1: the paper's;
+    #: eq. (20)'s laws (desired, current, mean, estimated, hybrid), near the goal
+    #: (:data:`catavs.pipeline.arm.WEAK_MODE_NEAR`): the pseudo-inverse inverts the model's weak
+    #: singular directions up to this many times harder (1: the paper's;
     #: :func:`catavs.control.ibvs.prepare_model`, issue #14)
     weak_mode_gain: float = Field(1.0, ge=1.0, le=1000.0)
     max_linear_mps: PositiveFloat = 0.5

@@ -13,7 +13,9 @@ along the i-th direction decays at ``lambda g_i``, so the residual left when ``|
 below the stop rule's tolerance lies along the best-seen directions, and the pose error per unit
 feature error is near ``1 / sigma_1`` (in the twist's units) instead of set by whichever mode of
 ``L_hat^+ L`` is slowest, which a few per cent of error in L_hat (an estimated h, a wrong
-calibration) changes (docs/features.md, "Why the miscalibrated exact runs are 3-4x").
+calibration) changes (docs/features.md, "Why the miscalibrated exact runs are 3-4x"). The arm's
+controller uses it only near the goal (:data:`catavs.pipeline.arm.WEAK_MODE_NEAR`), where the loop
+is linear; farther the larger gains would amplify the model's error.
 
 The step is a pure function. Its cost with ``L_hat`` at the desired pose is one 6 x 2k product:
 the pseudo-inverse is computed once, in :func:`prepare_model`.
