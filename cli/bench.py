@@ -73,8 +73,6 @@ def loop(
                                       "by +, e.g. tracker+features+controller (the camera apart)."),
     observe: str = typer.Option("all", "--observe", help="all, or commands: the bench's observer takes only the "
                                 "view and the commands (composed: outputs nobody else takes are not put)."),
-    links: str = typer.Option(None, "--links", help="direct (the default: services linked directly, peers) or "
-                              "router (every service a client of the router)."),
 ) -> None:
     """Frame-to-command latency and loop rate across the services, against the same stages in one
     process; per-stage p50/p99, each service's CPU% and memory over the run.
@@ -104,8 +102,7 @@ def loop(
         raise CatavsError("--compose and --process-group: give one (--compose is camera+tracker+features+controller)")
     out = bench_loop(scenario, max_steps, mode=mode, fps=fps, duration_s=duration, resolution=res, lines=lines,
                      hop_trace=hop_trace,
-                     compose=tuple(process_group.split("+")) if process_group else compose, observe=observe,
-                     links=links)
+                     compose=tuple(process_group.split("+")) if process_group else compose, observe=observe)
     if as_json:
         print_json(out)
     else:

@@ -45,7 +45,6 @@ def service_group(
     namespace: str = typer.Option(None, "--namespace", help="Zenoh namespace (prefixes every key)."),
     zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Client config (JSON5) instead of "
                                       "tcp/127.0.0.1:PORT."),
-    links: str = typer.Option("router", "--links", help="router or direct (catavs service --help)."),
 ) -> None:
     """Run several services in one process until Ctrl-C, messages between them handed over as objects.
 
@@ -68,7 +67,7 @@ def service_group(
         if m["service"] in ALONE_KINDS:
             raise CatavsError(f"service-group {group}: a {m['service']} cannot join a process group")
         parse_params(m["service"], m["params"])  # bad parameters: one line, before connecting
-    config, text = client_config(zenoh_config, namespace, links, port)
+    config, text = client_config(zenoh_config, namespace)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     log = logging.getLogger(f"catavs.service-group.{group}")
     stop = threading.Event()

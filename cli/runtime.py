@@ -82,9 +82,6 @@ def service(
                                    "catavs service NAME --help lists the keys."),
     zenoh_config: Path = typer.Option(None, "--zenoh-config", help="Client config (JSON5) to use instead of "
                                       "tcp/127.0.0.1:PORT: a deployment's, with the service's user and password."),
-    links: str = typer.Option("router", "--links", help="router: a client of the router; direct: a peer on "
-                              "tcp/127.0.0.1:<free port>, linked directly to the other services (the router "
-                              "must gossip: catavs up does it)."),
     show_help: bool = typer.Option(False, "--help", "-h", help="Show this message (with NAME: its --set keys) "
                                    "and exit."),
 ) -> None:
@@ -104,7 +101,7 @@ def service(
 
     params = parse_sets(sets)
     parse_params(name, params)  # bad parameters: one line, before connecting
-    config, text = client_config(zenoh_config, namespace, links, port)
+    config, text = client_config(zenoh_config, namespace)
     log = _service_log(instance or name)
     where = "its --zenoh-config endpoints" if text else f"tcp/127.0.0.1:{port}"
     log.info("starting %s (%.1f s of CPU for start-up); connecting to %s", name, time.process_time(), where)
@@ -120,21 +117,12 @@ def service(
     log.info("stopped; counters: %s", shown)
 
 
-def client_config(zenoh_config: Path | None, namespace: str | None, links: str = "router", port: int = 7447):
+def client_config(zenoh_config: Path | None, namespace: str | None):
     """``(zenoh.Config, its text)`` of a service's ``--zenoh-config`` file, ``(None, None)`` without
-    one (the loopback client config of ``--port``), ``(the direct-links peer config, None)`` with
-    ``links="direct"`` (:func:`catavs.runtime.config.service_config`); CatavsError with ``--namespace``
-    too (the namespace belongs in the file), or with ``--links direct`` (a config file brings the
-    router's access control: direct links would bypass it)."""
-    from catavs.runtime.config import LINKS, service_config
-
-    if links not in LINKS:
-        raise CatavsError(f"--links {links!r}: use {' or '.join(LINKS)}")
-    if zenoh_config is not None and links == "direct":
-        raise CatavsError("--links direct and --zenoh-config: a config file's router controls access; direct links "
-                          "would bypass it (use --links router)")
+    one (the loopback client config of ``--port``); CatavsError with ``--namespace`` too (the
+    namespace belongs in the file)."""
     if zenoh_config is None:
-        return (service_config(port, namespace, links), None) if links == "direct" else (None, None)
+        return None, None
     if namespace:
         raise CatavsError("--namespace and --zenoh-config: give the namespace in the config file")
     import zenoh

@@ -5,8 +5,7 @@ never asserted).
 Per key a service receives (``"<service> <- <key>"``), over the run-phase messages:
 
 * ``transit``: from the sender's ``put`` starting to the receiver's ``recv`` returning the sample
-  (Zenoh: the sender's session, the router with router links (none with direct links: peers), the
-  receiver's session, the receiving thread's wake-up);
+  (Zenoh: the sender's session, the router, the receiver's session, the receiving thread's wake-up);
   both stamps are ``perf_counter_ns`` (CLOCK_MONOTONIC) of the same host;
 * ``decode``: the payload copied, checked and decoded (pydantic) in the receiver;
 * ``handle``: the service's own work;

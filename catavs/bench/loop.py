@@ -7,7 +7,7 @@ to arrival of its command: tracker, features and controller plus two hops), the 
 stage's output per step (``stages_plus_hops``: view -> image is render + 2 hops, image -> sites
 track + 1 hop, ...), the driver's own frame-to-command latency (capture stamp of the frame to the
 command's arrival at the driver, ``frame_to_command_ms`` of the executed commands), the loop's
-rate, each service's (and the router's) CPU% and resident memory (first/peak/last) over the run, its CPU time per
+rate, each service's CPU% and resident memory (first/peak/last) over the run, its CPU time per
 step (``cpu_ms_per_step``: CPU % / steps per second, frames per second in real time; less
 sensitive than the wall-clock figures to other work on the machine), the tracker's kernel
 compile time; then the same stages in one process (render, track, features, control, plant) for
@@ -54,7 +54,7 @@ from catavs.errors import CatavsError
 from catavs.recording import pipeline_keys
 from catavs.runner.robots import robot_of
 from catavs.runtime.config import free_port, loopback, zenoh_config
-from catavs.runtime.launch import LaunchFile, default_launch, launch_links
+from catavs.runtime.launch import default_launch
 from catavs.runtime.router import RouterProcess, wait_for_router
 from catavs.runtime.run import run_launch
 from catavs.runtime.service import HOP_TRACE_ENV
@@ -79,7 +79,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
                fps: float | None = None, duration_s: float | None = None, resolution: tuple[int, int] | None = None,
                lines: int | None = None, workdir: str | Path = "/tmp", during_extra=None,
                hop_trace: bool = False, compose: bool | tuple[str, ...] = False,
-               observe: str = "all", links: str | None = None) -> dict:
+               observe: str = "all") -> dict:
     """The distributed loop of an arm scenario (lock-step, or real time at ``fps`` for
     ``duration_s``), optionally at another ``resolution`` (W, H: intrinsics scaled) or with its
     first ``lines`` lines; then the same stages in one process. ``hop_trace``: the services record
@@ -87,11 +87,7 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     (:func:`catavs.bench.hops.hop_table`). ``observe="commands"``: the observer subscribes to the
     view and the commands only (composed: the image, sites and estimate then have no subscriber
     outside the group and are not put, counted ``unmatched``; the stage figures are then empty and
-    real time's ``fps_sustained`` is the commands' rate). ``links``: the launch's ``router.links``
-    (None: its default, direct; "router": every service a client of the router,
-    :mod:`catavs.runtime.launch`). Module doc for the figures."""
-    if links not in (None, "direct", "router"):
-        raise CatavsError(f"--links {links!r}: use direct or router")
+    real time's ``fps_sustained`` is the commands' rate). Module doc for the figures."""
     if observe not in ("all", "commands"):
         raise CatavsError(f"--observe {observe!r}: use all or commands")
     if mode not in ("lockstep", "realtime"):
@@ -111,9 +107,6 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     sim_params = {"mode": mode, "command_timeout_s": max(0.2, 5 * sc.control.dt_s)} if mode == "realtime" else None
     launch = default_launch(str(path) if path else scenario, record=None, max_steps=max_steps,
                             simulator_params=sim_params, compose=compose)
-    if links is not None:
-        launch = LaunchFile.model_validate({**launch.model_dump(), "router": {**launch.router.model_dump(),
-                                                                               "links": links}})
     watched = {keys.view: "view", keys.image: "image", keys.sites: "sites", keys.estimate: "estimate",
                keys.controller_command: "command", keys.command: "executed"}
     arrivals: list[tuple[float, str, bytes]] = []
@@ -139,8 +132,8 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
         now = time.monotonic()
         if now - holder.get("sampled", 0.0) >= 0.5 or step % 25 == 0:
             holder["sampled"] = now
-            router = [] if lx.router is None or lx.router.pid is None else [("router", lx.router.pid)]
-            for name, pid in [(p.name, p.popen.pid) for p in lx.procs] + router:
+            for p in lx.procs:
+                name, pid = p.name, p.popen.pid
                 rss = _rss_mb(pid)
                 if rss is not None:
                     memory.setdefault(name, []).append(rss)
@@ -186,7 +179,6 @@ def bench_loop(scenario: str = "arm-eye-in-hand", max_steps: int | None = None, 
     inproc = _in_process(sc, len(steps))
     out = {
         "scenario": scenario, "mode": mode, "layout": _layout(compose), "observe": observe,
-        "links": launch_links(launch),
         "unmatched": {name: st.counters.get("unmatched", 0) for name, st in run.statuses.items()
                       if st.counters.get("unmatched")},
         "resolution": f"{sc.camera.width_px}x{sc.camera.height_px}",

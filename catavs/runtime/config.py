@@ -14,21 +14,6 @@ form, never against a list (:func:`parse_endpoint`). Wildcard (``0.0.0.0``, ``[:
 and broadcast addresses are refused (an explicit interface address, always), and so is metadata
 after ``?`` or ``#``. Defaults stay loopback; multicast scouting stays off in every config.
 
-Direct links (``links="direct"``, :func:`service_config`; a launch's default on a loopback router
-without access control, :mod:`catavs.runtime.launch`): each service is a Zenoh *peer* instead of
-a client. It listens on ``tcp/127.0.0.1:<a free port>`` (nothing else), connects to the router,
-and turns on Zenoh's **gossip** (not multicast: it travels only over the TCP links a session
-already has, ``multihop`` off so nothing is passed on beyond a direct neighbour). What gossip
-advertises: each session's Zenoh id, its role (peer/router) and its listen locators, i.e.
-``tcp/127.0.0.1:<port>``, to the sessions it is linked to; a peer that learns of another peer
-connects to it (``autoconnect``: a peer to peers and routers, a router to nobody). So the
-services form a full mesh of loopback TCP links and a sample goes from its publisher straight
-to its subscribers (one hop, where the router made two), while clients (the recorder, viewers,
-``catavs status``, the bench's observer) still get everything through the router, and liveliness
-and status travel as before. Access control cannot hold on links that bypass the router: direct
-links are refused where the router has its own config (``--auth``, deployments, TLS), which keep
-``links="router"``: every session a client of the router.
-
 Keys (all valid Zenoh key expressions):
 
 * data: ``catavs/<robot>/<subsystem>/<stream>`` (:func:`topic`), recorded by ``catavs/**``;
@@ -59,7 +44,6 @@ import zenoh
 from catavs.errors import CatavsError
 
 __all__ = [
-    "LINKS",
     "ROOT",
     "control_key",
     "free_port",
@@ -67,7 +51,6 @@ __all__ = [
     "endpoint_of",
     "loopback",
     "parse_endpoint",
-    "service_config",
     "status_key",
     "topic",
     "validate_endpoint",
@@ -76,8 +59,6 @@ __all__ = [
 
 ROOT = "catavs"
 Mode = Literal["router", "client", "peer"]
-#: How services reach each other (module doc): through the router, or by direct peer links.
-LINKS = ("router", "direct")
 
 _LOOPBACK = re.compile(r"tcp/127\.0\.0\.1:(\d{1,5})")
 _NETNS = re.compile(r"tcp/10\.77\.0\.(\d{1,3}):(\d{1,5})")
@@ -189,11 +170,8 @@ def zenoh_config(
     *,
     allow_netns: bool = False,
     allow_remote: bool = False,
-    gossip: bool = False,
 ) -> zenoh.Config:
-    """A Zenoh config: ``mode``, exactly these endpoints, no multicast scouting, no gossip
-    (``gossip=True``: gossip over the session's own links, no multihop; the direct links of the
-    module doc).
+    """A Zenoh config: ``mode``, exactly these endpoints, no multicast scouting, no gossip.
 
     ``namespace`` (Zenoh's session namespace) prefixes every key the session uses, which isolates
     tests and sandboxed replays. A router needs a ``listen`` endpoint, a client a ``connect`` one.
@@ -212,27 +190,12 @@ def zenoh_config(
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "true" if gossip else "false")
-    if gossip:
-        config.insert_json5("scouting/gossip/multihop", "false")
-        config.insert_json5("scouting/gossip/autoconnect", json.dumps({"router": [], "peer": ["router", "peer"]}))
+    config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen))
     config.insert_json5("connect/endpoints", json.dumps(connect))
     if namespace is not None:
         config.insert_json5("namespace", json.dumps(_check_key(namespace, "namespace")))
     return config
-
-
-def service_config(connect_port: int, namespace: str | None = None, links: str = "router") -> zenoh.Config:
-    """The session config of a service on the loopback router at ``connect_port``: a client
-    (``links="router"``), or a gossiping peer listening on ``tcp/127.0.0.1:<a free port>``
-    (``links="direct"``, module doc). CatavsError (one line) for another ``links``."""
-    if links == "router":
-        return zenoh_config("client", connect=[loopback(connect_port)], namespace=namespace)
-    if links == "direct":
-        return zenoh_config("peer", listen=[loopback(free_port())], connect=[loopback(connect_port)],
-                            namespace=namespace, gossip=True)
-    raise CatavsError(f"links {links!r}: use {' or '.join(LINKS)}")
 
 
 def loopback(port: int) -> str:

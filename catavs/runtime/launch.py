@@ -13,15 +13,7 @@ A launch file (YAML)::
       - {name: recorder, service: recorder, params: {out: runs/run.mcap}}
 
 Each service runs as its own process, ``python -m catavs.cli service KIND --port P --name NAME
---set key=value ...``. Links (``router: {links: direct | router}``, :mod:`catavs.runtime.config`):
-on the launch's own loopback router (no access control) the default is ``direct``: the router
-gossips and each pipeline service (and process group) is a peer listening on
-``tcp/127.0.0.1:<a free port>`` and linked directly to the others (``--links direct``), so a
-sample takes one hop where it took two; the recorder and ``ros2-robot`` stay clients of the
-router, as do the supervisor's, viewers' and ``catavs status``'s sessions. ``router`` makes every
-service a client of the router. A launch given its router's config (``--auth``, a deployment:
-access control, TLS) always runs ``router`` links (direct links would bypass the access
-control); asking for ``direct`` there is refused in one line. The supervisor restarts a service that exits
+--set key=value ...``, a Zenoh client of the router. The supervisor restarts a service that exits
 (policy ``on-failure``: a non-zero exit; ``always``; ``no``) after a backoff that doubles at each
 restart up to ``backoff_max_s``, at most ``max_restarts`` times, and reports every change of state.
 Recorders with ``never_block`` (deployments: real time) get a fixed Zenoh id and the router a
@@ -96,8 +88,6 @@ _DATA_FLOW = {"camera": {"tracker"}, "tracker": {"features"}, "features": {"cont
               "simulator": {"camera", "controller-arm", "controller-pioneer"}}
 #: Kinds that cannot share a process (they open their own sessions).
 ALONE_KINDS = ("recorder", "ros2-robot")
-#: Kinds that stay clients of the router with direct links (module doc): they open their own sessions.
-CLIENT_KINDS = ALONE_KINDS
 
 SERVICE_KINDS = ("camera", "tracker", "features", "controller-arm", "controller-pioneer", "simulator", "recorder",
                  "ros2-robot")
@@ -119,9 +109,6 @@ class RouterSpec(_Strict):
     port: int = Field(0, ge=0, le=65535, description="0: a free port.")
     start_timeout_s: float = Field(30.0, gt=0, description="How long the router may take to accept clients "
                                    "(a loaded machine: 15 s seen).")
-    links: Literal["direct", "router"] | None = Field(None, description="How the services reach each other: "
-                                                      "direct peer links (default on a router without access "
-                                                      "control) or through the router (module doc).")
 
 
 class ServiceEntry(_Strict):
@@ -319,19 +306,6 @@ def composed(launch: LaunchFile, group: str = "pipeline") -> LaunchFile:
         raise CatavsError(f"--compose: {first_error(exc, model=LaunchFile)}") from None
 
 
-def launch_links(launch: LaunchFile, own_router: bool = True) -> str:
-    """The links ``launch`` runs with (module doc): its ``router.links``, else ``direct`` on its own
-    loopback router; always ``router`` where the router has its own config (``own_router`` False:
-    access control, TLS), and CatavsError (one line) if the launch asks for ``direct`` there."""
-    asked = launch.router.links
-    if own_router:
-        return asked or "direct"
-    if asked == "direct":
-        raise CatavsError(f"launch {launch.name}: router.links: direct is refused with a router of its own config "
-                          "(--auth, a deployment): direct links would bypass its access control; use router")
-    return "router"
-
-
 @dataclass
 class _Proc:
     entry: ServiceEntry
@@ -375,7 +349,6 @@ class Launch:
         self.router_json5, self.probe_json5 = router_json5, probe_json5
         self.client_configs = client_configs or {}
         self.port = launch.router.port or free_port()
-        self.links = launch_links(launch, own_router=router_json5 is None and not self.client_configs)
         self.on_event = on_event or (lambda *a: None)
         self.log_dir = Path(log_dir) if log_dir else None
         self.router: RouterProcess | None = None
@@ -419,8 +392,6 @@ class Launch:
             return self._group_command(proc)
         cmd = [sys.executable, "-m", "catavs.cli", "service", proc.entry.service, "--port", str(self.port),
                "--name", proc.entry.name]
-        if self.links == "direct" and proc.entry.service not in CLIENT_KINDS:
-            cmd += ["--links", "direct"]
         if self.launch.namespace:
             cmd += ["--namespace", self.launch.namespace]
         if proc.entry.name in self.client_configs:
@@ -431,8 +402,6 @@ class Launch:
 
     def _group_command(self, proc: _Proc) -> list[str]:
         cmd = [sys.executable, "-m", "catavs.cli", "service-group", "--port", str(self.port), "--group", proc.group]
-        if self.links == "direct":  # a group never holds a CLIENT_KINDS service (ALONE_KINDS)
-            cmd += ["--links", "direct"]
         if self.launch.namespace:
             cmd += ["--namespace", self.launch.namespace]
         if proc.entry.name in self.client_configs:
@@ -449,7 +418,7 @@ class Launch:
     def _start_router(self) -> None:
         self.router = RouterProcess(self.port, timeout_s=self.launch.router.start_timeout_s,
                                     config_json5=self.router_json5, probe_json5=self.probe_json5,
-                                    recorder_zids=self.recorder_zids, gossip=self.links == "direct")
+                                    recorder_zids=self.recorder_zids)
         self.router.__enter__()
         where = f"tcp/127.0.0.1:{self.port}" if self.router_json5 is None else \
             ", ".join(json.loads(self.router_json5)["listen"]["endpoints"])
@@ -589,8 +558,6 @@ def builtin_launch_text(scenario: str) -> str:
     head = (f"# Launch of the built-in scenario {scenario}: catavs up catavs/launch/{scenario}.yaml --until-end\n"
             "# (regenerate: python -m catavs.runtime.launch)\n")
     data = default_launch(scenario).model_dump(mode="json")
-    if data["router"].get("links") is None:  # the default (module doc): left out of the shipped files
-        data["router"].pop("links", None)
     for entry in data["services"]:  # no process groups in the shipped files: the field left out
         if entry.get("process") is None:
             entry.pop("process", None)

@@ -3,9 +3,8 @@
 :func:`run_router` runs one in the calling process until a stop event is set;
 :class:`RouterProcess` runs it in a child process started with multiprocessing ``spawn`` (Zenoh
 sessions do not survive ``fork``) and returns once the router accepts client connections. The
-router listens on ``tcp/127.0.0.1:<port>`` only, with multicast scouting off and gossip off
-(:func:`catavs.runtime.config.zenoh_config`), or on (``gossip=True``: over its own links, so
-that the services of a launch find each other for direct links, :mod:`catavs.runtime.config`).
+router listens on ``tcp/127.0.0.1:<port>`` only, with multicast scouting and gossip off
+(:func:`catavs.runtime.config.zenoh_config`).
 
 Example::
 
@@ -48,7 +47,7 @@ def die_with_parent(signum: int = signal.SIGTERM) -> None:
 
 
 def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: int,
-                  recorder_zids: list[str] | None = None, gossip: bool = False) -> None:
+                  recorder_zids: list[str] | None = None) -> None:
     """The router child's main: it dies with its parent (PR_SET_PDEATHSIG), stops cleanly on
     SIGTERM and ignores SIGINT (a terminal's Ctrl-C reaches the whole foreground group: the
     supervisor stops the services first, the router last)."""
@@ -59,30 +58,20 @@ def _router_child(port: int, ready_event, config_json5: str | None, parent_pid: 
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGHUP, lambda *_: stop.set())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    run_router(port, stop, ready_event, config_json5, recorder_zids, gossip=gossip)
-
-
-def _check_gossip(gossip: bool, config_json5: str | None) -> None:
-    """CatavsError (one line) for a router asked to gossip with a config of its own (module doc)."""
-    if gossip and config_json5 is not None:
-        raise CatavsError("a router with its own config (access control, TLS) does not gossip: direct links "
-                          "would bypass it")
+    run_router(port, stop, ready_event, config_json5, recorder_zids)
 
 
 def run_router(port: int, stop_event, ready_event=None, config_json5: str | None = None,
-               recorder_zids: list[str] | None = None, *, gossip: bool = False) -> None:
+               recorder_zids: list[str] | None = None) -> None:
     """Run a router listening on ``tcp/127.0.0.1:<port>`` until ``stop_event`` is set.
 
     ``stop_event`` and ``ready_event`` are ``threading``/``multiprocessing`` events; ``ready_event``
     (optional) is set once the router listens. ``config_json5`` replaces the loopback config (a
     deployment's router: TLS link, users, access control; :mod:`catavs.deploy.zenoh_configs`).
     ``recorder_zids``: sessions (recorders) to which puts are dropped, never blocked, when their
-    link is full (:func:`catavs.runtime.recorder.recorder_qos_rule`). ``gossip``: the loopback
-    config with gossip on (direct links between the services, :mod:`catavs.runtime.config`);
-    refused with ``config_json5`` (a deployment's router keeps its own, gossip off).
+    link is full (:func:`catavs.runtime.recorder.recorder_qos_rule`).
     """
-    _check_gossip(gossip, config_json5)
-    config = zenoh_config("router", listen=[loopback(port)], gossip=gossip) if config_json5 is None else \
+    config = zenoh_config("router", listen=[loopback(port)]) if config_json5 is None else \
         zenoh.Config.from_json5(config_json5)
     if recorder_zids:
         from .recorder import recorder_qos_rule
@@ -130,17 +119,15 @@ class RouterProcess:
     """
 
     def __init__(self, port: int | None = None, timeout_s: float = 30.0, config_json5: str | None = None,
-                 probe_json5: str | None = None, recorder_zids: list[str] | None = None,
-                 gossip: bool = False) -> None:
+                 probe_json5: str | None = None, recorder_zids: list[str] | None = None) -> None:
         self.port = free_port() if port is None else int(port)
         self.endpoint = loopback(self.port)
         self._timeout_s = timeout_s
         self._probe = probe_json5
         ctx = multiprocessing.get_context("spawn")
         self._ready = ctx.Event()
-        _check_gossip(gossip, config_json5)
         self.process = ctx.Process(target=_router_child, args=(self.port, self._ready, config_json5, os.getpid(),
-                                                                    recorder_zids, gossip),
+                                                                    recorder_zids),
                                    name=f"catavs-router-{self.port}", daemon=True)
 
     def __enter__(self) -> RouterProcess:

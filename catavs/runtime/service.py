@@ -14,8 +14,7 @@ token appeared or went: the service stopped, or the link to its host is down), `
 :class:`StepService` builds one from a pure ``step(key, message, state, config) -> (outputs,
 state)``.
 
-:func:`run_service` connects a client session (or the session ``config`` gives: a deployment's, or
-the direct-links peer of :func:`catavs.runtime.config.service_config`), subscribes to each input through a FIFO channel
+:func:`run_service` connects a client session, subscribes to each input through a FIFO channel
 drained by its own thread (never work in a Zenoh callback; one subscription keeps the order of
 the samples it matches, so a service that needs two streams in order subscribes to both with one
 key expression), declares the liveliness token ``catavs/@live/<name>`` once subscribed, and
@@ -468,8 +467,7 @@ def run_service(service: Service, connect_port: int, stop_event, namespace: str 
     """Run ``service`` on the router at ``tcp/127.0.0.1:<connect_port>`` until ``stop_event`` is
     set (or the service sets ``done``); returns the final counters. ``namespace`` prefixes every
     key (Zenoh session namespace). ``config`` replaces the client config (a deployment's: user
-    and password, see :mod:`catavs.deploy.zenoh_configs`; direct links:
-    :func:`catavs.runtime.config.service_config`). ``runner``: the service's runner in a
+    and password; see :mod:`catavs.deploy.zenoh_configs`). ``runner``: the service's runner in a
     process group, on the group's session (:func:`catavs.runtime.compose.run_group`; its
     subscriptions take only samples from outside the group)."""
     if not service.name or not (service.inputs or service.tick_period_s):
