@@ -217,6 +217,15 @@ class ArmControlSpec(Strict):
         if self.weak_mode_gain != 1.0 and (self.interaction == "planned" or self.features == "invariant"):
             raise ValueError("weak_mode_gain applies to eq. (20)'s laws; the planned and invariant laws "
                              f"have their own (got interaction: {self.interaction}, features: {self.features})")
+        if self.weak_mode_gain != 1.0:
+            # a weak direction decays by lambda dt g_i per step, g_i <= G: past 1 it overshoots, past 2
+            # it diverges (near the goal the loop is linear, catavs.control.ibvs); lambda at its largest
+            g = self.gain
+            lam = g.value if g.kind == "constant" else max(g.at_zero, g.at_infinity)
+            if lam * self.dt_s * self.weak_mode_gain >= 1.0:
+                raise ValueError(f"weak_mode_gain {self.weak_mode_gain:g} x gain {lam:g}/s x dt_s {self.dt_s:g} s = "
+                                 f"{lam * self.dt_s * self.weak_mode_gain:.3g}: the weak directions would overshoot "
+                                 f"each step; keep it below 1 (weak_mode_gain < {1.0 / (lam * self.dt_s):.3g})")
         return self
 
 

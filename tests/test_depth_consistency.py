@@ -286,3 +286,23 @@ def test_the_weak_mode_gain_defaults_to_one_and_acts_only_near_the_goal(tmp_path
     np.testing.assert_allclose(a.twist_vw, -0.5 * plain.desired.L_pinv @ e, rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(b.twist_vw, -0.5 * weak.desired_near.L_pinv @ e, rtol=1e-12, atol=1e-18)
     assert not np.allclose(a.twist_vw, b.twist_vw, rtol=1e-3, atol=0)
+
+
+def test_a_weak_mode_gain_that_would_overshoot_is_refused_on_one_line(tmp_path):
+    """lambda dt G >= 1 (the weakest direction would overshoot each step near the goal; the review
+    found G = 1000 with gain 1/s cycling to the step limit): refused, naming the bound; the same
+    G with a smaller gain, and the issue's G = 8 with the default gain, are accepted."""
+    from catavs.errors import ScenarioError
+    from tests.distributed_runs import scenario_file
+    from tests.test_cli import _assert_one_line_error, run
+    from tests.test_depth_calibration import _scenario
+
+    with pytest.raises(ScenarioError, match=r"weak_mode_gain < 25"):  # 1 / (1.0 /s x 0.04 s)
+        _scenario(tmp_path, weak_mode_gain=1000.0, gain={"kind": "constant", "value": 1.0})
+    with pytest.raises(ScenarioError, match="overshoot"):  # adaptive: lambda at its largest, at_zero 2 /s
+        _scenario(tmp_path, weak_mode_gain=16.0, gain={"kind": "adaptive"})
+    ok = _scenario(tmp_path, weak_mode_gain=20.0, gain={"kind": "constant", "value": 1.0})
+    assert ok.control.weak_mode_gain == 20
+    assert _scenario(tmp_path, weak_mode_gain=8.0).control.weak_mode_gain == 8.0
+    path = scenario_file(tmp_path / "cli", "arm-eye-in-hand", weak_mode_gain=1000.0, gain={"value": 1.0})
+    _assert_one_line_error(run("sim", str(path)), "overshoot")
