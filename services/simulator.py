@@ -35,7 +35,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Literal
 
 import numpy as np
@@ -184,7 +184,7 @@ class SimulatorService(Service):
                                            else self._view(0, "run"))
 
     # --- lock-step ------------------------------------------------------------------------------------
-    def handle(self, key: str, message) -> list:
+    def handle(self, key: str, message) -> Iterable:
         if self.finished or isinstance(message, FeaturesMessage):
             return []
         if message.step > self.step and getattr(message, "phase", "run") == "run":  # its view was not sent: forged
@@ -205,7 +205,7 @@ class SimulatorService(Service):
         self.command = message
         return []
 
-    def _status(self, st: ControllerStatus) -> list:
+    def _status(self, st: ControllerStatus) -> Iterable:
         view = self._pending[0][0][1] if self._pending else None
         if view is not None and (st.phase != view.phase or st.step != view.step):
             self.duplicates += 1  # a late answer to a view already answered (it was re-sent)

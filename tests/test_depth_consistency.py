@@ -306,3 +306,22 @@ def test_a_weak_mode_gain_that_would_overshoot_is_refused_on_one_line(tmp_path):
     assert _scenario(tmp_path, weak_mode_gain=8.0).control.weak_mode_gain == 8.0
     path = scenario_file(tmp_path / "cli", "arm-eye-in-hand", weak_mode_gain=1000.0, gain={"value": 1.0})
     _assert_one_line_error(run("sim", str(path)), "overshoot")
+
+
+@pytest.mark.slow
+def test_distributed_run_with_a_weak_mode_gain_equals_in_process(tmp_path):
+    """arm-eye-to-hand-miscalibrated, ``interaction: estimated``, h from +50 %, weak_mode_gain 8
+    through the services (controller-arm switches to the weak-mode law near the goal as
+    ``catavs sim`` does): the run is ``catavs sim --features image``'s, step for step (1e-9)."""
+    from catavs.recording.runs import result_from_recording
+    from catavs.runner import simulate
+    from catavs.scenario import load_scenario
+    from tests.distributed_runs import assert_same_run, run_services, scenario_file
+
+    path = scenario_file(tmp_path, "arm-eye-to-hand-miscalibrated", interaction="estimated", h_guess_factor=1.5,
+                         weak_mode_gain=8.0)
+    run_, rec = run_services(tmp_path, path)
+    assert run_.end is not None and run_.end.converged, run_.end
+    ref = simulate(load_scenario(str(path)), "image")
+    assert ref.converged, ref.status
+    assert_same_run(result_from_recording(rec), ref)
