@@ -112,7 +112,9 @@ class HopTrace:
     (times: ``time.perf_counter_ns``; a message is named by its key, ``timestamp`` in ns and
     ``phase``, "" when it has none), written as JSON to ``path`` by :meth:`write`. At most
     ``MAX_ROWS`` rows (a measurement of a bench run, not a log: later rows are counted in
-    ``truncated``). A sample drained into a newest-wins backlog is stamped when taken from it."""
+    ``truncated``). A sample drained into a newest-wins backlog is stamped when taken from it.
+    ``t_handled`` is when ``handle`` returned: a handler that yields its outputs (the simulator's
+    View first) makes the rest while they are put, so that work counts in the publish stretch."""
 
     MAX_ROWS = 500_000
 
